@@ -1,0 +1,47 @@
+# Quick start: `make demo` (the default pipeline on the embedded data) and `make test`.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+export MUJOCO_GL ?= egl
+export PYOPENGL_PLATFORM ?= egl
+export HF_HUB_OFFLINE := 1
+export HF_DATASETS_OFFLINE := 1
+export TOKENIZERS_PARALLELISM := false
+
+# Python 3.12: pyenv's shim (selected by .python-version), else pyenv's install dir, else PATH.
+PYTHON312 := $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'import sys' >/dev/null 2>&1 && echo python3.12 || \
+	ls -d $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 2>/dev/null | tail -n 1)
+
+.PHONY: setup test test-fast demo bench clean-venv system-deps
+
+$(VENV)/.installed: pyproject.toml
+	@if [ -z "$(PYTHON312)" ]; then echo "error: Python 3.12 not found (install it, e.g. 'pyenv install 3.12')" >&2; exit 1; fi
+	@$(MAKE) --no-print-directory system-deps
+	$(PYTHON312) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	@touch $@
+
+setup: $(VENV)/.installed
+
+# Headless MuJoCo rendering uses Mesa's EGL; install it when missing (Debian, root).
+system-deps:
+	@if ! ldconfig -p | grep -q 'libEGL_mesa.so'; then \
+		echo "installing Mesa EGL (libegl1 libegl-mesa0 libgl1-mesa-dri)"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri libglib2.0-0; \
+	fi
+
+test: setup
+	$(PY) -m pytest -q --timeout=1800
+
+test-fast: setup
+	$(PY) -m pytest -q -m "not slow"
+
+demo: setup
+	$(VENV)/bin/stp demo
+
+bench: setup
+	for script in benchmarks/*.py; do $(PY) $$script || exit 1; done
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,17 @@
+"""STP toolkit: a shared ViT encoder pre-trained by MAE, STP or MaskViT, for robot control."""
+
+import os
+
+# Nothing is ever fetched from a hub: datasets and weights are local files.
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+
+
+def load_encoder(path, **kwargs):
+    """Load any supported checkpoint as a frozen encoder (see stp.checkpoint.load_encoder)."""
+    from stp.checkpoint import load_encoder as _load_encoder
+
+    return _load_encoder(path, **kwargs)
+
+
+__all__ = ["load_encoder"]

@@ -1,0 +1,131 @@
+"""Typed configs: dataclasses filled from YAML files in configs/ plus dotted command-line overrides.
+
+Every experiment is a config plus overrides. Loading is strict: an unknown key, a wrong type or
+a missing required field stops the run at start with a message naming the file and the key.
+
+    cfg = load_config(PretrainConfig, "pretrain/cpu_stp", ["optim.base_lr=3e-4", "model.name=mae_vit_tiny_patch16"])
+
+A YAML file may start with `_base_: other.yaml` (relative to itself) to inherit and override.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any, Sequence, TypeVar
+
+import dacite
+import yaml
+
+T = TypeVar("T")
+
+CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
+
+
+class ConfigError(ValueError):
+    """A config file or override that does not match its dataclass."""
+
+
+def resolve_config_path(name: str | Path) -> Path:
+    """Turn `pretrain/cpu_stp` or a file path into an existing YAML path."""
+    path = Path(name)
+    candidates = [path, path.with_suffix(".yaml"), CONFIG_ROOT / path, (CONFIG_ROOT / path).with_suffix(".yaml")]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate.resolve()
+    raise ConfigError(f"config {str(name)!r} not found (looked for a file, and under {CONFIG_ROOT})")
+
+
+def read_yaml(path: Path) -> dict[str, Any]:
+    """Read one YAML mapping, following `_base_` inheritance."""
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as error:
+        raise ConfigError(f"{path}: not valid YAML: {error}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    base = data.pop("_base_", None)
+    if base is not None:
+        data = deep_merge(read_yaml((path.parent / base).resolve()), data)
+    return data
+
+
+def deep_merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Apply `a.b.c=value` strings; values are parsed as YAML scalars/lists (`3`, `1e-3`, `[1, 2]`, `null`)."""
+    data = dict(data)
+    for override in overrides:
+        key, sep, raw = override.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"override {override!r} is not of the form key.path=value")
+        try:
+            value = yaml.safe_load(raw) if raw != "" else ""
+        except yaml.YAMLError:
+            value = raw
+        node = data
+        parts = key.strip().split(".")
+        for part in parts[:-1]:
+            child = node.get(part)
+            child = dict(child) if isinstance(child, dict) else {}
+            node[part] = child
+            node = child
+        node[parts[-1]] = value
+    return data
+
+
+def from_dict(cls: type[T], data: dict[str, Any], source: str = "config") -> T:
+    """Build a dataclass strictly (unknown keys and wrong types are errors naming the key)."""
+    try:
+        return dacite.from_dict(cls, data, config=dacite.Config(strict=True, cast=[tuple, Path]))
+    except dacite.UnexpectedDataError as error:
+        keys = ", ".join(sorted(error.keys))
+        raise ConfigError(f"{source}: unknown key(s) {keys} for {cls.__name__}") from None
+    except dacite.WrongTypeError as error:
+        raise ConfigError(
+            f"{source}: key {error.field_path!r} has value {error.value!r} of type "
+            f"{type(error.value).__name__}, expected {getattr(error.field_type, '__name__', error.field_type)}"
+        ) from None
+    except dacite.MissingValueError as error:
+        raise ConfigError(f"{source}: required key {error.field_path!r} is missing for {cls.__name__}") from None
+    except dacite.DaciteError as error:
+        raise ConfigError(f"{source}: {error}") from None
+
+
+def load_config(cls: type[T], name: str | Path | None = None, overrides: Sequence[str] = ()) -> T:
+    """Load `cls` from a YAML config (name under configs/ or a path) and apply overrides."""
+    data: dict[str, Any] = {}
+    source = "defaults"
+    if name is not None:
+        path = resolve_config_path(name)
+        data = read_yaml(path)
+        source = str(path)
+    if overrides:
+        data = apply_overrides(data, overrides)
+        source += " + overrides"
+    config = from_dict(cls, data, source)
+    validate = getattr(config, "validate", None)
+    if callable(validate):
+        try:
+            validate()
+        except ValueError as error:
+            raise ConfigError(f"{source}: {error}") from None
+    return config
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """A JSON/YAML-ready dict of a config dataclass (tuples become lists, paths strings)."""
+    return json.loads(json.dumps(dataclasses.asdict(config), default=str))
+
+
+def save_config(config: Any, path: str | Path) -> None:
+    Path(path).write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
