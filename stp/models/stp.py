@@ -1,0 +1,211 @@
+"""STP: spatiotemporal predictive pre-training with dual decoders (the STP paper, Sec. 3).
+
+The current frame, masked at 75%, is reconstructed by a spatial decoder of standard blocks
+(as MAE). The future frame, masked at 95%, is predicted by a temporal decoder whose blocks are
+self-attention over the future tokens, cross-attention to the context Z_c, and an FFN. Z_c is the
+current frame's encoder output (with CLS) projected by the temporal branch's `decoder_embed_2`;
+it is the same tensor in every block (never updated) and is not detached, so the temporal loss
+trains the encoder through it. Loss = w_s * MSE_spatial + w_t * MSE_temporal on norm-pix targets.
+
+Names equal the released ViT-B/16 checkpoint (434 tensors): `decoder_embed_{1,2}`, `mask_token`,
+`decoder_pos_embed`, `decoder_blocks_1.*` (timm Block), `decoder_blocks_2.*` (norm1, self_attn,
+query_norm, context_norm, cross_attn.{q,kv,proj}, norm2, mlp), `decoder_norm`, `decoder_pred_{1,2}`.
+
+Ablations of the paper's Table 2 by constructor arguments: `current_mask_ratio` (0.75 / 0.5 / 0),
+`spatial_prediction` (on/off), `future_mask_ratio` (0.95 / 0.9), `temporal_decoder`
+("self_cross" / "joint_self") and `temporal_decoder_depth` (8 / 12).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from stp.models.mae import insert_mask_tokens, reconstruction_loss, unnormalize_prediction
+from stp.models.vit import Attention, Block, LayerNorm, Mlp, VisionTransformer, init_weights, sincos_2d, unpatchify
+
+
+class CrossAttention(nn.Module):
+    """Queries from the future tokens, keys/values from the fixed context (names q, kv, proj)."""
+
+    def __init__(self, dim: int, num_heads: int, qkv_bias: bool = True):
+        super().__init__()
+        self.num_heads = num_heads
+        self.head_dim = dim // num_heads
+        self.q = nn.Linear(dim, dim, bias=qkv_bias)
+        self.kv = nn.Linear(dim, dim * 2, bias=qkv_bias)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        B, N, C = x.shape
+        M = context.shape[1]
+        q = self.q(x).reshape(B, N, self.num_heads, self.head_dim).transpose(1, 2)
+        k, v = self.kv(context).reshape(B, M, 2, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4).unbind(0)
+        x = F.scaled_dot_product_attention(q, k, v)
+        return self.proj(x.transpose(1, 2).reshape(B, N, C))
+
+
+class SelfCrossBlock(nn.Module):
+    """x = x + SA(norm1(x)); x = x + CA(query_norm(x), context_norm(ctx)); x = x + MLP(norm2(x))."""
+
+    def __init__(self, dim: int, num_heads: int, mlp_ratio: float = 4.0, qkv_bias: bool = True):
+        super().__init__()
+        self.norm1 = LayerNorm(dim)
+        self.self_attn = Attention(dim, num_heads, qkv_bias)
+        self.query_norm = LayerNorm(dim)
+        self.context_norm = LayerNorm(dim)
+        self.cross_attn = CrossAttention(dim, num_heads, qkv_bias)
+        self.norm2 = LayerNorm(dim)
+        self.mlp = Mlp(dim, int(dim * mlp_ratio))
+
+    def forward(self, x: torch.Tensor, context: torch.Tensor) -> torch.Tensor:
+        x = x + self.self_attn(self.norm1(x))
+        x = x + self.cross_attn(self.query_norm(x), self.context_norm(context))
+        return x + self.mlp(self.norm2(x))
+
+
+class STPViT(VisionTransformer):
+    """ViT encoder + spatial decoder + temporal decoder. `forward(batch)` takes
+    `{"frames": (B, 2, 3, H, W)}` (current frame, future frame `interval` later)."""
+
+    objective = "stp"
+
+    def __init__(
+        self,
+        img_size: int | tuple[int, int] = 224,
+        patch_size: int = 16,
+        in_chans: int = 3,
+        embed_dim: int = 768,
+        depth: int = 12,
+        num_heads: int = 12,
+        mlp_ratio: float = 4.0,
+        decoder_embed_dim: int = 512,
+        decoder_depth: int = 8,
+        decoder_num_heads: int = 16,
+        temporal_decoder: str = "self_cross",
+        temporal_decoder_depth: int | None = None,
+        current_mask_ratio: float = 0.75,
+        future_mask_ratio: float = 0.95,
+        spatial_prediction: bool = True,
+        spatial_loss_weight: float = 1.0,
+        temporal_loss_weight: float = 1.0,
+        norm_pix_loss: bool = True,
+    ):
+        super().__init__(img_size, patch_size, in_chans, embed_dim, depth, num_heads, mlp_ratio)
+        if temporal_decoder not in ("self_cross", "joint_self"):
+            raise ValueError(f"temporal_decoder must be 'self_cross' or 'joint_self', got {temporal_decoder!r}")
+        if not 0.0 <= current_mask_ratio < 1.0 or not 0.0 < future_mask_ratio < 1.0:
+            raise ValueError(f"mask ratios out of range: current {current_mask_ratio}, future {future_mask_ratio}")
+        if spatial_prediction and current_mask_ratio == 0.0:
+            raise ValueError("spatial_prediction needs current_mask_ratio > 0 (nothing to reconstruct otherwise)")
+        self.temporal_decoder = temporal_decoder
+        self.current_mask_ratio = current_mask_ratio
+        self.future_mask_ratio = future_mask_ratio
+        self.spatial_prediction = spatial_prediction
+        self.spatial_loss_weight = spatial_loss_weight
+        self.temporal_loss_weight = temporal_loss_weight
+        self.norm_pix_loss = norm_pix_loss
+        num_patches = self.patch_embed.num_patches
+        pixels_per_patch = patch_size**2 * in_chans
+        temporal_depth = temporal_decoder_depth or decoder_depth
+
+        if spatial_prediction:
+            self.decoder_embed_1 = nn.Linear(embed_dim, decoder_embed_dim)
+        self.decoder_embed_2 = nn.Linear(embed_dim, decoder_embed_dim)
+        self.mask_token = nn.Parameter(torch.zeros(1, 1, decoder_embed_dim))
+        self.decoder_pos_embed = nn.Parameter(torch.zeros(1, num_patches + 1, decoder_embed_dim), requires_grad=False)
+        if spatial_prediction:
+            self.decoder_blocks_1 = nn.ModuleList(
+                [Block(decoder_embed_dim, decoder_num_heads, mlp_ratio) for _ in range(decoder_depth)]
+            )
+        temporal_block = SelfCrossBlock if temporal_decoder == "self_cross" else Block
+        self.decoder_blocks_2 = nn.ModuleList(
+            [temporal_block(decoder_embed_dim, decoder_num_heads, mlp_ratio) for _ in range(temporal_depth)]
+        )
+        self.decoder_norm = LayerNorm(decoder_embed_dim)
+        if spatial_prediction:
+            self.decoder_pred_1 = nn.Linear(decoder_embed_dim, pixels_per_patch)
+        self.decoder_pred_2 = nn.Linear(decoder_embed_dim, pixels_per_patch)
+
+        self.decoder_pos_embed.data.copy_(
+            torch.from_numpy(sincos_2d(decoder_embed_dim, self.patch_embed.grid_size)).unsqueeze(0)
+        )
+        nn.init.normal_(self.mask_token, std=0.02)
+        for name, module in self.named_children():
+            if name.startswith("decoder_"):
+                module.apply(init_weights)
+
+    def forward_spatial_decoder(self, latent_current: torch.Tensor, ids_restore: torch.Tensor) -> torch.Tensor:
+        x = insert_mask_tokens(self.decoder_embed_1(latent_current), ids_restore, self.mask_token)
+        x = x + self.decoder_pos_embed
+        for block in self.decoder_blocks_1:
+            x = block(x)
+        return self.decoder_pred_1(self.decoder_norm(x))[:, 1:, :]
+
+    def forward_temporal_decoder(
+        self, latent_future: torch.Tensor, ids_restore: torch.Tensor, latent_current: torch.Tensor
+    ) -> torch.Tensor:
+        x = insert_mask_tokens(self.decoder_embed_2(latent_future), ids_restore, self.mask_token)
+        x = x + self.decoder_pos_embed
+        context = self.decoder_embed_2(latent_current)  # Z_c: fixed across blocks, not detached
+        if self.temporal_decoder == "self_cross":
+            for block in self.decoder_blocks_2:
+                x = block(x, context)
+        else:
+            num_context = context.shape[1]
+            x = torch.cat([context, x], dim=1)
+            for block in self.decoder_blocks_2:
+                x = block(x)
+            x = x[:, num_context:]
+        return self.decoder_pred_2(self.decoder_norm(x))[:, 1:, :]
+
+    def predict(self, current: torch.Tensor, future: torch.Tensor) -> dict[str, torch.Tensor]:
+        latent_c, mask_c, ids_c = self.forward_encoder(current, self.current_mask_ratio)
+        latent_f, mask_f, ids_f = self.forward_encoder(future, self.future_mask_ratio)
+        pred_f = self.forward_temporal_decoder(latent_f, ids_f, latent_c)
+        loss_t = reconstruction_loss(future, pred_f, mask_f, self.patch_size, self.norm_pix_loss)
+        out = {"loss_temporal": loss_t, "pred_future": pred_f, "mask_future": mask_f, "mask_current": mask_c}
+        loss = self.temporal_loss_weight * loss_t
+        if self.spatial_prediction:
+            pred_c = self.forward_spatial_decoder(latent_c, ids_c)
+            loss_s = reconstruction_loss(current, pred_c, mask_c, self.patch_size, self.norm_pix_loss)
+            loss = loss + self.spatial_loss_weight * loss_s
+            out.update(loss_spatial=loss_s, pred_current=pred_c)
+        out["loss"] = loss
+        return out
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        frames = batch["frames"]
+        if frames.ndim != 5 or frames.shape[1] < 2:
+            raise ValueError(f"STP needs frame pairs (B, 2, 3, H, W), got {tuple(frames.shape)}")
+        out = self.predict(frames[:, 0], frames[:, 1])
+        return {key: value for key, value in out.items() if key.startswith("loss")}
+
+    @torch.no_grad()
+    def preview(self, batch: dict[str, torch.Tensor]) -> list[dict[str, torch.Tensor]]:
+        """Rows like the STP paper's Figure 6: current and future frame, each input / masked / prediction."""
+        current, future = batch["frames"][:, 0], batch["frames"][:, 1]
+        out = self.predict(current, future)
+        rows = []
+        if self.spatial_prediction:
+            rows.append(preview_row(self, current, out["pred_current"], out["mask_current"], "current"))
+        rows.append(preview_row(self, future, out["pred_future"], out["mask_future"], "future"))
+        return rows
+
+
+def preview_row(
+    model: VisionTransformer, images: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, label: str
+) -> dict[str, torch.Tensor]:
+    """Input, masked input and prediction (pasted over the visible patches), in the input's normalisation."""
+    p = model.patch_size
+    grid = model.grid_size
+    pred = unnormalize_prediction(images, pred, p, getattr(model, "norm_pix_loss", True))
+    pixel_mask = unpatchify(mask.unsqueeze(-1).expand(-1, -1, p * p * images.shape[1]), p, grid, images.shape[1])
+    prediction = unpatchify(pred, p, grid, images.shape[1])
+    return {
+        "label": label,
+        "input": images,
+        "masked": images * (1 - pixel_mask),  # removed patches shown as the mean colour
+        "prediction": images * (1 - pixel_mask) + prediction * pixel_mask,
+    }
