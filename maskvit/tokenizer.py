@@ -1,0 +1,350 @@
+"""Per-frame VQ tokenizer (VQ-GAN style, small enough for a CPU).
+
+Each frame (3, H, W) in [-1, 1] becomes an (H/f) x (W/f) grid of codebook indices; the CPU
+profile uses 64x64 frames and f = 4, i.e. 16x16 codes per frame as in the MaskViT paper (A.1).
+Quantisation is `vector_quantize_pytorch.VectorQuantize`: EMA codebook (updated in training mode
+only), k-means initialisation, dead-code replacement, low-dimensional l2-normalised (cosine) codes
+(the collapse remedies listed in docs/maskvit.md). Trained with L1 + L2 reconstruction, the
+commitment loss, and optionally a patch discriminator (hinge loss) switched on late, since the
+paper finds GAN loss helps only after reconstruction has converged.
+
+Tokenising a clip set is cached on disk, keyed by the tokenizer's hash and the data's fingerprint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Iterable
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from vector_quantize_pytorch import VectorQuantize
+
+
+@dataclass
+class TokenizerConfig:
+    image_size: int = 64
+    channels: tuple[int, ...] = (32, 64, 64)  # one stride-2 downsampling between consecutive entries
+    res_blocks: int = 1
+    latent_dim: int = 64
+    codebook_size: int = 1024
+    codebook_dim: int = 16  # low-dimensional codes (projected in/out of latent_dim)
+    use_cosine_sim: bool = True
+    kmeans_init: bool = True
+    ema_decay: float = 0.8
+    dead_code_threshold_ratio: float = 0.1  # codes below this share of the mean cluster size are replaced
+    commitment_weight: float = 0.25
+    l1_weight: float = 1.0
+    l2_weight: float = 1.0
+    disc_start_step: int = -1  # < 0: no discriminator
+    disc_weight: float = 0.1
+
+    @property
+    def downsample(self) -> int:
+        return 2 ** (len(self.channels) - 1)
+
+    @property
+    def grid_size(self) -> int:
+        return self.image_size // self.downsample
+
+    def validate(self) -> None:
+        if len(self.channels) < 1:
+            raise ValueError("tokenizer.channels must list at least one width")
+        if self.image_size % self.downsample:
+            raise ValueError(f"tokenizer.image_size={self.image_size} is not divisible by the downsampling {self.downsample}")
+
+
+class ResBlock(nn.Module):
+    def __init__(self, channels: int):
+        super().__init__()
+        self.norm1 = nn.GroupNorm(min(32, channels // 4), channels)
+        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.norm2 = nn.GroupNorm(min(32, channels // 4), channels)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.conv1(F.silu(self.norm1(x)))
+        return x + self.conv2(F.silu(self.norm2(h)))
+
+
+class Encoder(nn.Module):
+    def __init__(self, cfg: TokenizerConfig):
+        super().__init__()
+        ch = cfg.channels
+        layers: list[nn.Module] = [nn.Conv2d(3, ch[0], 3, padding=1)]
+        for i in range(len(ch)):
+            layers += [ResBlock(ch[i]) for _ in range(cfg.res_blocks)]
+            if i + 1 < len(ch):
+                layers.append(nn.Conv2d(ch[i], ch[i + 1], 4, stride=2, padding=1))
+        layers += [nn.GroupNorm(min(32, ch[-1] // 4), ch[-1]), nn.SiLU(), nn.Conv2d(ch[-1], cfg.latent_dim, 1)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class Decoder(nn.Module):
+    def __init__(self, cfg: TokenizerConfig):
+        super().__init__()
+        ch = cfg.channels[::-1]
+        layers: list[nn.Module] = [nn.Conv2d(cfg.latent_dim, ch[0], 3, padding=1)]
+        for i in range(len(ch)):
+            layers += [ResBlock(ch[i]) for _ in range(cfg.res_blocks)]
+            if i + 1 < len(ch):
+                layers.append(nn.ConvTranspose2d(ch[i], ch[i + 1], 4, stride=2, padding=1))
+        layers += [nn.GroupNorm(min(32, ch[-1] // 4), ch[-1]), nn.SiLU(), nn.Conv2d(ch[-1], 3, 3, padding=1)]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.net(z)
+
+
+class PatchDiscriminator(nn.Module):
+    """PatchGAN discriminator (pix2pix / VQ-GAN), one logit per receptive-field patch."""
+
+    def __init__(self, channels: int = 32, layers: int = 3):
+        super().__init__()
+        mods: list[nn.Module] = [nn.Conv2d(3, channels, 4, 2, 1), nn.LeakyReLU(0.2)]
+        c = channels
+        for _ in range(1, layers):
+            mods += [nn.Conv2d(c, c * 2, 4, 2, 1), nn.GroupNorm(8, c * 2), nn.LeakyReLU(0.2)]
+            c *= 2
+        mods.append(nn.Conv2d(c, 1, 3, 1, 1))
+        self.net = nn.Sequential(*mods)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class VQTokenizer(nn.Module):
+    """Frames in [-1, 1] <-> (h, w) grids of code indices in [0, codebook_size)."""
+
+    def __init__(self, cfg: TokenizerConfig):
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        self.encoder = Encoder(cfg)
+        self.decoder = Decoder(cfg)
+        self.quantizer = VectorQuantize(
+            dim=cfg.latent_dim,
+            codebook_size=cfg.codebook_size,
+            codebook_dim=cfg.codebook_dim,
+            decay=cfg.ema_decay,
+            kmeans_init=cfg.kmeans_init,
+            kmeans_iters=10,
+            use_cosine_sim=cfg.use_cosine_sim,
+            dead_code_threshold_ratio=cfg.dead_code_threshold_ratio,
+            commitment_weight=cfg.commitment_weight,
+            accept_image_fmap=True,
+        )
+        # Code usage accumulated over an epoch (a per-batch count hides dead codes).
+        self.register_buffer("code_counts", torch.zeros(cfg.codebook_size, dtype=torch.long), persistent=False)
+
+    @property
+    def codebook_size(self) -> int:
+        return self.cfg.codebook_size
+
+    @property
+    def grid_size(self) -> int:
+        return self.cfg.grid_size
+
+    def quantize(self, frames: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        z = self.encoder(frames)
+        zq, indices, commit = self.quantizer(z)
+        return zq, indices, commit.sum()
+
+    @torch.no_grad()
+    def encode(self, frames: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) in [-1, 1] -> (B, h, w) long indices. Never updates the codebook."""
+        training = self.training
+        self.eval()
+        _, indices, _ = self.quantize(frames)
+        self.train(training)
+        return indices.long()
+
+    def decode(self, indices: torch.Tensor) -> torch.Tensor:
+        """(B, h, w) indices -> (B, 3, H, W) frames in roughly [-1, 1]."""
+        zq = self.quantizer.get_output_from_indices(indices.reshape(indices.shape[0], -1))  # (B, h*w, latent)
+        h, w = indices.shape[-2:]
+        zq = zq.reshape(indices.shape[0], h, w, -1).permute(0, 3, 1, 2)
+        return self.decoder(zq)
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Reconstruction + commitment loss on `batch["frames"]` ((B, 3, H, W) or (B, T, 3, H, W))."""
+        frames = batch["frames"]
+        if frames.ndim == 5:
+            frames = frames.flatten(0, 1)
+        zq, indices, commit = self.quantize(frames)
+        recon = self.decoder(zq)
+        l1 = (recon - frames).abs().mean()
+        l2 = F.mse_loss(recon, frames)
+        loss = self.cfg.l1_weight * l1 + self.cfg.l2_weight * l2 + commit
+        if self.training:
+            self.code_counts += torch.bincount(indices.flatten(), minlength=self.cfg.codebook_size)
+        with torch.no_grad():
+            psnr = 10 * math.log10(4.0) - 10 * torch.log10(F.mse_loss(recon.clamp(-1, 1), frames))
+        return {"loss": loss, "l1": l1.detach(), "l2": l2.detach(), "commit": commit.detach(), "psnr": psnr, "recon": recon}
+
+    def epoch_code_usage(self, reset: bool = True) -> dict[str, float]:
+        """Fraction of codes used and codebook perplexity since the last reset."""
+        counts = self.code_counts.float()
+        total = counts.sum().clamp(min=1)
+        p = counts / total
+        perplexity = torch.exp(-(p[p > 0] * p[p > 0].log()).sum()).item() if counts.sum() > 0 else 0.0
+        usage = {"code_usage": (counts > 0).float().mean().item(), "perplexity": perplexity, "tokens": int(counts.sum())}
+        if reset:
+            self.code_counts.zero_()
+        return usage
+
+    def fingerprint(self) -> str:
+        """Hash of config and weights: the cache key of tokenised data."""
+        h = hashlib.sha256(json.dumps(asdict(self.cfg), sort_keys=True).encode())
+        for name, tensor in sorted(self.state_dict().items()):
+            h.update(name.encode())
+            h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+        return h.hexdigest()[:16]
+
+
+def to_model_range(frames: torch.Tensor) -> torch.Tensor:
+    """uint8 (..., H, W, 3) or float [0, 1] (..., 3, H, W) -> float (..., 3, H, W) in [-1, 1]."""
+    if frames.dtype == torch.uint8:
+        frames = frames.movedim(-1, -3).float() / 255.0
+    return frames * 2 - 1
+
+
+def to_uint8(frames: torch.Tensor) -> torch.Tensor:
+    """Float (..., 3, H, W) in [-1, 1] -> uint8 (..., H, W, 3)."""
+    return ((frames.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).movedim(-3, -1)
+
+
+def data_fingerprint(clips: torch.Tensor) -> str:
+    """Fingerprint of a clip tensor (content hash)."""
+    h = hashlib.sha256(str(tuple(clips.shape)).encode() + str(clips.dtype).encode())
+    h.update(clips.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+@torch.no_grad()
+def tokenize_clips(
+    tokenizer: VQTokenizer,
+    clips: torch.Tensor,
+    cache_dir: str | Path | None = None,
+    fingerprint: str | None = None,
+    batch_size: int = 64,
+) -> torch.Tensor:
+    """(N, T, 3, H, W) clips in [-1, 1] -> (N, T, h, w) long codes, cached under cache_dir.
+
+    The cache file is named by the tokenizer hash and the data fingerprint (content hash unless
+    given), so a retrained tokenizer or changed data never reads stale tokens. Written atomically.
+    """
+    path = None
+    if cache_dir is not None:
+        key = f"{tokenizer.fingerprint()}-{fingerprint or data_fingerprint(clips)}"
+        path = Path(cache_dir) / f"tokens-{key}.pt"
+        if path.is_file():
+            return torch.load(path)
+    flat = clips.flatten(0, 1)
+    codes = torch.cat([tokenizer.encode(flat[i : i + batch_size]) for i in range(0, len(flat), batch_size)])
+    codes = codes.reshape(*clips.shape[:2], *codes.shape[-2:])
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        os.close(fd)
+        torch.save(codes, tmp)
+        os.replace(tmp, path)
+    return codes
+
+
+def hinge_d_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
+    return 0.5 * (F.relu(1 - real_logits).mean() + F.relu(1 + fake_logits).mean())
+
+
+def train_tokenizer(
+    tokenizer: VQTokenizer,
+    frame_batches: Iterable[torch.Tensor],
+    steps: int,
+    lr: float = 3e-4,
+    log=None,
+    steps_per_epoch: int | None = None,
+) -> list[dict[str, float]]:
+    """Train with Adam on an endless iterable of (B, 3, H, W) batches in [-1, 1].
+
+    Its own loop (not stp/train.py) because the optional discriminator needs a second optimiser
+    and alternating updates. Logs code usage over each epoch (steps_per_epoch batches).
+    """
+    from tqdm import tqdm
+
+    cfg = tokenizer.cfg
+    opt = torch.optim.Adam(list(tokenizer.parameters()), lr=lr, betas=(0.5, 0.9))
+    disc = PatchDiscriminator() if cfg.disc_start_step >= 0 else None
+    opt_d = torch.optim.Adam(disc.parameters(), lr=lr, betas=(0.5, 0.9)) if disc is not None else None
+    steps_per_epoch = steps_per_epoch or max(1, steps // 10)
+    history: list[dict[str, float]] = []
+    tokenizer.train()
+    it = iter(frame_batches)
+    for step in tqdm(range(steps), desc="tokenizer", leave=False):
+        frames = next(it)
+        out = tokenizer({"frames": frames})
+        loss = out["loss"]
+        use_gan = disc is not None and step >= cfg.disc_start_step
+        if use_gan:
+            g_loss = -disc(out["recon"]).mean()
+            loss = loss + cfg.disc_weight * g_loss
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        record = {"step": step + 1, "loss": loss.item(), "l1": out["l1"].item(), "psnr": out["psnr"].item()}
+        if use_gan:
+            d_loss = hinge_d_loss(disc(frames), disc(out["recon"].detach()))
+            opt_d.zero_grad(set_to_none=True)
+            d_loss.backward()
+            opt_d.step()
+            record["d_loss"] = d_loss.item()
+        if (step + 1) % steps_per_epoch == 0 or step + 1 == steps:
+            record.update(tokenizer.epoch_code_usage())
+            history.append(record)
+            if log is not None:
+                log(record)
+    return history
+
+
+def save_tokenizer(tokenizer: VQTokenizer, path: str | Path) -> None:
+    """One file: {"config": dict, "state_dict": ...}, written atomically."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save({"kind": "maskvit_tokenizer", "config": asdict(tokenizer.cfg), "state_dict": tokenizer.state_dict()}, tmp)
+    os.replace(tmp, path)
+
+
+def load_tokenizer(path: str | Path) -> VQTokenizer:
+    from stp.config import from_dict
+
+    data = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(data, dict) or data.get("kind") != "maskvit_tokenizer":
+        raise ValueError(f"{path}: not a MaskViT tokenizer file (expected key 'kind' = 'maskvit_tokenizer')")
+    tokenizer = VQTokenizer(from_dict(TokenizerConfig, data["config"], str(path)))
+    tokenizer.load_state_dict(data["state_dict"])
+    return tokenizer.eval()
+
+
+__all__ = [
+    "TokenizerConfig",
+    "VQTokenizer",
+    "PatchDiscriminator",
+    "tokenize_clips",
+    "train_tokenizer",
+    "save_tokenizer",
+    "load_tokenizer",
+    "to_model_range",
+    "to_uint8",
+    "data_fingerprint",
+]
+
