@@ -1,0 +1,15 @@
+# MetaWorld on a 2-core CPU: the paper's protocol shrunk so one task x seed runs in minutes.
+# The scripted experts first succeed at step 60-155 on the five tasks (docs/metaworld.md), so a
+# 200-step horizon leaves every expert >= 45 steps of holding the success state, which the
+# reference's last-step success metric needs. 112 px renders without shadows (~4x faster).
+_base_: gpu.yaml
+image_size: 112
+seeds: [100]
+episodes: 5
+horizon: 200
+num_demos: 10
+bc_epochs: 20
+bc_eval_every: 5
+post_pretrain_epochs: 5
+post_pretrain_warmup_epochs: 1
+post_pretrain_batch_size: 64
