@@ -458,6 +458,9 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
             dataset.save_episode()
     finally:
         dataset.finalize()
+    images = target / "images"  # LeRobot's scratch folder for PNGs, empty once embedded
+    if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
+        shutil.rmtree(images)
     if root.exists():
         if not overwrite:
             raise FileExistsError(f"{root} appeared while collecting; not replacing it")
