@@ -1,0 +1,404 @@
+"""Behaviour cloning on a frozen encoder with periodic seeded evaluation (`stp bc`).
+
+One run = one (encoder, suite, task, seed). The protocol (`configs/suites/{suite}/{profile}.yaml`,
+a `SuiteProtocol`, plus `--set key=value` overrides) gives the demos, cameras, history window,
+proprio, BC epochs / batch / lr (STP paper Table 6), the evaluation cadence and the rollouts.
+Training is the reference's: MSE on actions, Adam, `max(1, N // batch)` minibatches per epoch
+(here drawn as a shuffled pass, not with replacement). The policy is evaluated every
+`bc_eval_every` epochs and after the last one on `episodes` seeded episodes (`base seed + ep`),
+and each evaluation is appended to `{out}/results.jsonl` as it comes. A run whose final record is
+already in that file is skipped, so an interrupted sweep resumes where it stopped.
+
+The paper's other rows: `--finetune` trains the encoder end to end with the policy (its own lr and
+batch from the protocol: `finetune_lr`, `finetune_batch_size`), and `--encoder random:<arch>`
+(e.g. `random:vit_tiny_patch16`, optionally `:<image_size>`) is the random-init floor of the same
+architecture (weights seeded 0, the same for every BC seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import hashlib
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+import eval  # noqa: F401  (headless rendering, offline hub)
+from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
+from eval.policy import make_policy
+from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
+from eval.suites.base import SuiteProtocol
+
+log = logging.getLogger("stp.bc")
+
+
+@dataclass
+class BCConfig:
+    """What `stp bc` runs; saved as {out}/config.yaml next to the resolved protocol."""
+
+    encoder: str  # checkpoint path, or random:<arch>[:<image_size>]
+    demos: str  # a LeRobot dataset, or a folder of them named by task (demos/{suite}/{task})
+    out: str = "runs/bc"
+    suite: str = "metaworld"
+    profile: str = "cpu"
+    protocol_file: str = ""  # a SuiteProtocol YAML instead of configs/suites/{suite}/{profile}.yaml
+    overrides: tuple[str, ...] = ()  # protocol overrides, e.g. ("bc_epochs=10", "episodes=2")
+    tasks: tuple[str, ...] = ()  # default: the protocol's tasks
+    seeds: tuple[int, ...] = ()  # default: the protocol's seeds
+    name: str = ""  # encoder name in results (default: from the checkpoint)
+    finetune: bool = False
+    workers: int = 2  # env worker processes (0: envs in this process)
+    cache_dir: str = ""  # embedding cache (default: $STP_CACHE_DIR or ~/.cache/stp, /embeddings)
+    device: str = "auto"
+    progress: bool = True
+
+
+def load_protocol(config: BCConfig) -> SuiteProtocol:
+    from stp.config import load_config
+
+    source = config.protocol_file or f"suites/{config.suite}/{config.profile}"
+    protocol = load_config(SuiteProtocol, source, list(config.overrides))
+    if protocol.suite != config.suite:
+        raise ValueError(f"protocol {source} is for suite {protocol.suite!r}, not {config.suite!r}")
+    return protocol
+
+
+def resolve_device(device: str) -> torch.device:
+    if device == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(device)
+
+
+def build_encoder(spec: str, image_size: int, name: str = "") -> tuple[Any, dict[str, Any]]:
+    """(encoder, {"name", "path", "hash"}) for a checkpoint path or `random:<arch>[:<image_size>]`."""
+    from stp.checkpoint import load_encoder, random_encoder
+
+    if spec.startswith("random:"):
+        arch, _, size = spec.removeprefix("random:").partition(":")
+        encoder = random_encoder(arch, int(size) if size else image_size, seed=0)
+        path = None
+    else:
+        if not Path(spec).exists():
+            raise FileNotFoundError(f"encoder checkpoint {spec} does not exist (or use random:<arch>)")
+        encoder = load_encoder(spec)
+        path = str(Path(spec).resolve())
+    return encoder, {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint}
+
+
+def demo_root(demos: str | Path, task: str) -> Path:
+    """`demos` itself if it is a dataset, else `demos/{task}` (the layout `stp demos` writes)."""
+    demos = Path(demos)
+    for root in (demos, demos / task):
+        if (root / "meta" / "info.json").is_file():
+            return root
+    raise FileNotFoundError(f"no demo dataset for task {task!r}: neither {demos} nor {demos / task} has meta/info.json "
+                            f"(collect them with `stp demos --task {task} --root {demos / task}`)")
+
+
+def protocol_record(protocol: SuiteProtocol) -> dict[str, Any]:
+    from stp.config import to_dict
+
+    data = to_dict(protocol)
+    data.pop("tasks", None)
+    data.pop("seeds", None)
+    return data
+
+
+def run_id(encoder_info: dict[str, Any], task: str, seed: int, mode: str, profile: str, protocol: dict[str, Any], demos_hash: str) -> str:
+    key = json.dumps([encoder_info["hash"], task, seed, mode, profile, protocol, demos_hash], sort_keys=True)
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def completed_runs(path: Path) -> set[str]:
+    """run_ids with a final record in a results JSONL file."""
+    if not path.is_file():
+        return set()
+    done = set()
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by a kill; the run is redone
+        if record.get("final"):
+            done.add(record["run_id"])
+    return done
+
+
+def append_record(path: Path, record: dict[str, Any]) -> None:
+    """One JSON line, flushed and fsynced (appending a line is atomic enough for one writer)."""
+    with path.open("a") as handle:
+        handle.write(json.dumps(record) + "\n")
+        handle.flush()
+        os.fsync(handle.fileno())
+
+
+def evaluation_epochs(epochs: int, every: int) -> list[int]:
+    """Every `every`-th epoch and the last (the reference evaluates at epoch % 5 == 0 and the end)."""
+    marks = set(range(every, epochs + 1, every)) if every > 0 else set()
+    return sorted(marks | {epochs})
+
+
+class FineTuneFeatures:
+    """Policy inputs computed with gradients through the encoder from the demo frames (E2E fine-tuning)."""
+
+    def __init__(self, encoder: Any, frames: dict[str, np.ndarray], demos: DemoData, cameras: Sequence[str], k: int, use_proprio: bool):
+        self.encoder, self.frames, self.cameras = encoder, frames, tuple(cameras)
+        self.window = demos.rows[history_indices(demos.episode_index, k)]  # (N, k) dataset rows
+        self.proprio = demos.proprio if use_proprio else None
+
+    def __call__(self, rows: torch.Tensor) -> torch.Tensor:
+        index = self.window[rows]
+        windows = []
+        for camera in self.cameras:
+            frames = self.frames[camera][index.reshape(-1).numpy()]
+            embeddings = self.encoder(self.encoder.preprocess(frames))
+            windows.append(embeddings.view(index.shape[0], index.shape[1], -1))
+        proprio = self.proprio[rows].to(windows[0].device) if self.proprio is not None else None
+        return policy_inputs(windows, proprio)
+
+
+def train_bc(
+    features: Callable[[torch.Tensor], torch.Tensor],
+    actions: torch.Tensor,
+    policy: torch.nn.Module,
+    parameters: list[dict[str, Any]],
+    epochs: int,
+    batch_size: int,
+    seed: int,
+    eval_epochs: Sequence[int],
+    on_evaluate: Callable[[int, float], None],
+    progress: bool = True,
+    desc: str = "bc",
+) -> list[float]:
+    """MSE behaviour cloning with Adam; calls `on_evaluate(epoch, train_loss)` at `eval_epochs`.
+
+    `features(rows)` gives the policy inputs of demo rows (cached embeddings, or the encoder for
+    fine-tuning). Returns the mean training loss of every epoch.
+    """
+    from tqdm import tqdm
+
+    optimizer = torch.optim.Adam(parameters)
+    n = actions.shape[0]
+    if n < 2:
+        raise ValueError(f"BC needs at least 2 demo frames, got {n}")
+    steps = max(1, n // batch_size)
+    generator = torch.Generator().manual_seed(seed)
+    device = next(policy.parameters()).device
+    losses = []
+    for epoch in tqdm(range(1, epochs + 1), desc=desc, unit="epoch", disable=not progress, leave=False):
+        policy.train()
+        order = torch.randperm(n, generator=generator)
+        total = 0.0
+        for step in range(steps):
+            rows = order[step * batch_size : (step + 1) * batch_size]
+            loss = F.mse_loss(policy(features(rows).to(device)), actions[rows].to(device))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            total += loss.item()
+        losses.append(total / steps)
+        if epoch in eval_epochs:
+            on_evaluate(epoch, losses[-1])
+    return losses
+
+
+def run_task(
+    config: BCConfig,
+    protocol: SuiteProtocol,
+    encoder: Any,
+    encoder_info: dict[str, Any],
+    task: str,
+    seeds: Sequence[int],
+    results: Path,
+    device: torch.device,
+) -> list[dict[str, Any]]:
+    """Every pending seed of one task: embed (cached) demos, train, evaluate, append records."""
+    from eval.features import dataset_fingerprint, default_cache_dir
+
+    out = Path(config.out)
+    root = demo_root(config.demos, task)
+    mode = "finetune" if config.finetune else "frozen"
+    proto = protocol_record(protocol)
+    demos_hash = dataset_fingerprint(root)[:16]
+    done = completed_runs(results)
+    pending = [s for s in seeds if run_id(encoder_info, task, s, mode, config.profile, proto, demos_hash) not in done]
+    for seed in seeds:
+        if seed not in pending:
+            log.info("%s seed %d: complete in %s, skipped", task, seed, results)
+    if not pending:
+        return []
+    cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
+    demos = load_demos(encoder, root, protocol.cameras, cache_dir, encoder_info["hash"], progress=config.progress, task=task)
+    if demos.num_episodes < protocol.num_demos:
+        log.warning("%s: %s has %d demos, the protocol asks for %d; using all", task, root, demos.num_episodes, protocol.num_demos)
+    demos = demos.first_episodes(protocol.num_demos)
+    log.info("%s: %d demos, %d frames from %s (embedding cache %s: %s)", task, demos.num_episodes, len(demos.actions), root,
+             "hit" if all(demos.cache_hits.values()) else "miss", ", ".join(str(p) for p in demos.cache_files.values()))
+    frames = load_frames(root, protocol.cameras) if config.finetune else None
+    spec = EnvSpec(config.suite, task, tuple(protocol.cameras), protocol.image_size, protocol.render)
+    records: list[dict[str, Any]] = []
+    with EnvPool(spec, config.workers) as pool:
+        if pool.action_dim != demos.actions.shape[1]:
+            raise ValueError(f"{root}: actions have {demos.actions.shape[1]} dims, the {task} env has {pool.action_dim}")
+        for seed in pending:
+            records += _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results,
+                                 mode, proto, run_id(encoder_info, task, seed, mode, config.profile, proto, demos_hash), device, out)
+    return records
+
+
+def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out):
+    start = time.perf_counter()
+    torch.manual_seed(seed)
+    np.random.seed(seed)
+    inputs = None if config.finetune else demos.inputs(protocol.cameras, protocol.history_window, protocol.use_proprio)
+    if config.finetune:
+        run_encoder = copy.deepcopy(encoder).to(device).requires_grad_(True).train()
+        features = FineTuneFeatures(run_encoder, frames, demos, protocol.cameras, protocol.history_window, protocol.use_proprio)
+        with torch.no_grad():
+            input_dim = features(torch.arange(2)).shape[1]
+        lr, batch_size = protocol.finetune_lr, protocol.finetune_batch_size
+    else:
+        run_encoder = encoder.to(device)
+        features = inputs.__getitem__
+        input_dim = inputs.shape[1]
+        lr, batch_size = protocol.bc_lr, protocol.bc_batch_size
+    policy = make_policy(protocol.bc_policy, input_dim, demos.actions.shape[1]).to(device)
+    parameters = [{"params": policy.parameters(), "lr": lr}]
+    if config.finetune:
+        parameters.append({"params": run_encoder.parameters(), "lr": lr})
+    agent = PolicyAgent(run_encoder, policy, protocol.cameras, protocol.history_window, protocol.use_proprio)
+    seeds = episode_seeds(seed, protocol.episodes)
+    marks = evaluation_epochs(protocol.bc_epochs, protocol.bc_eval_every)
+    records = []
+
+    def on_evaluate(epoch: int, train_loss: float) -> None:
+        eval_start = time.perf_counter()
+        policy.eval()
+        run_encoder.eval()
+        summary = summarize(pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress), protocol.metric)
+        if config.finetune:
+            run_encoder.train()
+        record = {
+            "run_id": rid,
+            "encoder": encoder_info,
+            "mode": mode,
+            "suite": config.suite,
+            "task": task,
+            "seed": seed,
+            "episodes": protocol.episodes,
+            "episode_seeds": [seeds[0], seeds[-1]],
+            "epoch": epoch,
+            "epochs": protocol.bc_epochs,
+            "final": epoch == protocol.bc_epochs,
+            "metric": protocol.metric,
+            **{k: summary[k] for k in ("value", "success", "success_any", "score", "return", "episode_length")},
+            "train_loss": train_loss,
+            "wall_time": time.perf_counter() - start,
+            "eval_time": time.perf_counter() - eval_start,
+            "profile": config.profile,
+            "demos": {"root": str(demos.root), "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
+            "lr": lr,
+            "batch_size": batch_size,
+            "workers": config.workers,
+            "protocol": proto,
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "episode_results": [[r["seed"], r["success"], r["success_any"], round(r["episode_return"], 4)] for r in summary["episodes_detail"]],
+        }
+        append_record(results, record)
+        records.append(record)
+        log.info("%s seed %d epoch %d: %s %.1f (success_any %.1f, return %.1f), loss %.5f, eval %.1fs",
+                 task, seed, epoch, protocol.metric, summary["value"], summary["success_any"], summary["return"], train_loss,
+                 record["eval_time"])
+
+    losses = train_bc(features, demos.actions, policy, parameters, protocol.bc_epochs, batch_size, seed, marks, on_evaluate,
+                      config.progress, desc=f"{task} seed {seed}")
+    save_policy(out / "policies" / task / f"seed{seed}.safetensors", policy, {"run_id": rid, "input_dim": input_dim,
+                "policy": protocol.bc_policy, "losses": losses})
+    return records
+
+
+def save_policy(path: Path, policy: torch.nn.Module, meta: dict[str, Any]) -> None:
+    """The trained policy's state dict (safetensors, written to a temp file and renamed)."""
+    from safetensors.torch import save_file
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tensors = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
+    save_file(tensors, tmp, metadata={"stp_bc": json.dumps(meta)})
+    os.replace(tmp, path)
+
+
+def run_bc(config: BCConfig) -> list[dict[str, Any]]:
+    """Run every (task, seed) of `config` not already complete; returns the new records."""
+    from stp.config import save_config
+
+    protocol = load_protocol(config)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(out / "bc.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    log.addHandler(handler)
+    log.setLevel(logging.INFO)
+    try:
+        save_config(config, out / "config.yaml")
+        save_config(protocol, out / "protocol.yaml")
+        device = resolve_device(config.device)
+        encoder, info = build_encoder(config.encoder, protocol.image_size, config.name)
+        tasks = list(config.tasks or protocol.tasks)
+        seeds = [int(s) for s in (config.seeds or protocol.seeds)]
+        log.info("bc: encoder %s (%s), %s tasks %s, seeds %s, mode %s, device %s", info["name"], info["hash"], config.suite,
+                 tasks, seeds, "finetune" if config.finetune else "frozen", device)
+        records = []
+        for task in tasks:
+            records += run_task(config, protocol, encoder, info, task, seeds, out / "results.jsonl", device)
+        return records
+    finally:
+        log.removeHandler(handler)
+        handler.close()
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--encoder", required=True, help="checkpoint (folder/.pth/.safetensors) or random:<arch>[:<image_size>]")
+    parser.add_argument("--demos", required=True, help="a LeRobot demo dataset, or a folder of them per task (demos/{suite})")
+    parser.add_argument("--out", default="runs/bc", help="run folder: config.yaml, bc.log, results.jsonl, policies/")
+    parser.add_argument("--suite", default="metaworld")
+    parser.add_argument("--profile", default="cpu", help="protocol configs/suites/{suite}/{profile}.yaml")
+    parser.add_argument("--protocol", default="", help="a SuiteProtocol YAML file instead of the profile's")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="protocol override (repeatable), e.g. --set bc_epochs=10 --set episodes=2")
+    parser.add_argument("--task", dest="tasks", action="append", default=[], help="task (repeatable; default: the protocol's)")
+    parser.add_argument("--seed", dest="seeds", action="append", type=int, default=[], help="base seed (repeatable; default: the protocol's)")
+    parser.add_argument("--name", default="", help="encoder name in the results")
+    parser.add_argument("--finetune", action="store_true", help="train the encoder end to end (protocol finetune_lr / finetune_batch_size)")
+    parser.add_argument("--workers", type=int, default=2, help="env worker processes for the rollouts (0: in this process)")
+    parser.add_argument("--cache-dir", default="", help="embedding cache folder")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--no-progress", dest="progress", action="store_false")
+    parser.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    config = BCConfig(
+        encoder=args.encoder, demos=args.demos, out=args.out, suite=args.suite, profile=args.profile,
+        protocol_file=args.protocol, overrides=tuple(args.overrides), tasks=tuple(args.tasks), seeds=tuple(args.seeds),
+        name=args.name, finetune=args.finetune, workers=args.workers, cache_dir=args.cache_dir, device=args.device,
+        progress=args.progress,
+    )
+    records = run_bc(config)
+    finals = [r for r in records if r["final"]]
+    for r in finals:
+        print(f"{r['task']} seed {r['seed']}: {r['metric']} {r['value']:.1f} (best over evaluations "
+              f"{max(x['value'] for x in records if x['run_id'] == r['run_id']):.1f})")
+    print(f"results: {Path(config.out) / 'results.jsonl'} ({len(records)} new records)")
+    return 0
+
