@@ -1,0 +1,13 @@
+# DMControl on a 2-core CPU: the paper's protocol shrunk (fewer demos, one seed, 5 episodes,
+# 112 px without shadows). Episodes keep their 1000 steps so the score keeps its meaning
+# (return / 10, max 100); a planner demo costs 1-40 s per episode on 2 cores (docs/dmcontrol.md).
+_base_: gpu.yaml
+image_size: 112
+seeds: [100]
+episodes: 5
+num_demos: 10
+bc_epochs: 20
+bc_eval_every: 5
+post_pretrain_epochs: 5
+post_pretrain_warmup_epochs: 1
+post_pretrain_batch_size: 64

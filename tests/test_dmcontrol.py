@@ -1,0 +1,227 @@
+"""DMControl suite and planning experts on the real simulator (dm_control 1.0.28, mujoco 3.3.0)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+
+from eval.experts.dmcontrol_costs import TaskReward
+from eval.experts.planner import (
+    PlannerConfig,
+    PlanningExpert,
+    SamplingPlanner,
+    interpolation_matrix,
+    load_experts_config,
+)
+from eval.suites import RenderConfig, get_suite
+from eval.suites.dmcontrol import TASKS, DMControlEnv, load_env, replay_episode
+from stp.config import ConfigError
+
+EVAL_TASKS = ("finger-spin", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
+
+
+def physics_state(physics) -> np.ndarray:
+    model, data = physics.model.ptr, physics.data.ptr
+    state = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS))
+    mujoco.mj_getState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    return state
+
+
+def test_suite_interface_and_protocols():
+    suite = get_suite("dmcontrol")
+    assert set(suite.evaluation_tasks) <= set(suite.available_tasks())
+    assert "reacher-easy" in suite.available_tasks()
+    for profile in ("cpu", "gpu"):
+        protocol = suite.protocol(profile)
+        assert protocol.tasks == suite.evaluation_tasks
+        assert protocol.cameras == ("0",) and not protocol.use_proprio and protocol.metric == "score"
+        assert protocol.history_window == 3 and protocol.horizon == 1000
+    gpu = suite.protocol("gpu")
+    assert (gpu.num_demos, gpu.seeds, gpu.episodes) == (100, (100, 200, 300), 25)
+    assert (gpu.bc_epochs, gpu.bc_batch_size, gpu.bc_lr) == (100, 256, 1e-3)
+    assert (gpu.post_pretrain_epochs, gpu.post_pretrain_batch_size, gpu.post_pretrain_frame_interval) == (50, 2048, 4)
+    with pytest.raises(KeyError, match="unknown dmcontrol task"):
+        suite.make_env("walker-fly")
+    with pytest.raises(ValueError, match="camera 'nope' not found"):
+        suite.make_env("walker-walk", cameras=("nope",), image_size=16)
+    experts = load_experts_config()
+    assert set(TASKS) <= set(experts.tasks)
+    with pytest.raises(ConfigError, match="num_knots"):
+        load_experts_config(["tasks.walker-walk.num_knots=99"])
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_experts_config(["tasks.walker-walk.knots=3"])
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_same_seed_same_initial_state(task):
+    """reset(seed) on a reused env equals a fresh env built with task_kwargs={'random': seed}."""
+    with DMControlEnv(task, cameras=("0",), image_size=32) as env:
+        first = env.reset(7)
+        state_7 = physics_state(env.physics)
+        model_7 = env.physics.model.ptr.geom_pos.copy()  # reacher moves its target per episode
+        for _ in range(5):
+            env.step(np.ones(env.action_dim))
+        env.reset(8)
+        state_8 = physics_state(env.physics)
+        again = env.reset(7)
+        np.testing.assert_array_equal(physics_state(env.physics), state_7)
+        np.testing.assert_array_equal(env.physics.model.ptr.geom_pos, model_7)
+        np.testing.assert_array_equal(again.state, first.state)
+        np.testing.assert_array_equal(again.images["0"], first.images["0"])
+    assert not np.array_equal(state_7, state_8)
+    fresh = load_env(task, seed=7)
+    time_step = fresh.reset()
+    np.testing.assert_array_equal(physics_state(fresh.physics), state_7)
+    np.testing.assert_array_equal(fresh.physics.model.ptr.geom_pos, model_7)
+    assert first.state.dtype == np.float32 and first.state.size == sum(np.size(v) for v in time_step.observation.values())
+    assert first.proprio.size == 0
+    image = first.images["0"]
+    assert image.shape == (32, 32, 3) and image.dtype == np.uint8 and image.std() > 0
+
+
+def random_states(env: DMControlEnv, rng: np.random.Generator, count: int):
+    """Physics states spread over each reward's range (some near the sparse rewards' regions)."""
+    physics = env.physics
+    model = physics.model.ptr
+    for i in range(count):
+        env.reset(int(rng.integers(1_000_000)))
+        data = physics.data.ptr
+        data.qpos[:] += rng.normal(0, 0.5, model.nq)
+        data.qvel[:] = rng.normal(0, 1.0, model.nv) * 5.0
+        if env.task.startswith("walker"):
+            data.qpos[model.joint("rootz").qposadr[0]] = rng.uniform(-1.1, 0.3)
+            data.qvel[model.joint("rootx").dofadr[0]] = rng.uniform(-1.0, 3.0)
+        if env.task == "cheetah-run":
+            data.qvel[model.joint("rootx").dofadr[0]] = rng.uniform(-5.0, 25.0)
+        if env.task == "finger-spin":
+            data.qvel[model.joint("hinge").dofadr[0]] = rng.uniform(-30.0, 10.0)
+        physics.forward()
+        if env.task.startswith("reacher") and i % 2 == 0:  # put the target next to the finger
+            finger = physics.named.data.geom_xpos["finger", :2]
+            model.geom("target").pos[:2] = finger + rng.normal(0, 0.02, 2)
+            physics.forward()
+        yield physics
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_vectorised_reward_equals_env_reward(task):
+    """TaskReward on a batch of (qpos, qvel, sensordata) equals dm_control's get_reward per state."""
+    rng = np.random.default_rng(0)
+    with DMControlEnv(task, cameras=(), image_size=0) as env:
+        expected, computed = [], []
+        for physics in random_states(env, rng, 40):
+            data = physics.data.ptr
+            expected.append(env.env.task.get_reward(physics))
+            reward = TaskReward(task, physics.model.ptr)  # per state: reacher's target moved
+            computed.append(reward(data.qpos[None].copy(), data.qvel[None].copy(), data.sensordata[None].copy())[0])
+    expected, computed = np.asarray(expected, dtype=np.float64), np.asarray(computed)
+    np.testing.assert_allclose(computed, expected, rtol=0, atol=1e-9)
+    assert expected.std() > 0.05, f"{task}: the sampled states must cover several reward values"
+
+
+@pytest.mark.parametrize("task", ["walker-walk", "cheetah-run", "finger-spin", "reacher-hard"])
+def test_rollout_rewards_match_env_steps(task):
+    """The planner's rollout + vectorised reward of an action sequence equals the env's rewards for it."""
+    steps = 12
+    with DMControlEnv(task, cameras=(), image_size=0) as env:
+        env.reset(3)
+        model = env.physics.model.ptr
+        config = PlannerConfig(num_samples=2, horizon=steps, num_knots=steps)
+        planner = SamplingPlanner(model, TaskReward(task, model), config, env.env._n_sub_steps, nthread=1)
+        actions = np.random.default_rng(1).uniform(-1, 1, (steps, env.action_dim))
+        planner.reward.planning_bonus = lambda qpos, qvel, sensors: 0.0  # compare the reward alone
+        rewards, controls = planner.simulate(
+            np.stack([actions, -actions]), env.physics_state(), env.physics.data.ptr.qacc_warmstart.copy()
+        )
+        np.testing.assert_allclose(controls[0], actions)
+        env_rewards = [env.step(action)[1] for action in actions]
+        planner.close()
+    np.testing.assert_allclose(rewards[0], env_rewards, rtol=0, atol=1e-6)
+
+
+def test_interpolation_and_shift():
+    weights = interpolation_matrix(10, 4)
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0)
+    knots = np.random.default_rng(0).normal(size=(4, 2))
+    controls = weights @ knots
+    np.testing.assert_allclose(controls[[0, 3, 6, 9]], knots)  # knots at t = 0, 3, 6, 9
+    with DMControlEnv("reacher-hard", cameras=(), image_size=0) as env:
+        model = env.physics.model.ptr
+        planner = SamplingPlanner(model, TaskReward("reacher-hard", model), PlannerConfig(horizon=10, num_knots=4), 1, nthread=1)
+        shifted = planner.weights @ (planner.shift_weights @ knots)
+        # The shifted plan is the old plan one step later (end value held) wherever that is linear.
+        np.testing.assert_allclose(shifted[[0, 3, 6, 9]], controls[[1, 4, 7, 9]])
+        planner.close()
+
+
+def run(env: DMControlEnv, policy, seed: int, steps: int) -> float:
+    env.reset(seed)
+    total = 0.0
+    for _ in range(steps):
+        _, reward, done, _ = env.step(policy())
+        total += reward
+        if done:
+            break
+    return total
+
+
+@pytest.mark.parametrize("task", EVAL_TASKS)
+def test_expert_beats_random_actions(task):
+    """On a short horizon the planner (the task's configured settings) far outscores random actions."""
+    steps = 80
+    with DMControlEnv(task, cameras=(), image_size=0) as env:
+        rng = np.random.default_rng(0)
+        random_return = run(env, lambda: rng.uniform(env.action_low, env.action_high), seed=5, steps=steps)
+        expert = get_suite("dmcontrol").make_expert(env)
+        env.reset(5)
+        expert.reset(5)
+        expert_return = run_from_current(env, expert, steps)
+        expert.close()
+    print(task, expert_return, random_return)
+    assert expert_return >= 2.0 * random_return + 0.15 * steps, (task, expert_return, random_return)
+
+
+def run_from_current(env: DMControlEnv, expert: PlanningExpert, steps: int) -> float:
+    total = 0.0
+    for _ in range(steps):
+        _, reward, done, _ = env.step(expert.act())
+        total += reward
+        if done:
+            break
+    return total
+
+
+@pytest.mark.parametrize("task", ["walker-walk", "finger-spin", "reacher-hard"])
+def test_replay_reproduces_recorded_episode(task):
+    """Recorded actions replayed from the recorded seed give the same states, rewards and frames."""
+    steps = 25
+    with DMControlEnv(task, cameras=("0",), image_size=24) as env:
+        env.reset(11)
+        expert = PlanningExpert(env, action_noise=0.1, config=dataclasses.replace(load_experts_config().tasks[task], num_samples=8), nthread=1)
+        expert.reset(11)
+        actions, states, rewards, frames = [], [], [], []
+        for _ in range(steps):
+            action = expert.act()
+            observation, reward, _, _ = env.step(action)
+            actions.append(action), states.append(observation.state), rewards.append(reward), frames.append(observation.images["0"])
+        expert.close()
+    replay = replay_episode(task, 11, np.asarray(actions), cameras=("0",), image_size=24)
+    np.testing.assert_array_equal(replay["state"], np.stack(states))
+    np.testing.assert_array_equal(replay["reward"], np.asarray(rewards))
+    np.testing.assert_array_equal(replay["images.0"], np.stack(frames))
+    bigger = replay_episode(task, 11, np.asarray(actions), cameras=("0",), image_size=40)  # re-rendered, not re-planned
+    assert bigger["images.0"].shape == (steps, 40, 40, 3)
+    np.testing.assert_array_equal(bigger["state"], np.stack(states))
+
+
+def test_render_flags_applied():
+    images = {}
+    for shadows in (False, True):
+        with DMControlEnv("walker-stand", cameras=("0",), image_size=48, render=RenderConfig(shadows=shadows)) as env:
+            assert env._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] == shadows
+            assert not env._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION]
+            images[shadows] = env.reset(0).images["0"]
+    assert not np.array_equal(images[False], images[True])
