@@ -1,0 +1,207 @@
+"""Demo collection into real LeRobot datasets: round trip, success filtering, resume, corpus."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eval import demos
+from eval.demos import collect_demos, open_dataset
+from eval.suites import get_suite
+from eval.suites.metaworld import EVALUATION_TASKS
+
+SIZE = 32
+TASK = "hammer"  # its expert first succeeds after 60-70 steps
+
+
+def expert_success(task, seeds, horizon):
+    """Success at the last step of each seed's expert rollout, measured without rendering."""
+    suite = get_suite("metaworld")
+    with suite.make_env(task, cameras=()) as env:
+        expert = suite.make_expert(env)
+        return {seed: demos.rollout_expert(env, expert, seed, horizon, record=False)[1]["success"] for seed in seeds}
+
+
+def read(root):
+    dataset = open_dataset(root)
+    table = dataset.hf_dataset.with_format("numpy")[:]
+    return dataset, table
+
+
+@pytest.fixture(scope="module")
+def hammer_demos(tmp_path_factory):
+    """Two kept episodes of hammer over a horizon that some seeds fail (only successes are kept)."""
+    root = tmp_path_factory.mktemp("demos") / "hammer"
+    summary = collect_demos("metaworld", TASK, root, num_episodes=2, base_seed=100, image_size=SIZE, horizon=66, progress=False)
+    return root, summary
+
+
+def test_round_trip_through_lerobot(hammer_demos):
+    root, summary = hammer_demos
+    dataset, table = read(root)
+    assert dataset.num_episodes == 2 == summary["episodes"]
+    assert dataset.fps == 80 and dataset.num_frames == 2 * 66 == summary["frames"]
+    features = dataset.meta.features
+    assert features["observation.images.top_cap2"]["dtype"] == "image"
+    assert tuple(features["observation.images.top_cap2"]["shape"]) == (SIZE, SIZE, 3)
+    assert tuple(features["observation.state"]["shape"]) == (4,)
+    assert tuple(features["observation.environment_state"]["shape"]) == (39,)
+    assert tuple(features["action"]["shape"]) == (4,)
+    for key in ("next.reward", "next.success", "episode_seed"):
+        assert key in features
+    assert list(dataset.meta.tasks.index) == [TASK]
+    np.testing.assert_allclose(table["observation.state"], table["observation.environment_state"][:, :4])
+    ends = np.flatnonzero(np.diff(table["episode_index"].ravel()) != 0).tolist() + [len(table["episode_index"]) - 1]
+    assert all(bool(table["next.success"].ravel()[end]) for end in ends)  # kept episodes succeed at the end
+    assert (root / "meta" / "stp_demos.json").is_file() and not root.with_name("hammer.partial").exists()
+
+
+def test_frames_match_a_fresh_rollout(hammer_demos):
+    """The stored first frame, state and actions equal a re-run of the expert from the stored seed."""
+    root, _ = hammer_demos
+    dataset, table = read(root)
+    seed = int(table["episode_seed"].ravel()[0])
+    suite = get_suite("metaworld")
+    with suite.make_env(TASK, cameras=("top_cap2",), image_size=SIZE) as env:
+        expert = suite.make_expert(env)
+        frames, _ = demos.rollout_expert(env, expert, seed, horizon=66)
+    first = dataset[0]["observation.images.top_cap2"]  # (3, H, W) float in [0, 1]
+    np.testing.assert_array_equal((first.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8), frames["image.top_cap2"][0])
+    np.testing.assert_allclose(table["observation.environment_state"][:66], frames["state"])
+    np.testing.assert_allclose(table["action"][:66], frames["action"])
+
+
+def test_only_successful_episodes_are_kept(hammer_demos):
+    _, summary = hammer_demos
+    info = summary["tasks"][TASK]
+    attempted = list(range(100, 100 + info["attempted"]))
+    success = expert_success(TASK, attempted, horizon=66)
+    expected = [seed for seed in attempted if success[seed]][:2]
+    assert info["seeds"] == expected
+    assert info["expert_success_rate"] == pytest.approx(np.mean(list(success.values())))
+
+
+def test_keep_failed_keeps_every_episode(tmp_path):
+    summary = collect_demos("metaworld", "drawer-open", tmp_path / "d", num_episodes=2, image_size=SIZE, horizon=10,
+                            keep_failed=True, progress=False)
+    dataset, table = read(tmp_path / "d")
+    assert dataset.num_episodes == 2 and summary["tasks"]["drawer-open"]["expert_success_rate"] == 0.0
+    assert sorted(set(table["episode_seed"].ravel().tolist())) == [0, 1]
+
+
+def test_no_success_is_a_clear_error(tmp_path):
+    with pytest.raises(RuntimeError, match="kept no episode"):
+        collect_demos("metaworld", "drawer-open", tmp_path / "d", num_episodes=1, image_size=SIZE, horizon=5,
+                      max_attempts=2, progress=False)
+    assert not (tmp_path / "d" / "meta" / "info.json").exists()
+
+
+def test_open_dataset_error_names_the_folder(tmp_path):
+    with pytest.raises(FileNotFoundError, match="info.json"):
+        open_dataset(tmp_path / "missing")
+    assert not (tmp_path / "missing").exists()
+
+
+def test_existing_dataset_is_not_overwritten(hammer_demos):
+    root, _ = hammer_demos
+    with pytest.raises(FileExistsError, match="overwrite"):
+        collect_demos("metaworld", TASK, root, num_episodes=1, image_size=SIZE, horizon=66, progress=False)
+
+
+def test_interrupted_collection_resumes(tmp_path):
+    """Episodes finished before an interruption are reused; the result equals a fresh run."""
+    root = tmp_path / "resumed"
+    spec = demos.CollectionSpec("metaworld", ("top_cap2",), SIZE, False, False, 0.0, 12, None)
+    episodes = root.with_name("resumed.partial") / "episodes"
+    episodes.mkdir(parents=True)
+    (episodes.parent / demos.SPEC_FILE).write_text(json.dumps(__import__("dataclasses").asdict(spec), sort_keys=True))
+    worker = demos._Worker(spec, episodes, keep_failed=True)
+    worker.run("reach", 0)  # what a killed run had finished
+    worker.close()
+    (episodes / "reach" / "1.npz.tmp").write_bytes(b"half-written")  # and what it was writing
+    assert not (root / "meta" / "info.json").exists()
+    summary = collect_demos("metaworld", "reach", root, num_episodes=2, image_size=SIZE, horizon=12, keep_failed=True,
+                            progress=False)
+    assert summary["resumed_episodes"] == 1 and summary["tasks"]["reach"]["seeds"] == [0, 1]
+    fresh = collect_demos("metaworld", "reach", tmp_path / "fresh", num_episodes=2, image_size=SIZE, horizon=12,
+                          keep_failed=True, progress=False)
+    assert fresh["resumed_episodes"] == 0
+    _, a = read(root)
+    _, b = read(tmp_path / "fresh")
+    np.testing.assert_array_equal(a["observation.environment_state"], b["observation.environment_state"])
+    np.testing.assert_array_equal(a["action"], b["action"])
+
+
+def test_corpus_excludes_the_evaluation_tasks():
+    tasks = demos.corpus_tasks()
+    held = demos.held_out_tasks(EVALUATION_TASKS)
+    assert not set(tasks) & held
+    assert {"disassemble", "drawer-close", "button-press-topdown-wall"} <= held
+    available = get_suite("metaworld").available_tasks()
+    assert set(tasks) <= set(available) and len(tasks) >= 10
+    with pytest.raises(ValueError, match="evaluation tasks"):
+        demos.build_corpus("/nonexistent", tasks=["reach", "hammer"])
+
+
+def test_tiny_corpus_build_and_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("STP_CACHE", str(tmp_path / "cache"))
+    assert demos.default_corpus_root() == tmp_path / "cache" / "corpus" / "metaworld-v1"
+    root = tmp_path / "corpus"
+    summary = demos.build_corpus(root, tasks=["reach", "door-open"], episodes=1, horizon=15, image_size=SIZE,
+                                 workers=1, progress=False)
+    dataset, table = read(root)
+    assert dataset.num_episodes == 2 and summary["spec"]["action_noise"] == demos.CORPUS_NOISE
+    assert set(dataset.meta.tasks.index) == {"reach", "door-open"}
+    assert not set(dataset.meta.tasks.index) & set(EVALUATION_TASKS)
+    info = root / "meta" / "info.json"
+    stamp = info.stat().st_mtime_ns
+    assert demos.ensure_corpus(root) == root.resolve() and info.stat().st_mtime_ns == stamp  # cached, not rebuilt
+
+
+def test_stp_demos_command(tmp_path):
+    from stp.cli import main
+
+    code = main(["demos", "--task", "reach", "--root", str(tmp_path / "cli"), "--episodes", "1", "--image-size",
+                 str(SIZE), "--horizon", "8", "--keep-failed", "--camera", "top_cap2", "--camera", "corner"])
+    assert code == 0
+    dataset = open_dataset(tmp_path / "cli")
+    assert {"observation.images.top_cap2", "observation.images.corner"} <= set(dataset.meta.features)
+    assert dataset.num_frames == 8
+
+
+@pytest.mark.slow
+def test_two_workers_write_the_same_dataset_as_one(tmp_path):
+    kwargs = dict(num_episodes=2, image_size=SIZE, horizon=20, keep_failed=True, action_noise=0.2, progress=False)
+    collect_demos("metaworld", ["reach", "push"], tmp_path / "one", workers=1, **kwargs)
+    collect_demos("metaworld", ["reach", "push"], tmp_path / "two", workers=2, **kwargs)
+    _, a = read(tmp_path / "one")
+    _, b = read(tmp_path / "two")
+    for key in ("observation.environment_state", "action", "episode_seed", "task_index"):
+        np.testing.assert_array_equal(a[key], b[key])
+
+
+@pytest.mark.slow
+def test_killed_run_leaves_no_dataset_and_resumes(tmp_path):
+    root = tmp_path / "killed"
+    command = [sys.executable, "-m", "stp.cli", "demos", "--task", "reach", "--root", str(root), "--episodes", "6",
+               "--image-size", str(SIZE), "--horizon", "40", "--keep-failed"]
+    process = subprocess.Popen(command, cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL, start_new_session=True)
+    markers = root.with_name("killed.partial") / "episodes" / "reach"
+    deadline = time.monotonic() + 240
+    while not (markers.is_dir() and list(markers.glob("*.json"))) and process.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert not (root / "meta" / "info.json").exists()
+    done = len(list(markers.glob("*.json")))
+    assert 1 <= done < 6
+    summary = collect_demos("metaworld", "reach", root, num_episodes=6, image_size=SIZE, horizon=40, keep_failed=True,
+                            progress=False)
+    assert summary["resumed_episodes"] == done and open_dataset(root).num_episodes == 6
