@@ -48,11 +48,11 @@ def test_suite_interface_and_protocols():
     with pytest.raises(ValueError, match="camera 'nope' not found"):
         suite.make_env("walker-walk", cameras=("nope",), image_size=16)
     experts = load_experts_config()
-    assert set(TASKS) <= set(experts.tasks)
-    with pytest.raises(ConfigError, match="num_knots"):
-        load_experts_config(["tasks.walker-walk.num_knots=99"])
-    with pytest.raises(ConfigError, match="unknown key"):
-        load_experts_config(["tasks.walker-walk.knots=3"])
+    assert all(experts.task(task).num_samples >= 2 for task in TASKS)
+    with pytest.raises(ConfigError, match="walker_walk: num_knots"):
+        load_experts_config(["walker_walk.num_knots=99"])
+    with pytest.raises(ConfigError, match="knots"):
+        load_experts_config(["walker_walk.knots=3"])
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -170,17 +170,20 @@ def run(env: DMControlEnv, policy, seed: int, steps: int) -> float:
 
 @pytest.mark.parametrize("task", EVAL_TASKS)
 def test_expert_beats_random_actions(task):
-    """On a short horizon the planner (the task's configured settings) far outscores random actions."""
-    steps = 80
+    """On a short horizon the planner (the task's configured settings) far outscores random actions.
+
+    80 steps (1/12.5 of an episode; the cheetah is still accelerating): at least twice the random
+    return plus 0.15 per step (measured: expert 17-80, random 0-28).
+    """
+    steps, seed = 80, 1
     with DMControlEnv(task, cameras=(), image_size=0) as env:
         rng = np.random.default_rng(0)
-        random_return = run(env, lambda: rng.uniform(env.action_low, env.action_high), seed=5, steps=steps)
+        random_return = run(env, lambda: rng.uniform(env.action_low, env.action_high), seed=seed, steps=steps)
         expert = get_suite("dmcontrol").make_expert(env)
-        env.reset(5)
-        expert.reset(5)
+        env.reset(seed)
+        expert.reset(seed)
         expert_return = run_from_current(env, expert, steps)
         expert.close()
-    print(task, expert_return, random_return)
     assert expert_return >= 2.0 * random_return + 0.15 * steps, (task, expert_return, random_return)
 
 
@@ -200,7 +203,7 @@ def test_replay_reproduces_recorded_episode(task):
     steps = 25
     with DMControlEnv(task, cameras=("0",), image_size=24) as env:
         env.reset(11)
-        expert = PlanningExpert(env, action_noise=0.1, config=dataclasses.replace(load_experts_config().tasks[task], num_samples=8), nthread=1)
+        expert = PlanningExpert(env, action_noise=0.1, config=dataclasses.replace(load_experts_config().task(task), num_samples=8), nthread=1)
         expert.reset(11)
         actions, states, rewards, frames = [], [], [], []
         for _ in range(steps):

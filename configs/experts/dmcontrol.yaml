@@ -1,43 +1,43 @@
 # Predictive-sampling MPC experts for DMControl (eval/experts/planner.py, PlannerConfig per task).
 # Starting points: the settings seen to work in shared/reference/bc-protocols.md.
+# One block per task (the task name with '_'), e.g. override walker_walk.horizon=25.
 # nthread: rollout threads (0 = one per CPU core, 1 = the calling thread).
 nthread: 0
-tasks:
-  reacher-easy:
-    num_samples: 32
-    horizon: 20
-    num_knots: 3
-    noise_std: 0.5
-    iterations: 1
-  reacher-hard:
-    num_samples: 32
-    horizon: 20
-    num_knots: 3
-    noise_std: 0.5
-    iterations: 1
-  walker-stand:  # H=30 / noise 0.5 cannot get up from some starts (seeds 4, 5 lie on the floor)
-    num_samples: 32
-    horizon: 40
-    num_knots: 5
-    noise_std: 1.0
-    iterations: 1
-    timestep_scale: 2
-  walker-walk:
-    num_samples: 32
-    horizon: 20
-    num_knots: 4
-    noise_std: 0.5
-    iterations: 1
-    timestep_scale: 2
-  cheetah-run:
-    num_samples: 64
-    horizon: 50
-    num_knots: 10
-    noise_std: 1.0
-    iterations: 3
-  finger-spin:
-    num_samples: 64
-    horizon: 25
-    num_knots: 25
-    noise_std: 1.5
-    iterations: 2
+reacher_easy:
+  num_samples: 32
+  horizon: 20
+  num_knots: 3
+  noise_std: 0.5
+  iterations: 1
+reacher_hard:
+  num_samples: 32
+  horizon: 20
+  num_knots: 3
+  noise_std: 0.5
+  iterations: 1
+walker_stand:  # H=30 / noise 0.5 cannot get up from some starts (seeds 4, 5 lie on the floor)
+  num_samples: 32
+  horizon: 40
+  num_knots: 5
+  noise_std: 1.0
+  iterations: 1
+  timestep_scale: 2
+walker_walk:
+  num_samples: 32
+  horizon: 20
+  num_knots: 4
+  noise_std: 0.5
+  iterations: 1
+  timestep_scale: 2
+cheetah_run:
+  num_samples: 64
+  horizon: 50
+  num_knots: 10
+  noise_std: 1.0
+  iterations: 3
+finger_spin:
+  num_samples: 64
+  horizon: 25
+  num_knots: 25
+  noise_std: 1.5
+  iterations: 2

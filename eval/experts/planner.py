@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import logging
 import os
@@ -66,19 +67,32 @@ class PlannerConfig:
 
 @dataclass
 class DMControlExpertsConfig:
-    """Planner settings per task; `nthread` 0 means one rollout thread per CPU core."""
+    """Planner settings per task (field = task name with '_' for '-'); `nthread` 0 = one rollout thread per core."""
 
     nthread: int = 0
-    tasks: dict[str, PlannerConfig] = field(default_factory=dict)
+    finger_spin: PlannerConfig = field(default_factory=PlannerConfig)
+    reacher_easy: PlannerConfig = field(default_factory=PlannerConfig)
+    reacher_hard: PlannerConfig = field(default_factory=PlannerConfig)
+    cheetah_run: PlannerConfig = field(default_factory=PlannerConfig)
+    walker_stand: PlannerConfig = field(default_factory=PlannerConfig)
+    walker_walk: PlannerConfig = field(default_factory=PlannerConfig)
+
+    def task(self, task: str) -> PlannerConfig:
+        """The settings of `task` ("walker-walk")."""
+        name = task.replace("-", "_")
+        if name == "nthread" or not hasattr(self, name):
+            raise KeyError(f"configs/experts/dmcontrol.yaml has no settings for task {task!r}")
+        return getattr(self, name)
 
     def validate(self) -> None:
         if self.nthread < 0:
             raise ValueError(f"nthread must be >= 0, got {self.nthread}")
-        for task, config in self.tasks.items():
-            try:
-                config.validate()
-            except ValueError as error:
-                raise ValueError(f"tasks.{task}: {error}") from None
+        for item in dataclasses.fields(self):
+            if item.name != "nthread":
+                try:
+                    getattr(self, item.name).validate()
+                except ValueError as error:
+                    raise ValueError(f"{item.name}: {error}") from None
 
 
 def load_experts_config(overrides: tuple[str, ...] | list[str] = ()) -> DMControlExpertsConfig:
@@ -220,9 +234,7 @@ class PlanningExpert(Expert):
     def __init__(self, env, action_noise: float = 0.0, config: PlannerConfig | None = None, nthread: int | None = None):
         if config is None or nthread is None:
             experts = load_experts_config()
-            if env.task not in experts.tasks and config is None:
-                raise KeyError(f"configs/experts/dmcontrol.yaml has no settings for task {env.task!r}; has {sorted(experts.tasks)}")
-            config = experts.tasks[env.task] if config is None else config
+            config = experts.task(env.task) if config is None else config
             nthread = experts.nthread if nthread is None else nthread
         self.env = env
         self.config = config
@@ -310,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--nthread", type=int, default=None, help="rollout threads (default: the config's; 0 = cores)")
     parser.add_argument("--out", type=Path, required=True, help="folder for results.jsonl, log.txt, summary.md")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. tasks.walker-walk.horizon=25")
+    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. walker_walk.horizon=25")
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     logging.basicConfig(
@@ -324,7 +336,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = [(task, seed) for task in args.tasks for seed in args.seeds if (task, seed) not in done]
     log.info("experts: %d episodes to run (%d already in %s), nthread=%d", len(todo), len(done), results, nthread)
     for task, seed in tqdm(todo, desc="expert episodes"):
-        record = run_episode(task, seed, args.steps, experts.tasks[task], nthread)
+        record = run_episode(task, seed, args.steps, experts.task(task), nthread)
         record["nthread"] = nthread
         records.append(record)
         with results.open("a") as stream:  # appended as they come: the run is resumable
