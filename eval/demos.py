@@ -45,6 +45,8 @@ import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.suites.base import RenderConfig, Suite, get_suite
 
 log = logging.getLogger("stp.demos")
+# LeRobot warns at import that torchcodec cannot load without system FFmpeg; we decode with pyav.
+logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
 
 IMAGE_DTYPE_MAX_SIZE = 128  # at or below: PNG frames (`image`); above: video
 SPEC_FILE = "collection.json"

@@ -160,3 +160,17 @@ def test_env_is_a_task_env(suite):
     assert isinstance(env, MetaWorldEnv)
     env.close()
     env.close()  # closing twice is harmless
+
+
+def test_expert_measurement_command(tmp_path, capsys):
+    import json
+
+    from stp.cli import main
+
+    out = tmp_path / "experts.json"
+    assert main(["experts", "--task", "button-press-topdown", "--episodes", "2", "--base-seed", "100",
+                 "--json", str(out)]) == 0
+    (record,) = json.loads(out.read_text())
+    assert record["task"] == "button-press-topdown" and record["episodes"] == 2 and record["horizon"] == 200
+    assert record["success_rate"] == 1.0 and record["seconds_per_episode"] > 0
+    assert "| button-press-topdown | 1.00 |" in capsys.readouterr().out
