@@ -1,0 +1,110 @@
+"""Planner cost per control step: `mujoco.rollout` (C threads) vs a Python loop of `physics.step`.
+
+For each task, the expert's planner (configs/experts/dmcontrol.yaml) plans a few control steps
+from the same env state three ways, in this one process:
+  1. `mujoco.rollout.Rollout` with one thread per core (what the expert uses),
+  2. `mujoco.rollout` on the calling thread (1 thread),
+  3. the same candidate rollouts as a Python loop of dm_control `physics.set_control` +
+     `physics.step` per physics step, rewards from the recorded states (the same vectorised reward).
+The rewards of 1 and 3 are checked to agree, then ms per control step and the ratio loop / rollout
+are printed. The machine is shared: rerun for a stable number; only ratios from one run compare.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/expert.py
+    .venv/bin/python benchmarks/expert.py --tasks walker-walk cheetah-run --steps 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import mujoco
+import numpy as np
+
+from eval.experts.planner import PlanningExpert, SamplingPlanner, load_experts_config
+from eval.suites.dmcontrol import DMControlEnv
+
+
+def loop_simulate(planner: SamplingPlanner, physics, knots: np.ndarray, state: np.ndarray, warmstart: np.ndarray) -> np.ndarray:
+    """planner.simulate's rewards (K, H), stepping a dm_control Physics of the planning model in Python."""
+    model, data = physics.model.ptr, physics.data.ptr
+    controls = np.einsum("hk,bku->bhu", planner.weights, knots)
+    batch, horizon = controls.shape[:2]
+    qpos = np.empty((batch, horizon, model.nq))
+    qvel = np.empty((batch, horizon, model.nv))
+    sensors = np.empty((batch, horizon, model.nsensordata))
+    for b in range(batch):
+        mujoco.mj_setState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        data.qacc_warmstart[:] = warmstart
+        mujoco.mj_forward(model, data)
+        for k in range(horizon):
+            for _ in range(planner.n_sub):
+                physics.set_control(controls[b, k])
+                physics.step()  # dm_control's step leaves position/velocity sensors up to date
+            qpos[b, k], qvel[b, k], sensors[b, k] = data.qpos, data.qvel, data.sensordata
+    return planner.reward(qpos, qvel, sensors) + planner.reward.planning_bonus(qpos, qvel, sensors)
+
+
+def time_planner(planner: SamplingPlanner, env: DMControlEnv, steps: int, simulate=None) -> float:
+    """Seconds per control step of `steps` planning steps from the env's current state (env not stepped)."""
+    state, warmstart = env.physics_state(), env.physics.data.ptr.qacc_warmstart.copy()
+    if simulate is not None:
+        original = planner.simulate
+        planner.simulate = lambda knots, s, w: (simulate(knots, s, w), np.einsum("hk,bku->bhu", planner.weights, knots))
+    planner.steps = 1  # steady state: `iterations`, not the warm-up
+    start = time.perf_counter()
+    for _ in range(steps):
+        planner.action(state, warmstart)
+    seconds = (time.perf_counter() - start) / steps
+    if simulate is not None:
+        planner.simulate = original
+    return seconds
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", nargs="+", default=["reacher-hard", "walker-stand", "walker-walk", "cheetah-run", "finger-spin"])
+    parser.add_argument("--steps", type=int, default=3, help="control steps timed per method")
+    parser.add_argument("--warmup-steps", type=int, default=20, help="expert steps before timing (a state mid-motion)")
+    args = parser.parse_args()
+    cores = os.cpu_count() or 1
+    experts = load_experts_config()
+    print(f"planner cost per control step; rollout threads = {cores} cores; {args.steps} steps per method")
+    print("| task | K x H x substeps x iters | rollout (cores) ms | rollout (1 thread) ms | Python loop ms | loop / rollout |")
+    print("|---|---|---|---|---|---|")
+    for task in args.tasks:
+        config = experts.task(task)
+        with DMControlEnv(task, cameras=(), image_size=0) as env:
+            env.reset(0)
+            expert = PlanningExpert(env, config=config, nthread=cores)
+            expert.reset(0)
+            for _ in range(args.warmup_steps):
+                env.step(expert.act())
+            planner = expert.planner
+            # The same candidates both ways agree (the loop is the reference for the speed-up).
+            knots = np.concatenate([planner.plan[None], np.clip(planner.plan + planner.rng.normal(0, config.noise_std, (3,) + planner.plan.shape), -1, 1)])
+            state, warmstart = env.physics_state(), env.physics.data.ptr.qacc_warmstart.copy()
+            physics = env.physics.copy(share_model=False)
+            physics.model.ptr.opt.timestep = planner.model.opt.timestep
+            reference, _ = planner.simulate(knots, state, warmstart)
+            looped = loop_simulate(planner, physics, knots, state, warmstart)
+            if not np.allclose(reference, looped, atol=1e-6):
+                raise RuntimeError(f"{task}: rollout and Python-loop rewards differ by {np.abs(reference - looped).max():.3g}")
+            plan = planner.plan.copy()
+            fast = time_planner(planner, env, args.steps)
+            planner.plan = plan.copy()
+            single = SamplingPlanner(env.physics.model.ptr, planner.reward, config, env.env._n_sub_steps, nthread=1)
+            single.plan = plan.copy()
+            one = time_planner(single, env, args.steps)
+            single.close()
+            planner.plan = plan.copy()
+            slow = time_planner(planner, env, args.steps, simulate=lambda k, s, w: loop_simulate(planner, physics, k, s, w))
+            expert.close()
+        shape = f"{config.num_samples} x {config.horizon} x {planner.n_sub} x {config.iterations}"
+        print(f"| {task} | {shape} | {fast * 1e3:.1f} | {one * 1e3:.1f} | {slow * 1e3:.1f} | {slow / fast:.1f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
