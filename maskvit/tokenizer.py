@@ -163,6 +163,8 @@ class VQTokenizer(nn.Module):
     @torch.no_grad()
     def encode(self, frames: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) in [-1, 1] -> (B, h, w) long indices. Never updates the codebook."""
+        if not bool(self.quantizer._codebook.initted):
+            raise RuntimeError("the tokenizer's codebook is not initialised yet (k-means runs on the first training batch): train it first")
         training = self.training
         self.eval()
         _, indices, _ = self.quantize(frames)

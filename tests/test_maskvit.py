@@ -1,0 +1,336 @@
+"""MaskViT: windows, masking objective, decoding, tokenizer, encoder view, and a tiny overfit run."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from maskvit.decode import SCHEDULES, autoregressive_decode, gamma, iterative_decode, top_p_filter
+from maskvit.model import (
+    MaskViT,
+    MaskViTConfig,
+    WindowLayer,
+    encoder_from_checkpoint,
+    is_maskvit_checkpoint,
+    save_maskvit,
+    window_partition,
+    window_reverse,
+)
+from maskvit.tokenizer import TokenizerConfig, VQTokenizer, tokenize_clips
+
+
+def tiny_cfg(**kw) -> MaskViTConfig:
+    base = dict(
+        codebook_size=32, frames=4, grid=8, embed_dim=32, depth=1, num_heads=2,
+        spatial_window=(1, 8, 8), spatiotemporal_window=(4, 4, 4),
+    )
+    base.update(kw)
+    return MaskViTConfig(**base)
+
+
+# ------------------------------------------------------------------ windows
+@pytest.mark.parametrize("window", [(1, 8, 8), (4, 4, 4), (2, 4, 2)])
+def test_window_layer_is_local(window):
+    torch.manual_seed(0)
+    layer = WindowLayer(16, 2, 2.0, window).eval()
+    x = torch.randn(1, 4, 8, 8, 16)
+    query = (1, 5, 6)  # (t, y, x) of the token whose output we watch
+    start = [q // w * w for q, w in zip(query, window)]
+    inside = tuple(s + (q - s + 1) % w for q, s, w in zip(query, start, window))  # another token in the window
+    outside = tuple((s + w) % n for s, w, n in zip(start, window, (4, 8, 8)))  # the next window over
+    assert inside != query
+    with torch.no_grad():
+        ref = layer(x)[0, query[0], query[1], query[2]]
+        x_out = x.clone()
+        x_out[0, outside[0], outside[1], outside[2]] += 5 * torch.randn(16)
+        same = layer(x_out)[0, query[0], query[1], query[2]]
+        x_in = x.clone()
+        x_in[0, inside[0], inside[1], inside[2]] += 5 * torch.randn(16)
+        changed = layer(x_in)[0, query[0], query[1], query[2]]
+    assert torch.allclose(ref, same, atol=1e-6)
+    assert not torch.allclose(ref, changed, atol=1e-3)
+
+
+@pytest.mark.parametrize("window", [(1, 8, 8), (4, 4, 4), (2, 2, 4)])
+def test_windows_tile_the_video_exactly(window):
+    T, H, W = 4, 8, 8
+    ids = torch.arange(T * H * W, dtype=torch.float32).reshape(1, T, H, W, 1)
+    windows = window_partition(ids, window)  # (nW, wt*wh*ww, 1)
+    assert windows.shape == (T * H * W // math.prod(window), math.prod(window), 1)
+    assert sorted(windows.flatten().long().tolist()) == list(range(T * H * W))  # every token exactly once
+    for win in windows[..., 0].long():
+        t, y, x = np.unravel_index(win.numpy(), (T, H, W))
+        # each window is one axis-aligned box of the window's shape
+        assert (t.max() - t.min() + 1, y.max() - y.min() + 1, x.max() - x.min() + 1) == window
+        assert t.min() % window[0] == 0 and y.min() % window[1] == 0 and x.min() % window[2] == 0
+    assert torch.equal(window_reverse(windows, window, (1, T, H, W)), ids)
+
+
+def test_spatial_window_is_a_whole_frame_and_full_attention_mixes_everything():
+    cfg = tiny_cfg(depth=1)
+    model = MaskViT(cfg).eval()
+    spatial = model.blocks[0].spatial
+    with torch.no_grad():  # larger weights than the 0.02 init, so any mixing is visible
+        for p in spatial.parameters():
+            p.normal_(0, 0.3)
+    x = torch.randn(1, 4, 8, 8, cfg.embed_dim)
+    with torch.no_grad():
+        ref = spatial(x)[0, 2, 0, 0]
+        y = x.clone()
+        y[0, 2, 7, 7] += 3 * torch.randn(cfg.embed_dim)  # same frame, opposite corner: inside the 1 x 8 x 8 window
+        assert not torch.allclose(spatial(y)[0, 2, 0, 0], ref, atol=1e-3)
+        y = x.clone()
+        y[0, 1, 0, 0] += 3 * torch.randn(cfg.embed_dim)  # other frame: outside
+        assert torch.allclose(spatial(y)[0, 2, 0, 0], ref, atol=1e-6)
+    full = MaskViT(tiny_cfg(attention="full")).blocks[0].spatial
+    assert full.window == (4, 8, 8)
+
+
+def test_bad_window_is_a_clear_error():
+    with pytest.raises(ValueError, match="spatiotemporal_window"):
+        MaskViT(tiny_cfg(spatiotemporal_window=(4, 3, 3)))
+
+
+# ------------------------------------------------------------------ masking objective
+@pytest.mark.parametrize("goal", [False, True])
+def test_masking_ratios_and_context_frames(goal):
+    torch.manual_seed(0)
+    model = MaskViT(tiny_cfg(context_frames=1, goal_conditioned=goal))
+    tokens = torch.randint(0, 32, (512, 4, 8, 8))
+    mask, r = model.random_mask(tokens)
+    assert r.min() >= 0.5 and r.max() < 1.0
+    assert r.max() - r.min() > 0.4  # actually spread over the range
+    mask = mask.reshape(512, 4, 64)
+    context = [0, 3] if goal else [0]
+    assert not mask[:, context].any()
+    n_future = (4 - len(context)) * 64
+    assert torch.equal(mask.sum((1, 2)), torch.floor(r * n_future).long())
+
+
+def test_loss_ignores_unmasked_positions():
+    torch.manual_seed(0)
+    model = MaskViT(tiny_cfg())
+    logits = torch.randn(2, 256, 32, requires_grad=True)
+    targets = torch.randint(0, 32, (2, 256))
+    mask = torch.rand(2, 256) < 0.6
+    loss = model.loss(logits, targets, mask)
+    loss.backward()
+    assert torch.all(logits.grad[~mask] == 0)
+    assert torch.all(logits.grad[mask].abs().sum(-1) > 0)
+    # equal to the mean CE over masked positions, whatever the logits elsewhere
+    ce = torch.nn.functional.cross_entropy(logits[mask], targets[mask])
+    assert torch.allclose(loss, ce)
+    other = logits.detach().clone()
+    other[~mask] = torch.randn_like(other[~mask]) * 10
+    assert torch.allclose(model.loss(other, targets, mask), loss.detach())
+
+
+def test_forward_trains_only_on_masked_future_tokens():
+    torch.manual_seed(0)
+    model = MaskViT(tiny_cfg(action_dim=3))
+    batch = {"tokens": torch.randint(0, 32, (3, 4, 8, 8)), "actions": torch.randn(3, 4, 3)}
+    out = model(batch)
+    assert out["loss"].ndim == 0 and torch.isfinite(out["loss"])
+    assert 0.5 <= out["mask_ratio"] < 1.0
+    out["loss"].backward()
+    assert model.action_embed.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="action"):
+        model({"tokens": batch["tokens"]})
+
+
+# ------------------------------------------------------------------ decoding
+def test_schedules_are_decreasing_from_one_to_zero():
+    r = np.linspace(0, 1, 21)
+    for name in SCHEDULES:
+        values = [gamma(name, float(x)) for x in r]
+        assert values[0] == pytest.approx(1.0) and values[-1] == pytest.approx(0.0)
+        assert all(a >= b - 1e-12 for a, b in zip(values, values[1:])), name
+    for name in ("cosine", "square", "cubic", "exponential"):  # concave: above linear
+        assert gamma(name, 0.5) > 0.5
+    assert gamma("square_root", 0.5) < 0.5
+    with pytest.raises(ValueError, match="schedule"):
+        gamma("nope", 0.5)
+
+
+class Recorder:
+    """Runs the real model and keeps every input it was called with."""
+
+    def __init__(self, model, shape):
+        self.model, self.shape, self.calls = model, shape, []
+
+    def __call__(self, flat):
+        self.calls.append(flat.clone())
+        B, T, H, W = self.shape
+        return self.model.logits(flat.reshape(self.shape)).reshape(B, T * H * W, -1)
+
+
+@pytest.mark.parametrize("schedule,top_p", [(name, 1.0) for name in sorted(SCHEDULES)] + [("cosine", 0.9)])
+def test_iterative_decoding_follows_the_schedule(schedule, top_p):
+    torch.manual_seed(0)
+    model = MaskViT(tiny_cfg()).eval()
+    B, T, H, W = 2, 4, 8, 8
+    tokens = torch.randint(0, 32, (B, T, H, W))
+    start = model._masked_video(tokens).reshape(B, -1)
+    n0 = int((start[0] == model.mask_id).sum())
+    steps = 7
+    rec = Recorder(model, (B, T, H, W))
+    gen = torch.Generator().manual_seed(1)
+    out, info = iterative_decode(rec, start, model.mask_id, steps, schedule, temperature=4.5, top_p=top_p, generator=gen)
+    # all N tokens fixed after T steps; no [MASK] left; context untouched
+    assert info["forward_passes"] == steps == len(rec.calls)
+    assert not (out == model.mask_id).any() and out.max() < 32
+    assert torch.equal(out.reshape(B, T, H, W)[:, 0], tokens[:, 0])
+    # the number still masked after each step follows floor(n0 * gamma((t+1)/T)), at least one fixed per step
+    expected, prev = [], n0
+    for t in range(steps):
+        prev = min(math.floor(n0 * gamma(schedule, (t + 1) / steps, n0)), prev - 1)
+        expected.append(max(prev, 0))
+    assert [int(u[0]) for u in info["unknown_per_step"]] == expected
+    # tokens fixed at any step are never changed afterwards
+    states = rec.calls + [out]
+    for before, after in zip(states, states[1:]):
+        fixed = before != model.mask_id
+        assert torch.equal(after[fixed], before[fixed])
+
+
+def test_gumbel_free_decoding_keeps_the_most_confident_tokens():
+    # temperature 0 = pure log-probability confidence: with one-hot-ish logits the confident half is kept
+    K, N = 8, 16
+    logits = torch.full((1, N, K), -10.0)
+    logits[0, :, 0] = torch.linspace(-5, 10, N)  # token 0 with rising confidence along the sequence
+    start = torch.full((1, N), K)
+    calls = []
+
+    def logits_fn(flat):
+        calls.append(flat.clone())
+        return logits
+
+    gen = torch.Generator().manual_seed(0)
+    iterative_decode(logits_fn, start, K, steps=2, schedule="linear", temperature=0.0, generator=gen)
+    after_first = calls[1][0]
+    fixed = (after_first != K).nonzero().flatten().tolist()
+    assert fixed == list(range(N // 2, N))  # the N/2 most probable positions
+
+
+def test_top_p_keeps_the_nucleus():
+    logits = torch.log(torch.tensor([[0.5, 0.3, 0.15, 0.05]]))
+    kept = torch.isfinite(top_p_filter(logits, 0.7))
+    assert kept.tolist() == [[True, True, False, False]]
+
+
+def test_autoregressive_baseline_uses_one_pass_per_token():
+    torch.manual_seed(0)
+    model = MaskViT(tiny_cfg(frames=2, grid=4, spatial_window=(1, 4, 4), spatiotemporal_window=(2, 2, 2))).eval()
+    tokens = torch.randint(0, 32, (1, 2, 4, 4))
+    passes = []
+    handle = model.head.register_forward_hook(lambda *a: passes.append(1))
+    out, info = model.predict(tokens, method="autoregressive")
+    handle.remove()
+    assert len(passes) == info["forward_passes"] == 16  # one frame of 4 x 4 unknown tokens
+    assert not (out == model.mask_id).any()
+    assert torch.equal(out[:, 0], tokens[:, 0])
+
+
+# ------------------------------------------------------------------ tokenizer and encoder
+def test_tokenizer_codes_usage_and_cache(tmp_path):
+    torch.manual_seed(0)
+    tok = VQTokenizer(TokenizerConfig(image_size=64, channels=(8, 16, 16), latent_dim=16, codebook_size=64, codebook_dim=8))
+    frames = torch.rand(6, 3, 64, 64) * 2 - 1
+    with pytest.raises(RuntimeError, match="not initialised"):
+        tok.encode(frames)
+    tok({"frames": frames})  # the first training-mode batch runs the k-means initialisation
+    tok.code_counts.zero_()
+    codes = tok.encode(frames)
+    assert codes.shape == (6, 16, 16) and codes.dtype == torch.long  # 16 x 16 codes per 64 px frame
+    assert tok.decode(codes).shape == (6, 3, 64, 64)
+    tok.train()
+    out = tok({"frames": frames.reshape(2, 3, 3, 64, 64)})
+    out["loss"].backward()
+    usage = tok.epoch_code_usage()
+    assert usage["tokens"] == 6 * 256 and 0 < usage["code_usage"] <= 1
+    assert tok.epoch_code_usage()["tokens"] == 0  # reset after reading
+    clips = frames.reshape(2, 3, 3, 64, 64)
+    first = tokenize_clips(tok.eval(), clips, cache_dir=tmp_path)
+    files = list(tmp_path.glob("tokens-*.pt"))
+    assert len(files) == 1 and first.shape == (2, 3, 16, 16)
+    assert torch.equal(tokenize_clips(tok, clips, cache_dir=tmp_path), first)
+    with torch.no_grad():
+        tok.decoder.net[0].weight.add_(1.0)  # a different tokenizer -> a different cache key
+    tokenize_clips(tok, clips, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("tokens-*.pt"))) == 2
+
+
+def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
+    torch.manual_seed(0)
+    tok = VQTokenizer(TokenizerConfig(image_size=32, channels=(8, 16, 16), latent_dim=16, codebook_size=32, codebook_dim=8))
+    tok({"frames": torch.rand(4, 3, 32, 32) * 2 - 1})  # k-means initialisation of the codebook
+    model = MaskViT(tiny_cfg())
+    path = tmp_path / "maskvit.safetensors"
+    save_maskvit(path, model, tok)
+    assert is_maskvit_checkpoint(path)
+    encoder = encoder_from_checkpoint(path)
+    frames = torch.randint(0, 256, (3, 48, 48, 3), dtype=torch.uint8)  # resized to 32 by preprocess
+    x = encoder.preprocess(frames)
+    assert x.shape == (3, 3, 32, 32) and x.min() >= -1 and x.max() <= 1
+    features = encoder(x)
+    assert features.shape == (3, encoder.embed_dim)
+    assert not any(p.requires_grad for p in encoder.parameters())
+    encoder.train()
+    assert not encoder.training and not encoder.tokenizer.training
+    # identical to running the stem + trunk on the one-frame token video by hand
+    codes = tok.eval().encode(x)
+    ref = model.eval().features(codes[:, None]).mean(dim=(1, 2, 3))
+    assert torch.allclose(features, ref, atol=1e-5)
+
+
+# ------------------------------------------------------------------ tiny overfit
+def moving_square_videos(n: int, T: int, size: int) -> torch.Tensor:
+    """(n, T, 3, size, size) in [-1, 1]: a bright square moving right 4 px per frame."""
+    videos = torch.full((n, T, 3, size, size), -1.0)
+    for i in range(n):
+        y0, x0 = 4 + 3 * (i % 4), 2 + 2 * (i // 4)
+        for t in range(T):
+            x = x0 + 4 * t
+            videos[i, t, :, y0 : y0 + 8, x : x + 8] = torch.tensor([1.0, 0.2, -0.4]).view(3, 1, 1)
+    return videos
+
+
+def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
+    mse = ((a.clamp(-1, 1) - b) ** 2).mean().item()
+    return 10 * math.log10(4.0 / max(mse, 1e-10))
+
+
+@pytest.mark.slow
+def test_tiny_model_overfits_tiny_video_set():
+    torch.manual_seed(0)
+    videos = moving_square_videos(8, 4, 32)
+    tok = VQTokenizer(TokenizerConfig(image_size=32, channels=(16, 32, 32), latent_dim=32, codebook_size=64, codebook_dim=8))
+    opt = torch.optim.Adam(tok.parameters(), lr=2e-3)
+    frames = videos.flatten(0, 1)
+    for _ in range(300):
+        out = tok({"frames": frames})
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+    tok.eval()
+    codes = tokenize_clips(tok, videos)  # (8, 4, 8, 8)
+    model = MaskViT(tiny_cfg(codebook_size=64, embed_dim=64, depth=2, num_heads=4))
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(400):
+        out = model({"tokens": codes})
+        opt.zero_grad()
+        out["loss"].backward()
+        opt.step()
+        losses.append(out["loss"].item())
+    assert np.mean(losses[-20:]) < 0.25 * np.mean(losses[:20])
+    model.eval()
+    pred, _ = model.predict(codes, steps=8, schedule="cosine", temperature=1.0, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        pred_frames = tok.decode(pred[:, 1:].flatten(0, 1)).reshape(8, 3, 3, 32, 32)
+    truth = videos[:, 1:]
+    copy_last = videos[:, :1].expand_as(truth)
+    assert psnr(pred_frames, truth) > psnr(copy_last, truth) + 3.0
