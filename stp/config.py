@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
 
@@ -83,8 +84,34 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
     return data
 
 
+def unknown_keys(cls: type, data: Any, prefix: str = "") -> list[str]:
+    """Dotted paths of keys in `data` that are not fields of dataclass `cls` (recursing into nested ones)."""
+    if not (dataclasses.is_dataclass(cls) and isinstance(data, dict)):
+        return []
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls)}
+    found = [f"{prefix}{key}" for key in data if key not in fields]
+    for key, value in data.items():
+        if key not in fields:
+            continue
+        hint = hints[key]
+        candidates = [hint, *typing.get_args(hint)]
+        for candidate in candidates:
+            if dataclasses.is_dataclass(candidate):
+                found += unknown_keys(candidate, value, f"{prefix}{key}.")
+            elif typing.get_origin(candidate) is list and isinstance(value, list):
+                inner = typing.get_args(candidate)[0] if typing.get_args(candidate) else None
+                if dataclasses.is_dataclass(inner):
+                    for index, item in enumerate(value):
+                        found += unknown_keys(inner, item, f"{prefix}{key}[{index}].")
+    return found
+
+
 def from_dict(cls: type[T], data: dict[str, Any], source: str = "config") -> T:
     """Build a dataclass strictly (unknown keys and wrong types are errors naming the key)."""
+    unknown = unknown_keys(cls, data)
+    if unknown:
+        raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)} for {cls.__name__}")
     try:
         return dacite.from_dict(cls, data, config=dacite.Config(strict=True, cast=[tuple, Path]))
     except dacite.UnexpectedDataError as error:

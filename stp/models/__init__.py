@@ -1,9 +1,9 @@
-"""Model factory with timm-style names: `{vit,mae,stp}_vit_{tiny,small,base,large,huge}_patch{8,14,16}`.
+"""Model factory with timm-style names: `[mae_|stp_]vit_{tiny,small,base,large,huge}_patch{8,14,16}`.
 
     create_model("stp_vit_base_patch16")                 # the released STP ViT-B/16 layout
     create_model("mae_vit_tiny_patch16", img_size=112)   # overrides go to the constructor
 
-`vit_*` is the bare encoder, `mae_*` adds the MAE decoder, `stp_*` the spatial and temporal decoders.
+`vit_*` (timm's name) is the bare encoder, `mae_*` adds the MAE decoder, `stp_*` the spatial and temporal decoders.
 Decoders default to the papers' 512 dim / 8 blocks / 16 heads for base and larger encoders, and to
 256 / 4 / 8 for tiny and small ones (a toolkit choice: a ViT-B-sized decoder would dominate a tiny
 encoder's step time).
@@ -21,16 +21,16 @@ from stp.models.stp import STPViT
 from stp.models.vit import VIT_SIZES, VisionTransformer
 
 OBJECTIVES: dict[str, type[nn.Module]] = {"vit": VisionTransformer, "mae": MaskedAutoencoderViT, "stp": STPViT}
-_NAME = re.compile(r"^(vit|mae|stp)_vit_(tiny|small|base|large|huge)_patch(\d+)$")
+_NAME = re.compile(r"^(?:(mae|stp)_)?vit_(tiny|small|base|large|huge)_patch(\d+)$")
 
 
 def parse_model_name(name: str) -> tuple[str, str, int]:
     match = _NAME.match(name)
     if match is None:
         raise ValueError(
-            f"unknown model name {name!r}; expected {{vit,mae,stp}}_vit_{{{','.join(VIT_SIZES)}}}_patch{{8,16}}"
+            f"unknown model name {name!r}; expected [mae_|stp_]vit_{{{','.join(VIT_SIZES)}}}_patch{{8,16}}"
         )
-    return match.group(1), match.group(2), int(match.group(3))
+    return match.group(1) or "vit", match.group(2), int(match.group(3))
 
 
 def model_kwargs(name: str, **overrides: Any) -> dict[str, Any]:

@@ -93,15 +93,18 @@ class MaskedAutoencoderViT(VisionTransformer):
             x = block(x)
         return self.decoder_pred(self.decoder_norm(x))[:, 1:, :]
 
-    def reconstruct(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
-        latent, mask, ids_restore = self.forward_encoder(images, self.mask_ratio)
+    def reconstruct(self, images: torch.Tensor, noise: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        latent, mask, ids_restore = self.forward_encoder(images, self.mask_ratio, noise)
         pred = self.forward_decoder(latent, ids_restore)
         loss = reconstruction_loss(images, pred, mask, self.patch_size, self.norm_pix_loss)
         return {"loss": loss, "pred": pred, "mask": mask}
 
     def forward(self, batch: dict[str, torch.Tensor] | torch.Tensor) -> dict[str, torch.Tensor]:
-        images = batch["frames"][:, 0] if isinstance(batch, dict) else batch
-        out = self.reconstruct(images)
+        """`batch["mask_noise"]` (B, T, L), when present, fixes the masks (see random_masking)."""
+        if not isinstance(batch, dict):
+            batch = {"frames": batch.unsqueeze(1)}
+        noise = batch.get("mask_noise")
+        out = self.reconstruct(batch["frames"][:, 0], None if noise is None else noise[:, 0])
         return {"loss": out["loss"]}
 
     @torch.no_grad()

@@ -160,9 +160,13 @@ class STPViT(VisionTransformer):
             x = x[:, num_context:]
         return self.decoder_pred_2(self.decoder_norm(x))[:, 1:, :]
 
-    def predict(self, current: torch.Tensor, future: torch.Tensor) -> dict[str, torch.Tensor]:
-        latent_c, mask_c, ids_c = self.forward_encoder(current, self.current_mask_ratio)
-        latent_f, mask_f, ids_f = self.forward_encoder(future, self.future_mask_ratio)
+    def predict(
+        self, current: torch.Tensor, future: torch.Tensor, noise: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """`noise` (B, 2, L), when given, fixes the current and future masks."""
+        noise_c, noise_f = (None, None) if noise is None else (noise[:, 0], noise[:, 1])
+        latent_c, mask_c, ids_c = self.forward_encoder(current, self.current_mask_ratio, noise_c)
+        latent_f, mask_f, ids_f = self.forward_encoder(future, self.future_mask_ratio, noise_f)
         pred_f = self.forward_temporal_decoder(latent_f, ids_f, latent_c)
         loss_t = reconstruction_loss(future, pred_f, mask_f, self.patch_size, self.norm_pix_loss)
         out = {"loss_temporal": loss_t, "pred_future": pred_f, "mask_future": mask_f, "mask_current": mask_c}
@@ -179,7 +183,7 @@ class STPViT(VisionTransformer):
         frames = batch["frames"]
         if frames.ndim != 5 or frames.shape[1] < 2:
             raise ValueError(f"STP needs frame pairs (B, 2, 3, H, W), got {tuple(frames.shape)}")
-        out = self.predict(frames[:, 0], frames[:, 1])
+        out = self.predict(frames[:, 0], frames[:, 1], batch.get("mask_noise"))
         return {key: value for key, value in out.items() if key.startswith("loss")}
 
     @torch.no_grad()

@@ -135,15 +135,20 @@ class PatchEmbed(nn.Module):
 # --------------------------------------------------------------------------------------------
 # Masking and patch helpers
 # --------------------------------------------------------------------------------------------
-def random_masking(x: torch.Tensor, mask_ratio: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def random_masking(
+    x: torch.Tensor, mask_ratio: float, noise: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """MAE's per-sample random masking.
 
-    Keeps the first `int(L * (1 - mask_ratio))` tokens of an argsort of uniform noise.
-    Returns (kept tokens (B, len_keep, D), mask (B, L) with 1 on removed patches, ids_restore (B, L)).
+    Keeps the first `int(L * (1 - mask_ratio))` tokens of an argsort of uniform `noise` (B, L)
+    (drawn here when not given; the training loop passes noise fixed per sample so that resumed
+    and multi-process runs draw the same masks). Returns (kept tokens (B, len_keep, D),
+    mask (B, L) with 1 on removed patches, ids_restore (B, L)).
     """
     B, L, D = x.shape
     len_keep = int(L * (1 - mask_ratio))
-    noise = torch.rand(B, L, device=x.device)
+    if noise is None:
+        noise = torch.rand(B, L, device=x.device)
     ids_shuffle = torch.argsort(noise, dim=1)
     ids_restore = torch.argsort(ids_shuffle, dim=1)
     ids_keep = ids_shuffle[:, :len_keep]
@@ -234,13 +239,18 @@ class VisionTransformer(nn.Module):
     def grid_size(self) -> tuple[int, int]:
         return self.patch_embed.grid_size
 
+    @property
+    def num_patches(self) -> int:
+        """L, the length of the masking noise the training loop draws per frame."""
+        return self.patch_embed.num_patches
+
     def forward_encoder(
-        self, x: torch.Tensor, mask_ratio: float = 0.0
+        self, x: torch.Tensor, mask_ratio: float = 0.0, noise: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Images -> (tokens (B, 1 + kept, D) after the final norm, mask (B, L), ids_restore (B, L))."""
         x = self.patch_embed(x) + self.pos_embed[:, 1:, :]
         if mask_ratio > 0:
-            x, mask, ids_restore = random_masking(x, mask_ratio)
+            x, mask, ids_restore = random_masking(x, mask_ratio, noise)
         else:
             B, L, _ = x.shape
             mask = x.new_zeros(B, L)

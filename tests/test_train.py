@@ -1,0 +1,168 @@
+"""The training loop on real video files: losses fall, exact resume, torchrun DDP equals one process."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import av
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from stp.checkpoint import read_checkpoint
+from stp.config import from_dict
+from stp.train import GlobalBatchSampler, TrainConfig, learning_rate, param_groups, run_training
+
+SIZE = 48
+
+
+def write_toy_video(path: Path, num_frames: int = 40, offset: int = 0) -> None:
+    """A bright square moving right at one pixel per frame over a dark gradient: learnable and predictable."""
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=30)
+        stream.width = stream.height = SIZE
+        stream.pix_fmt = "yuv420p"
+        stream.options = {"crf": "10"}
+        y, x = np.mgrid[0:SIZE, 0:SIZE]
+        for t in range(num_frames):
+            image = np.zeros((SIZE, SIZE, 3), np.uint8)
+            image[..., 2] = (x + y).astype(np.uint8) * 2
+            left = (t + offset) % (SIZE - 12)
+            image[16:28, left : left + 12] = (240, 200, 40)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+
+
+@pytest.fixture(scope="module")
+def video_folder(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("videos")
+    for k in range(3):
+        write_toy_video(folder / f"clip{k}.mp4", offset=7 * k)
+    return folder
+
+
+def make_config(video_folder: Path, run_dir: Path, objective: str, **top) -> TrainConfig:
+    data = {
+        "sources": [{"kind": "videos", "path": str(video_folder)}], "cache_dir": str(run_dir.parent / "index"),
+        "image_size": 32, "num_frames": 1 if objective == "mae" else 2, "frame_interval": 4,
+        "sampling": "fixed", "frames_per_sample": 4, "num_workers": 0,
+    }
+    kwargs = {"depth": 2, "decoder_embed_dim": 64, "decoder_depth": 1, "decoder_num_heads": 4}
+    if objective == "stp":
+        kwargs.update(current_mask_ratio=0.5, future_mask_ratio=0.75)
+    else:
+        kwargs.update(mask_ratio=0.5)
+    config = {
+        "model": {"name": f"{objective}_vit_tiny_patch16", "kwargs": kwargs},
+        "data": data,
+        "optim": {"lr": 1e-3, "warmup_steps": 3},
+        "batch_size": 8, "max_steps": 40, "run_dir": str(run_dir), "checkpoint_every": 1000,
+        "log_every": 5, "preview_every": 1000, "amp": "none", "seed": 3, "deterministic": True,
+    }
+    for key, value in top.items():
+        config[key] = value
+    return from_dict(TrainConfig, config)
+
+
+def read_metrics(run_dir: Path) -> list[dict]:
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def weights(checkpoint: Path) -> dict[str, torch.Tensor]:
+    return read_checkpoint(checkpoint)[0]
+
+
+def test_lr_schedule_and_param_groups():
+    assert learning_rate(0, 1.0, 0.0, 10, 100) == pytest.approx(0.1)
+    assert learning_rate(9, 1.0, 0.0, 10, 100) == pytest.approx(1.0)
+    assert learning_rate(10, 1.0, 0.0, 10, 100) == pytest.approx(1.0)
+    assert learning_rate(55, 1.0, 0.1, 10, 100) == pytest.approx(0.1 + 0.9 * 0.5)
+    assert learning_rate(100, 1.0, 0.1, 10, 100) == pytest.approx(0.1)
+    from stp.models import create_model
+
+    model = create_model("stp_vit_tiny_patch16", img_size=32, depth=1, decoder_depth=1)
+    decay, no_decay = param_groups(model, 0.05)
+    named = {id(p): n for n, p in model.named_parameters()}
+    no_decay_names = {named[id(p)] for p in no_decay["params"]}
+    assert {"cls_token", "mask_token", "blocks.0.norm1.weight", "blocks.0.attn.qkv.bias"} <= no_decay_names
+    assert "blocks.0.attn.qkv.weight" in {named[id(p)] for p in decay["params"]}
+    assert "pos_embed" not in named.values() or all("pos_embed" not in named[id(p)] for p in decay["params"])
+
+
+def test_sampler_splits_global_batches_into_rank_chunks():
+    single = list(GlobalBatchSampler(20, 8, seed=1))
+    ranks = [list(GlobalBatchSampler(20, 4, seed=1, rank=r, world_size=2)) for r in range(2)]
+    assert len(single) == 16
+    assert single[0:4] == ranks[0][0:4] and single[4:8] == ranks[1][0:4] and single[8:12] == ranks[0][4:8]
+    resumed = GlobalBatchSampler(20, 8, seed=1)
+    resumed.set_position(0, 1)
+    assert list(resumed) == single[8:]
+
+
+@pytest.mark.parametrize("objective", ["mae", "stp"])
+def test_loss_falls_on_a_toy_video_and_run_folder_is_complete(video_folder, tmp_path, objective):
+    run_dir = tmp_path / objective
+    cfg = make_config(video_folder, run_dir, objective, preview_every=40)
+    checkpoint = run_training(cfg)
+    metrics = read_metrics(run_dir)
+    assert [m["step"] for m in metrics] == [5, 10, 15, 20, 25, 30, 35, 40]
+    assert metrics[-1]["loss"] < 0.8 * metrics[0]["loss"], [m["loss"] for m in metrics]
+    if objective == "stp":
+        assert {"loss_spatial", "loss_temporal"} <= set(metrics[-1])
+    assert (run_dir / "config.yaml").is_file() and yaml.safe_load((run_dir / "config.yaml").read_text())["max_steps"] == 40
+    assert (run_dir / "previews" / "step_00000040.png").stat().st_size > 1000
+    assert any((run_dir / "tb").iterdir())
+    assert checkpoint.name == "step_00000040" and (checkpoint / "training_state.pt").is_file()
+    config = json.loads((checkpoint / "config.json").read_text())
+    assert config["objective"] == objective and config["image_size"] == 32 and config["step"] == 40
+
+
+def test_killed_and_resumed_run_ends_with_the_same_weights(video_folder, tmp_path):
+    # 3 clips x 10 samples = 30 samples, batch 8: 3 steps per epoch, so the resume lands mid-epoch.
+    full = make_config(video_folder, tmp_path / "full", "stp", max_steps=8, checkpoint_every=4, keep_last=5)
+    final = run_training(full)
+    # The interrupted run: the same run folder as it was after step 4 (the step-8 checkpoint never written).
+    interrupted = tmp_path / "interrupted"
+    shutil.copytree(tmp_path / "full", interrupted)
+    shutil.rmtree(interrupted / "checkpoints" / "step_00000008")
+    resumed_cfg = make_config(video_folder, interrupted, "stp", max_steps=8, checkpoint_every=4, keep_last=5)
+    resumed = run_training(resumed_cfg, resume=True)
+    a, b = weights(final), weights(resumed)
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+    state = torch.load(resumed / "training_state.pt", weights_only=False)
+    assert state["step"] == 8 and state["epoch"] == 2 and state["batch_in_epoch"] == 2
+
+
+@pytest.mark.slow
+def test_two_process_gloo_ddp_matches_one_process(video_folder, tmp_path):
+    one = make_config(video_folder, tmp_path / "one", "stp", max_steps=4, batch_size=8)
+    single = run_training(one)
+    two_dir = tmp_path / "two"
+    cfg = make_config(video_folder, two_dir, "stp", max_steps=4, batch_size=4)
+    config_path = tmp_path / "two.yaml"
+    from stp.config import to_dict
+
+    config_path.write_text(yaml.safe_dump(to_dict(cfg)))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+         "-m", "stp.cli", "pretrain", "--config", str(config_path)],
+        env=env, capture_output=True, text=True, timeout=600,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    a, b = weights(single), weights(two_dir / "checkpoints" / "step_00000004")
+    for name in a:
+        # Adam turns float-summation-order differences of near-zero gradients into small update
+        # differences; updates are ~lr = 1e-3 per step, so agreement to 1e-4 means the same training.
+        assert torch.allclose(a[name], b[name], atol=1e-4, rtol=1e-3), (name, (a[name] - b[name]).abs().max())
+    # The logged losses are the global-batch means in both runs (DDP averages them over ranks).
+    loss_one, loss_two = read_metrics(tmp_path / "one")[-1]["loss"], read_metrics(two_dir)[-1]["loss"]
+    assert loss_one == pytest.approx(loss_two, rel=1e-4)
