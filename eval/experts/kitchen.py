@@ -1,0 +1,417 @@
+"""Scripted Franka-Kitchen experts: end-effector waypoint controllers, closed-loop on the simulator.
+
+Each step the expert reads the simulator state (site, joint-anchor and joint positions), picks an
+end-effector target (position, orientation, gripper) from a small per-task phase machine, and
+turns it into the env's action:
+
+* damped least-squares IK on `mj_jacSite` of the `end_effector` site (position + orientation),
+  with a nullspace pull to the nominal posture (the env's initial arm joints) and the joint
+  targets kept inside the joint ranges;
+* gravity feed-forward: the env's position actuators (`ctrl = q_obs + 0.16 a`) sag under
+  gravity, so the target is offset by `qfrc_bias / kp`;
+* doors and knobs are moved along their joint arc: the next handle target is the current handle
+  position rotated about the joint axis by a small step, so the fingers push the handle where it
+  can actually go; when the handle slips out of the fingers (a stalled door), the expert lets go,
+  backs off and grasps again.
+
+Optional Gaussian action noise (seeded in `reset(seed)`) varies the demonstrations; the
+controller is closed-loop, so it corrects the noise on the next step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from eval.suites.base import Expert, Observation
+
+# End-effector orientation with the fingers pointing forward (+y, into the kitchen) and the
+# finger (closing) axis along world x: columns are the site's x, y, z axes in the world.
+R_FORWARD = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+OPEN, CLOSE = 1.0, -1.0
+# Start guesses for the pre-grasp IK solve: the env's start posture family with the shoulder
+# off its limit, and an elbow-up posture with the fingers forward.
+IK_GUESSES = (
+    np.array([-1.0, -1.2, 1.5, -2.1, 0.0, 1.7, 1.2]),
+    np.array([0.0, -0.5, 0.0, -2.2, 0.0, 1.7, 0.0]),
+    np.array([-1.5, -0.9, 1.5, -1.0, 0.0, 1.0, 0.8]),
+)
+READY_TOL = 0.1  # rad: the joint-space move to the pre-grasp posture is done
+
+
+def rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_axis(axis: np.ndarray, angle: float) -> np.ndarray:
+    quat = np.zeros(4)
+    mujoco.mju_axisAngle2Quat(quat, np.asarray(axis, dtype=np.float64), float(angle))
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, quat)
+    return mat.reshape(3, 3)
+
+
+def orientation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
+    """Rotation vector taking `current` to `target` (world frame)."""
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, (target @ current.T).reshape(-1))
+    vel = np.zeros(3)
+    mujoco.mju_quat2Vel(vel, quat, 1.0)
+    return vel
+
+
+@dataclass
+class Target:
+    pos: np.ndarray
+    rot: np.ndarray
+    grip: float  # OPEN or CLOSE
+    max_step: float = 0.05  # metres of end-effector motion asked per step
+
+
+class KitchenExpert(Expert):
+    """Waypoint expert for every task of `eval.suites.kitchen` (one phase machine per task)."""
+
+    damping = 0.05  # DLS lambda
+    null_gain = 0.2
+    rot_weight = 0.5
+    gain = 1.5  # joint-target overshoot: the position servo covers part of the way per 80 ms step
+
+    def __init__(self, env, action_noise: float = 0.0) -> None:
+        self.env = env
+        self.model, self.data = env.model, env.data
+        self.action_noise = float(action_noise)
+        self.ee_site = self.model.site("end_effector").id
+        self.q_nominal = IK_GUESSES[0].copy()
+        self.scratch = mujoco.MjData(self.model)
+        self.q_low = self.model.jnt_range[:7, 0] + 0.01
+        self.q_high = self.model.jnt_range[:7, 1] - 0.01
+        self.kp = self.model.actuator_gainprm[:7, 0].copy()
+        self.plan = {
+            "slide-cabinet": self._slide_cabinet,
+            "light-switch": self._light_switch,
+            "hinge-cabinet": self._hinge_cabinet,
+            "bottom-burner": self._knob,
+            "top-burner": self._knob,
+            "microwave": self._microwave,
+        }[env.task]
+        self.reset(0)
+
+    # --- Expert interface -------------------------------------------------------------------
+    def reset(self, seed: int) -> None:
+        """Seed the noise and plan the first move: a joint-space move to an IK pre-grasp posture."""
+        self.rng = np.random.default_rng(int(seed) + 7919)
+        self.phase = "approach"
+        self.timer = 0
+        self.memory: dict[str, float] = {}
+        first = self.plan()
+        self.q_nominal = self.solve_ik(first.pos, first.rot)
+        self.ready_grip = first.grip
+        self.goto("ready")
+
+    def act(self, observation: Observation) -> np.ndarray:
+        if self.phase == "ready":
+            action = self.track_joints(self.q_nominal, self.ready_grip)
+            if np.abs(self.data.qpos[:7] - self.q_nominal).max() < READY_TOL:
+                self.goto("approach")
+        else:
+            target = self.plan()
+            action = self.track(target)
+        self.timer += 1
+        if self.action_noise > 0:
+            action[:7] = action[:7] + self.rng.normal(0.0, self.action_noise, 7)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
+
+    # --- low level --------------------------------------------------------------------------
+    @property
+    def ee_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self.ee_site].copy()
+
+    @property
+    def ee_rot(self) -> np.ndarray:
+        return self.data.site_xmat[self.ee_site].reshape(3, 3).copy()
+
+    def site(self, name: str) -> np.ndarray:
+        return self.data.site(name).xpos.copy()
+
+    def joint(self, name: str) -> float:
+        return float(self.data.qpos[self.model.joint(name).qposadr[0]])
+
+    def joint_frame(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        jid = self.model.joint(name).id
+        return self.data.xanchor[jid].copy(), self.data.xaxis[jid].copy()
+
+    def solve_ik(self, pos: np.ndarray, rot: np.ndarray, iterations: int = 150) -> np.ndarray:
+        """Kinematic DLS IK (on a scratch copy of the state) from a few start guesses.
+
+        Returns the solution with the smallest pose error, then the largest joint-limit margin;
+        it becomes the ready posture and the nullspace posture of the episode.
+        """
+        model, scratch = self.model, self.scratch
+        scratch.qpos[:] = self.data.qpos
+        best, best_score = None, np.inf
+        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        for guess in (*IK_GUESSES, self.data.qpos[:7].copy()):
+            q = np.clip(guess, self.q_low, self.q_high)
+            for _ in range(iterations):
+                scratch.qpos[:7] = q
+                mujoco.mj_kinematics(model, scratch)
+                mujoco.mj_comPos(model, scratch)
+                mujoco.mj_jacSite(model, scratch, jacp, jacr, self.ee_site)
+                jac = np.vstack([jacp[:, :7], jacr[:, :7]])
+                err = np.concatenate(
+                    [pos - scratch.site_xpos[self.ee_site],
+                     orientation_error(rot, scratch.site_xmat[self.ee_site].reshape(3, 3))]
+                )
+                dq = jac.T @ np.linalg.solve(jac @ jac.T + 0.01 * np.eye(6), err)
+                margin_pull = 0.05 * ((self.q_low + self.q_high) / 2 - q)
+                q = np.clip(q + dq + margin_pull, self.q_low, self.q_high)
+            error = np.linalg.norm(err[:3]) + 0.1 * np.linalg.norm(err[3:])
+            margin = np.min(np.minimum(q - self.q_low, self.q_high - q))
+            score = error + 0.01 * max(0.0, 0.3 - margin)
+            if score < best_score:
+                best, best_score = q.copy(), score
+        return best
+
+    def track_joints(self, q_target: np.ndarray, grip: float = OPEN) -> np.ndarray:
+        """Joint-space move (used to leave the env's folded start posture for the ready posture)."""
+        q = self.data.qpos[:7]
+        ctrl = q + self.gain * (q_target - q) + self.data.qfrc_bias[:7] / self.kp
+        action = np.zeros(9)
+        action[:7] = (ctrl - self.env.observed_qpos[:7]) / self.env.action_scale
+        action[7:] = grip
+        return action
+
+    def track(self, target: Target) -> np.ndarray:
+        """One DLS IK step towards `target`, as an env action (gravity feed-forward included)."""
+        model, data = self.model, self.data
+        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        mujoco.mj_jacSite(model, data, jacp, jacr, self.ee_site)
+        jac = np.vstack([jacp[:, :7], self.rot_weight * jacr[:, :7]])
+        dp = target.pos - self.ee_pos
+        norm = np.linalg.norm(dp)
+        if norm > target.max_step:
+            dp *= target.max_step / norm
+        dr = orientation_error(target.rot, self.ee_rot)
+        rnorm = np.linalg.norm(dr)
+        if rnorm > 0.15:
+            dr *= 0.15 / rnorm
+        err = np.concatenate([dp, self.rot_weight * dr])
+        q = data.qpos[:7].copy()
+        free = np.ones(7, dtype=bool)
+        for _ in range(4):  # joint-limit handling: lock joints that would pass a limit, re-solve
+            jf = jac * free
+            pinv = jf.T @ np.linalg.inv(jf @ jf.T + self.damping**2 * np.eye(6))
+            dq = pinv @ err
+            dq += ((np.eye(7) - pinv @ jf) @ (self.null_gain * (self.q_nominal - q))) * free
+            step = q + self.gain * dq
+            blocked = free & (((step < self.q_low) & (dq < 0)) | ((step > self.q_high) & (dq > 0)))
+            if not blocked.any():
+                break
+            free &= ~blocked
+        q_target = np.clip(q + self.gain * dq, self.q_low, self.q_high)
+        ctrl = q_target + data.qfrc_bias[:7] / self.kp
+        action = np.zeros(9)
+        action[:7] = (ctrl - self.env.observed_qpos[:7]) / self.env.action_scale
+        action[7:] = target.grip
+        return action
+
+    def near(self, pos: np.ndarray, tol: float) -> bool:
+        return bool(np.linalg.norm(self.ee_pos - pos) < tol)
+
+    def goto(self, phase: str) -> None:
+        self.phase, self.timer = phase, 0
+
+    def hold(self, grip: float = CLOSE) -> Target:
+        if "hold" not in self.memory:
+            self.memory["hold"] = 1.0
+            self._hold = self.ee_pos
+        return Target(self._hold, self.ee_rot, grip)
+
+    # --- tasks ------------------------------------------------------------------------------
+    def _slide_cabinet(self) -> Target:
+        """Put the open fingers around the handle, then pull it along +x (the door's slide axis)."""
+        handle = self.site("slide_site")
+        if self.joint("slide_cabinet") > 0.3:
+            return self.hold(OPEN)
+        pre = handle + np.array([0.0, -0.12, 0.0])
+        if self.phase == "approach":
+            if self.near(pre, 0.03):
+                self.goto("insert")
+            return Target(pre, R_FORWARD, OPEN)
+        if self.phase == "insert":
+            if self.near(handle, 0.015) or self.timer > 20:
+                self.goto("pull")
+            return Target(handle, R_FORWARD, OPEN, max_step=0.03)
+        # pull: the left finger pushes the handle along the slide axis
+        if abs(self.ee_pos[1] - handle[1]) > 0.04 or abs(self.ee_pos[2] - handle[2]) > 0.06:
+            self.goto("approach")
+        return Target(handle + np.array([0.08, 0.0, 0.0]), R_FORWARD, OPEN, max_step=0.04)
+
+    def _microwave(self) -> Target:
+        """Grasp the handle and pull it along the door's arc, re-grasping when it slips."""
+        # Grasp the vertical handle 7 cm above its centre: the centre is at the arm's low reach.
+        handle = self.site("microhandle_site") + np.array([0.0, 0.0, 0.07])
+        angle = self.joint("microwave")
+        if angle < -0.65:
+            return self.hold(OPEN)
+        anchor, axis = self.joint_frame("microwave")
+        # Fingers along the door's normal when closed (the microwave stands yawed by 0.3 rad),
+        # turning with the door by half its angle.
+        rot = rot_z(0.3 + 0.5 * angle) @ R_FORWARD
+        approach = rot[:, 2]
+        pre = handle - 0.12 * approach
+        if self.phase == "approach":
+            if self.near(pre, 0.03):
+                self.goto("insert")
+            return Target(pre, rot, OPEN)
+        if self.phase == "insert":
+            if self.near(handle, 0.015) or self.timer > 20:
+                self.goto("grasp")
+            return Target(handle, rot, OPEN, max_step=0.03)
+        if self.phase == "grasp":
+            if self.timer > 4:
+                self.goto("pull")
+            return Target(handle, rot, CLOSE)
+        # pull along the arc: the handle rotated further open about the hinge axis
+        if self.phase == "pull" and not self.near(handle, 0.05):
+            self.goto("release")  # the handle slipped out of the fingers
+        if self.phase == "release":
+            if self.timer > 3:
+                self.goto("approach")
+            return Target(self.ee_pos - 0.05 * approach, rot, OPEN)
+        nxt = anchor + rot_axis(axis, -0.15) @ (handle - anchor)
+        return Target(nxt, rot, CLOSE, max_step=0.04)
+
+    def _hinge_cabinet(self) -> Target:
+        """Right door: fingers around the handle; the finger on the hinge-far side pushes it along the arc."""
+        handle = self.site("hinge_site2")
+        angle = self.joint("right_hinge_cabinet")
+        if angle > 1.35:
+            return self.hold(OPEN)
+        anchor, axis = self.joint_frame("right_hinge_cabinet")
+        rot = R_FORWARD
+        pre = handle + np.array([0.0, -0.12, 0.0])
+        if self.phase == "approach":
+            if self.near(pre, 0.03):
+                self.goto("insert")
+            return Target(pre, rot, OPEN)
+        if self.phase == "insert":
+            if self.near(handle, 0.015) or self.timer > 20:
+                self.goto("grasp")
+            return Target(handle, rot, OPEN, max_step=0.03)
+        if self.phase == "grasp":
+            if self.timer > 4:
+                self.goto("pull")
+            return Target(handle, rot, CLOSE)
+        if self.phase == "pull" and not self.near(handle, 0.05):
+            self.goto("release")  # the handle slipped out of the fingers
+        if self.phase == "release":
+            if self.timer > 3:
+                self.goto("approach")
+            return Target(self.ee_pos + np.array([0.0, -0.05, 0.0]), rot, OPEN)
+        nxt = anchor + rot_axis(axis, 0.2) @ (handle - anchor)
+        return Target(nxt, rot, CLOSE, max_step=0.04)
+
+    def _light_switch(self) -> Target:
+        """Push the switch lever from its +x side along its arc towards -x."""
+        lever = self.site("light_site")
+        angle = self.joint("light_switch")
+        if angle < -0.6:
+            return self.hold(CLOSE)
+        anchor, axis = self.joint_frame("light_switch")
+        side = np.array([0.045, 0.0, 0.0])
+        pre = lever + side + np.array([0.0, -0.1, 0.0])
+        if self.phase == "approach":
+            if self.near(pre, 0.03):
+                self.goto("insert")
+            return Target(pre, R_FORWARD, CLOSE)
+        if self.phase == "insert":
+            if self.near(lever + side, 0.015) or self.timer > 20:
+                self.goto("push")
+            return Target(lever + side, R_FORWARD, CLOSE, max_step=0.03)
+        nxt = anchor + rot_axis(axis, -0.3) @ (lever - anchor)
+        return Target(nxt + side * 0.3, R_FORWARD, CLOSE, max_step=0.03)
+
+    def _knob(self) -> Target:
+        """Grasp the knob's bar and twist the wrist about the knob axis."""
+        name = {"bottom-burner": "2", "top-burner": "4"}[self.env.task]
+        # Grasp the bar's front part: deeper, the fingertips would hit the knob's disc.
+        knob = self.site(f"knob{name}_site") + np.array([0.0, -0.033, 0.0])
+        angle = self.joint(f"knob_Joint_{name}")
+        if angle < -0.85:
+            return self.hold(OPEN)
+        _, axis = self.joint_frame(f"knob_Joint_{name}")
+        pre = knob + np.array([0.0, -0.12, 0.0])
+        if self.phase == "approach":
+            if self.near(pre, 0.03):
+                self.goto("insert")
+            return Target(pre, R_FORWARD, OPEN)
+        if self.phase == "insert":
+            if self.near(knob, 0.01) or self.timer > 20:
+                self.goto("grasp")
+            return Target(knob, R_FORWARD, OPEN, max_step=0.03)
+        if self.phase == "grasp":
+            if self.timer > 4:
+                self.goto("twist")
+            return Target(knob, R_FORWARD, CLOSE)
+        rot = rot_axis(axis, min(angle - 0.3, 0.0)) @ R_FORWARD
+        return Target(knob, rot, CLOSE, max_step=0.02)
+
+
+def run_episode(env, expert: KitchenExpert, seed: int, horizon: int | None = None) -> dict:
+    """One expert episode without images; returns success, steps and seconds."""
+    start = time.perf_counter()
+    obs = env.reset(seed)
+    expert.reset(seed)
+    horizon = horizon or env.horizon
+    success, steps = False, 0
+    for steps in range(1, horizon + 1):
+        obs, _, done, _ = env.step(expert.act(obs))
+        success = obs.success
+        if done:
+            break
+    return {"seed": seed, "success": bool(success), "steps": steps, "seconds": time.perf_counter() - start}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Expert success rate per task over seeds (no rendering): python -m eval.experts.kitchen."""
+    from eval.suites.kitchen import TASKS, KitchenTaskEnv
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--seeds", type=int, default=50, help="seeds 0..N-1")
+    parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--action-noise", type=float, default=0.0)
+    parser.add_argument("--out", default=None, help="append one JSON line per task here")
+    args = parser.parse_args(argv)
+    for task in args.tasks:
+        env = KitchenTaskEnv(task, cameras=())
+        expert = KitchenExpert(env, action_noise=args.action_noise)
+        episodes = [run_episode(env, expert, s) for s in range(args.first_seed, args.first_seed + args.seeds)]
+        env.close()
+        record = {
+            "task": task,
+            "episodes": len(episodes),
+            "action_noise": args.action_noise,
+            "success": float(np.mean([e["success"] for e in episodes])),
+            "mean_steps": float(np.mean([e["steps"] for e in episodes if e["success"]] or [0])),
+            "max_steps": int(max([e["steps"] for e in episodes if e["success"]] or [0])),
+            "seconds_per_episode": float(np.mean([e["seconds"] for e in episodes])),
+            "failed_seeds": [e["seed"] for e in episodes if not e["success"]],
+        }
+        print(json.dumps(record), flush=True)
+        if args.out:
+            with open(args.out, "a") as f:
+                f.write(json.dumps(record) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,220 @@
+"""Franka Kitchen on gymnasium-robotics 1.4.2 `FrankaKitchen-v1`, one task per env, seeded scenes.
+
+The STP paper evaluates on R3M's RoboHive v0.0.5 kitchen (mujoco-py, MuJoCo 2.1), which does
+not run here; `FrankaKitchen-v1` ships the same kitchen model. Differences that matter:
+
+* `FrankaKitchen-v1.reset` restores one fixed state whatever the seed, so this suite adds its
+  own seeded initial-state randomisation in the spirit of the R3M kitchen (which shifts the
+  desk by U(+-0.1) m at reset): at `reset(seed)`, with `rng = np.random.default_rng(seed)`,
+    - the 7 arm joints are jittered by U(+-JOINT_JITTER) x their joint range (3 %, i.e.
+      0.08-0.17 rad), clipped to the range; the fingers start open as in the env;
+    - the whole desk (counters, oven, knobs, light, cabinets, microwave) is shifted by
+      U(+-DESK_SHIFT) m in x and y (the kettle moves with it, staying on its burner).
+  The same seed gives the same scene for demos and evaluation; the cameras stay fixed in the
+  world, so the kitchen moves in the images as in R3M.
+* Success: a task is complete when its goal error is under 0.3 (the env's own rule,
+  `BONUS_THRESH`, on the env's goal joints). R3M counts an episode as solved when the goal is
+  met for more than 5 steps; here `Observation.success` is the per-step completion and the
+  episode ends (`done`) once it has held for `HOLD_STEPS` = 6 consecutive steps, so
+  "success at the last step" (the suite-wide metric) equals R3M's rule whenever the episode
+  ends early, and is the plain last-step success at the horizon.
+* Horizon: the modern env moves joints at most 0.16 rad per 80 ms step (actions are joint
+  velocities clipped to [-1, 1] and scaled by 2), so the reference's 50 steps are too few for
+  the hinge door; `HORIZON` = 120 steps (9.6 s) covers the scripted experts (< 100 steps on
+  the randomised suite, see docs/kitchen.md) with margin.
+
+Observations: images of `left_cap` / `right_cap` rendered by one `mujoco.Renderer` per env
+(shadows and reflections off unless `RenderConfig` turns them on); proprio = the 9 robot joint
+positions as the env observes them (with its small observation noise); state = the env's 59-D
+observation followed by the 3-D desk offset (62-D).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
+
+# Suite task name -> FrankaKitchen-v1 task name.
+TASKS: dict[str, str] = {
+    "slide-cabinet": "slide cabinet",
+    "light-switch": "light switch",
+    "hinge-cabinet": "hinge cabinet",
+    "bottom-burner": "bottom burner",
+    "top-burner": "top burner",
+    "microwave": "microwave",
+}
+# The STP paper's five (R3M: sliding door, light on, door open, knob turn, microwave).
+EVALUATION_TASKS = ("slide-cabinet", "light-switch", "hinge-cabinet", "bottom-burner", "microwave")
+CAMERAS = ("left_cap", "right_cap")
+
+JOINT_JITTER = 0.03  # fraction of each arm joint's range
+DESK_SHIFT = 0.1  # metres, x and y
+HOLD_STEPS = 6  # success held for more than 5 steps ends the episode
+HORIZON = 120
+
+
+def canonical_task(task: str) -> str:
+    """Accept 'bottom-burner', 'bottom burner' or 'bottom_burner'."""
+    name = task.strip().lower().replace(" ", "-").replace("_", "-")
+    if name not in TASKS:
+        raise ValueError(f"unknown kitchen task {task!r}; expected one of {sorted(TASKS)}")
+    return name
+
+
+class KitchenTaskEnv(TaskEnv):
+    """One FrankaKitchen-v1 task with seeded initial-state randomisation and camera rendering."""
+
+    def __init__(
+        self,
+        task: str,
+        cameras: tuple[str, ...] = CAMERAS,
+        image_size: int = 112,
+        render: RenderConfig = RenderConfig(),
+        horizon: int = HORIZON,
+    ) -> None:
+        from gymnasium_robotics.envs.franka_kitchen.kitchen_env import (
+            BONUS_THRESH,
+            OBS_ELEMENT_GOALS,
+            OBS_ELEMENT_INDICES,
+            KitchenEnv,
+        )
+
+        self.task = canonical_task(task)
+        self.env_task = TASKS[self.task]
+        for camera in cameras:
+            if camera not in CAMERAS:
+                raise ValueError(f"unknown kitchen camera {camera!r}; expected some of {CAMERAS}")
+        self.cameras = tuple(cameras)
+        self.image_size = int(image_size)
+        self.horizon = int(horizon)
+        self.render_config = render
+        self.env = KitchenEnv(
+            tasks_to_complete=[self.env_task], terminate_on_tasks_completed=False, remove_task_when_completed=False
+        )
+        self.model, self.data = self.env.model, self.env.data
+        self.goal_indices = OBS_ELEMENT_INDICES[self.env_task]
+        self.goal = OBS_ELEMENT_GOALS[self.env_task]
+        self.threshold = BONUS_THRESH
+        self.action_low = self.env.action_space.low.astype(np.float32)
+        self.action_high = self.env.action_space.high.astype(np.float32)
+        self.dt = float(self.env.robot_env.dt)
+        # Position-actuator targets are ctrl = q_obs + action * ACTION_SCALE (velocity x dt).
+        self.action_scale = float(self.env.robot_env.act_rng[0] * self.dt)
+        self.desk_id = self.model.body("desk").id
+        self.desk_pos0 = self.model.body_pos[self.desk_id].copy()
+        self.init_qpos = self.env.robot_env.init_qpos.copy()
+        self.arm_range = self.model.jnt_range[:7].copy()
+        self.desk_offset = np.zeros(3)
+        self.renderer: mujoco.Renderer | None = None
+        if self.cameras:
+            self.renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
+            self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = render.shadows
+            self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = render.reflections
+        self._env_obs: np.ndarray | None = None
+        self._success_run = 0
+        self._steps = 0
+
+    # --- scene -----------------------------------------------------------------------------
+    def sample_scene(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """(arm joint positions, desk offset) of the scene fixed by `seed`."""
+        rng = np.random.default_rng(seed)
+        low, high = self.arm_range[:, 0], self.arm_range[:, 1]
+        arm = self.init_qpos[:7] + rng.uniform(-1.0, 1.0, 7) * JOINT_JITTER * (high - low)
+        arm = np.clip(arm, low + 1e-3, high - 1e-3)
+        desk = np.array([*rng.uniform(-DESK_SHIFT, DESK_SHIFT, 2), 0.0])
+        return arm, desk
+
+    def reset(self, seed: int) -> Observation:
+        seed = int(seed)
+        self.env.reset(seed=seed)  # seeds the env's observation noise
+        arm, desk = self.sample_scene(seed)
+        self.desk_offset = desk
+        self.model.body_pos[self.desk_id] = self.desk_pos0 + desk
+        qpos = self.init_qpos.copy()
+        qpos[:7] = arm
+        qpos[23:26] += desk  # the kettle's free joint: keep it on its burner
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = 0.0
+        self.data.ctrl[:9] = qpos[:9]
+        mujoco.mj_forward(self.model, self.data)
+        robot_obs = self.env.robot_env._get_obs()  # refreshes the env's last observed joints
+        self._env_obs = self.env._get_obs(robot_obs)["observation"]
+        self._success_run = 0
+        self._steps = 0
+        return self._observation()
+
+    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, dict[str, Any]]:
+        if self._env_obs is None:
+            raise RuntimeError("call reset(seed) before step()")
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != (9,):
+            raise ValueError(f"kitchen actions are 9-D, got shape {action.shape}")
+        obs, _, _, _, _ = self.env.step(action)
+        self._env_obs = obs["observation"]
+        self._steps += 1
+        observation = self._observation()
+        self._success_run = self._success_run + 1 if observation.success else 0
+        done = self._success_run >= HOLD_STEPS
+        info = {"goal_error": self.goal_error(), "success_steps": self._success_run, "steps": self._steps}
+        return observation, float(observation.success), done, info
+
+    def goal_error(self) -> float:
+        return float(np.linalg.norm(self.data.qpos[self.goal_indices] - self.goal))
+
+    def _observation(self) -> Observation:
+        state = np.concatenate([self._env_obs, self.desk_offset]).astype(np.float32)
+        return Observation(
+            images=self.render(),
+            proprio=self._env_obs[:9].astype(np.float32),
+            state=state,
+            success=self.goal_error() < self.threshold,
+        )
+
+    def render(self) -> dict[str, np.ndarray]:
+        if self.renderer is None:
+            return {}
+        images = {}
+        for camera in self.cameras:
+            self.renderer.update_scene(self.data, camera=camera)
+            images[camera] = self.renderer.render().copy()  # mujoco.Renderer returns it upright
+        return images
+
+    # --- helpers for experts ---------------------------------------------------------------
+    @property
+    def observed_qpos(self) -> np.ndarray:
+        """The joint positions the env adds the action to (its last noisy observation)."""
+        return self.env.robot_env._last_robot_qpos
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+        self.env.close()
+
+
+class KitchenSuite(Suite):
+    name = "kitchen"
+    evaluation_tasks = EVALUATION_TASKS
+
+    def available_tasks(self) -> tuple[str, ...]:
+        return tuple(TASKS)
+
+    def make_env(
+        self,
+        task: str,
+        cameras: tuple[str, ...] | None = None,
+        image_size: int = 112,
+        render: RenderConfig = RenderConfig(),
+    ) -> KitchenTaskEnv:
+        return KitchenTaskEnv(task, CAMERAS if cameras is None else tuple(cameras), image_size, render)
+
+    def make_expert(self, env: TaskEnv, action_noise: float = 0.0) -> Expert:
+        from eval.experts.kitchen import KitchenExpert
+
+        if not isinstance(env, KitchenTaskEnv):
+            raise TypeError(f"the kitchen expert needs a KitchenTaskEnv, got {type(env).__name__}")
+        return KitchenExpert(env, action_noise=action_noise)
