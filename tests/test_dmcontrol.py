@@ -202,22 +202,55 @@ def test_replay_reproduces_recorded_episode(task):
     """Recorded actions replayed from the recorded seed give the same states, rewards and frames."""
     steps = 25
     with DMControlEnv(task, cameras=("0",), image_size=24) as env:
-        env.reset(11)
+        observation = env.reset(11)
         expert = PlanningExpert(env, action_noise=0.1, config=dataclasses.replace(load_experts_config().task(task), num_samples=8), nthread=1)
         expert.reset(11)
         actions, states, rewards, frames = [], [], [], []
         for _ in range(steps):
-            action = expert.act()
+            action = expert.act(observation)
+            actions.append(action), states.append(observation.state), frames.append(observation.images["0"])
             observation, reward, _, _ = env.step(action)
-            actions.append(action), states.append(observation.state), rewards.append(reward), frames.append(observation.images["0"])
+            rewards.append(reward)
         expert.close()
     replay = replay_episode(task, 11, np.asarray(actions), cameras=("0",), image_size=24)
     np.testing.assert_array_equal(replay["state"], np.stack(states))
-    np.testing.assert_array_equal(replay["reward"], np.asarray(rewards))
-    np.testing.assert_array_equal(replay["images.0"], np.stack(frames))
+    np.testing.assert_array_equal(replay["reward"], np.asarray(rewards, dtype=np.float32))
+    np.testing.assert_array_equal(replay["image.0"], np.stack(frames))
     bigger = replay_episode(task, 11, np.asarray(actions), cameras=("0",), image_size=40)  # re-rendered, not re-planned
-    assert bigger["images.0"].shape == (steps, 40, 40, 3)
+    assert bigger["image.0"].shape == (steps, 40, 40, 3)
     np.testing.assert_array_equal(bigger["state"], np.stack(states))
+
+
+@pytest.mark.slow
+def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path):
+    """`stp demos --suite dmcontrol` (eval/demos.py) writes a LeRobot dataset; its actions replayed
+    from its episode seeds reproduce its recorded states and frames."""
+    from eval.demos import collect_demos, open_dataset
+
+    root = tmp_path / "reacher"
+    summary = collect_demos(
+        "dmcontrol", ["reacher-hard"], root, num_episodes=2, base_seed=3, image_size=32, horizon=40,
+        keep_failed=True, workers=1, progress=False,
+    )
+    assert summary["tasks"]["reacher-hard"]["kept"] == 2
+    dataset = open_dataset(root)
+    assert dataset.fps == 50 and "observation.images.0" in dataset.features
+    rows = [dataset.hf_dataset[i] for i in range(len(dataset.hf_dataset))]
+    for seed in (3, 4):
+        indices = [i for i, row in enumerate(rows) if int(np.asarray(row["episode_seed"]).reshape(-1)[0]) == seed]
+        episode = [rows[i] for i in indices]
+        assert len(episode) == 40
+        actions = np.stack([np.asarray(row["action"]) for row in episode])
+        replay = replay_episode("reacher-hard", seed, actions, cameras=("0",), image_size=32)
+        np.testing.assert_array_equal(replay["state"], np.stack([np.asarray(row["observation.environment_state"]) for row in episode]))
+        np.testing.assert_allclose(replay["reward"], np.stack([np.asarray(row["next.reward"]).reshape(-1)[0] for row in episode]))
+        for t in (0, len(indices) - 1):
+            frame = dataset[indices[t]]["observation.images.0"]  # (3, H, W) float in [0, 1]
+            np.testing.assert_allclose(frame.permute(1, 2, 0).numpy(), replay["image.0"][t] / 255.0, atol=1e-6)
+    # Short episodes never reach the demo return threshold: without keep_failed they are dropped.
+    with pytest.raises(RuntimeError, match="kept no episode"):
+        collect_demos("dmcontrol", ["reacher-hard"], tmp_path / "dropped", num_episodes=1, base_seed=3, image_size=32,
+                      horizon=10, max_attempts=1, workers=1, progress=False)
 
 
 def test_render_flags_applied():

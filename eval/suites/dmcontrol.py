@@ -12,7 +12,10 @@ camera 0, no proprio, history 3, metric = episode return / 10 (max 100).
   reset; a dm_control reset depends on nothing but that RandomState (physics.reset() first), and
   tests/test_dmcontrol.py checks against a fresh env per seed on every task.
 - Observation: `state` is the flat dm_control observation (its OrderedDict concatenated in order);
-  `proprio` is empty; `success` is False (DMControl has no success signal, the metric is the return).
+  `proprio` is empty. DMControl has no success signal and its metric is the return; `success` is
+  "the return so far has reached DEMO_MIN_RETURN[task]" (90% of the return of the state-based
+  experts the reference demos came from), so success at the last step, which the generic demo
+  collection keeps, drops expert episodes below that return (and counts them).
 - Rendering: `mujoco.Renderer` on the physics' own model/data, camera 0 (or a named camera) at the
   requested square size, with RenderConfig's shadow/reflection flags applied; closed explicitly.
 """
@@ -26,6 +29,13 @@ import numpy as np
 from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
 
 TASKS: tuple[str, ...] = ("finger-spin", "reacher-easy", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
+# Returns of the state-based RL experts behind the reference demos (shared/reference/bc-protocols.md).
+REFERENCE_EXPERT_RETURN = {
+    "finger-spin": 743.0, "reacher-easy": 963.0, "reacher-hard": 963.0,
+    "cheetah-run": 759.0, "walker-stand": 971.0, "walker-walk": 918.0,
+}
+# A demo episode counts as a success once its return reaches 90% of the reference expert's.
+DEMO_MIN_RETURN = {task: 0.9 * value for task, value in REFERENCE_EXPERT_RETURN.items()}
 
 
 def _domain_task(task: str) -> tuple[str, str]:
@@ -76,6 +86,9 @@ class DMControlEnv(TaskEnv):
         self.image_size = int(image_size)
         self.render_config = render
         self.horizon = int(round(self.env._step_limit)) if np.isfinite(self.env._step_limit) else 1000
+        self.fps = int(round(1.0 / self.env.control_timestep()))  # walker 40, cheetah 100, finger / reacher 50
+        self.success_return = DEMO_MIN_RETURN[task]
+        self.episode_return = 0.0
         spec = self.env.action_spec()
         self.action_low = np.asarray(spec.minimum, dtype=np.float32)
         self.action_high = np.asarray(spec.maximum, dtype=np.float32)
@@ -105,18 +118,20 @@ class DMControlEnv(TaskEnv):
             images=self.render(),
             proprio=np.zeros(0, dtype=np.float32),
             state=flat_observation(time_step.observation),
-            success=False,
+            success=self.episode_return >= self.success_return,
         )
 
     def reset(self, seed: int) -> Observation:
         self.env.task._random = np.random.RandomState(seed)
         self.seed = int(seed)
+        self.episode_return = 0.0
         return self._observation(self.env.reset())
 
     def step(self, action: np.ndarray) -> tuple[Observation, float, bool, dict[str, Any]]:
         action = np.clip(np.asarray(action, dtype=np.float64), self.action_low, self.action_high)
         time_step = self.env.step(action)
         reward = float(time_step.reward or 0.0)
+        self.episode_return += reward
         return self._observation(time_step), reward, bool(time_step.last()), {"discount": float(time_step.discount or 0.0)}
 
     def physics_state(self) -> np.ndarray:
@@ -145,26 +160,28 @@ def replay_episode(
 ) -> dict[str, np.ndarray]:
     """Re-simulate an episode from its reset seed and recorded actions (the simulator is deterministic).
 
-    Returns the per-step arrays a demo records after each step: `images.{camera}` (T, H, W, 3) uint8,
-    `state` (T, D) flat observations, `reward` (T,). Used to re-render a dataset at another image
-    size or camera without re-planning.
+    Returns arrays in the demo layout of eval/demos.py (frame t is the observation before action t):
+    `image.{camera}` (T, H, W, 3) uint8, `state` (T, D) flat observations, `action` (T, A), and the
+    results of action t, `reward` (T,) and `success` (T,). So a dataset is re-rendered at another
+    image size or camera without re-planning.
     """
-    actions = np.asarray(actions)
+    actions = np.asarray(actions, dtype=np.float32)
     frames: dict[str, list[np.ndarray]] = {camera: [] for camera in cameras}
-    states, step_rewards = [], []
+    states, step_rewards, successes = [], [], []
     with DMControlEnv(task, cameras=cameras, image_size=image_size, render=render) as env:
-        env.reset(seed)
+        observation = env.reset(seed)
         for action in actions:
-            observation, reward, done, _ = env.step(action)
             for camera in cameras:
                 frames[camera].append(observation.images[camera])
             states.append(observation.state)
+            observation, reward, done, _ = env.step(action)
             step_rewards.append(reward)
+            successes.append(observation.success)
             if done:
                 break
-    out = {f"images.{camera}": np.stack(images) for camera, images in frames.items() if images}
-    out["state"] = np.stack(states)
-    out["reward"] = np.asarray(step_rewards)
+    out = {f"image.{camera}": np.stack(images) for camera, images in frames.items()}
+    out.update(state=np.stack(states), action=actions[: len(states)], reward=np.asarray(step_rewards, dtype=np.float32))
+    out["success"] = np.asarray(successes, dtype=bool)
     return out
 
 
