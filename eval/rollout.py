@@ -15,9 +15,9 @@ return (score = return / 10 for reward suites).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
-import traceback
 from dataclasses import asdict, dataclass
 from typing import Any, Sequence
 
@@ -25,18 +25,10 @@ import numpy as np
 import torch
 
 from eval.features import History, policy_inputs
-from eval.suites.base import Observation, RenderConfig
+from eval.rollout_worker import EnvSpec, handle, make_env, worker
+from eval.suites.base import Observation
 
-
-@dataclass(frozen=True)
-class EnvSpec:
-    """How a worker builds its env (picklable)."""
-
-    suite: str
-    task: str
-    cameras: tuple[str, ...]
-    image_size: int
-    render: RenderConfig = RenderConfig()
+__all__ = ["EnvPool", "EnvSpec", "EpisodeResult", "PolicyAgent", "episode_seeds", "summarize"]
 
 
 @dataclass
@@ -48,54 +40,16 @@ class EpisodeResult:
     length: int
 
 
-def _make_env(spec: EnvSpec):
-    from eval.suites.base import get_suite
-
-    return get_suite(spec.suite).make_env(spec.task, cameras=spec.cameras, image_size=spec.image_size, render=spec.render)
-
-
-def _handle(env, command: str, arg: Any) -> Any:
-    if command == "reset":
-        np.random.seed(arg)
-        return env.reset(int(arg))
-    if command == "step":
-        observation, reward, done, _ = env.step(arg)
-        return observation, float(reward), bool(done)
-    raise ValueError(f"unknown command {command!r}")
-
-
-def _worker(conn, spec: EnvSpec) -> None:
-    """Worker process: owns one env; answers reset / step / close over a pipe."""
-    torch.set_num_threads(1)
-    env = None
-    try:
-        env = _make_env(spec)
-        conn.send(("ok", (env.action_dim, env.horizon)))
-        while True:
-            command, arg = conn.recv()
-            if command == "close":
-                break
-            conn.send(("ok", _handle(env, command, arg)))
-    except EOFError:
-        pass
-    except Exception:  # report to the main process instead of dying silently
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        if env is not None:
-            env.close()
-        conn.close()
-
-
 class _LocalEnv:
     """An env in the main process behind the worker protocol (num_workers=0: tests, profiling)."""
 
     def __init__(self, spec: EnvSpec):
-        self.env = _make_env(spec)
+        self.env = make_env(spec)
         self.info = (self.env.action_dim, self.env.horizon)
         self._reply: Any = None
 
     def send(self, command: str, arg: Any = None) -> None:
-        self._reply = _handle(self.env, command, arg)
+        self._reply = handle(self.env, command, arg)
 
     def recv(self) -> Any:
         return self._reply
@@ -107,7 +61,7 @@ class _LocalEnv:
 class _RemoteEnv:
     def __init__(self, spec: EnvSpec, context):
         self.conn, child = context.Pipe()
-        self.process = context.Process(target=_worker, args=(child, spec), daemon=True)
+        self.process = context.Process(target=worker, args=(child, spec), daemon=True)
         self.process.start()
         child.close()
         self.info = None
@@ -182,6 +136,19 @@ class EnvPool:
 
     def evaluate(self, agent: PolicyAgent, seeds: Sequence[int], horizon: int, progress: bool = False) -> list[EpisodeResult]:
         """Run one episode per seed (up to `horizon` steps); results in seed order."""
+        with _torch_threads(self.main_threads):
+            return self._evaluate(agent, seeds, horizon, progress)
+
+    @property
+    def main_threads(self) -> int:
+        """Torch threads of the main process while workers render: the cores the workers leave.
+
+        On a busy 2-core machine a 2-thread encoder call next to 2 rendering workers was measured
+        40x slower than a 1-thread call (OpenMP threads spinning for the cores)."""
+        workers = len(self.envs) if isinstance(self.envs[0], _RemoteEnv) else 0
+        return max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) - workers))
+
+    def _evaluate(self, agent: PolicyAgent, seeds: Sequence[int], horizon: int, progress: bool) -> list[EpisodeResult]:
         from tqdm import tqdm
 
         results: list[EpisodeResult] = []
@@ -238,6 +205,16 @@ class EnvPool:
         self.close()
 
 
+@contextlib.contextmanager
+def _torch_threads(count: int):
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
 def episode_seeds(base_seed: int, episodes: int) -> list[int]:
     """The reference seeding: episode `ep` of base seed `s` uses `s + ep`."""
     return [base_seed + ep for ep in range(episodes)]
@@ -259,7 +236,3 @@ def summarize(results: Sequence[EpisodeResult], metric: str) -> dict[str, Any]:
         "episode_length": float(np.mean([r.length for r in results])),
         "episodes_detail": [asdict(r) for r in results],
     }
-
-
-def default_workers() -> int:
-    return max(1, min(4, (os.cpu_count() or 2)))
