@@ -209,8 +209,9 @@ class ClipDataset(torch.utils.data.Dataset):
                 actions = source.read_actions(clip, positions) if self.with_actions else None
             except Exception as error:  # noqa: BLE001 - any read failure: replace the sample, count it
                 self.replaced += 1
-                log.warning("unreadable sample (%s %s frames %s): %s: %s; replacing it [%d replaced in this process]",
-                            source.name, clip.clip_id, positions, type(error).__name__, error, self.replaced)
+                if self.replaced <= 20 or self.replaced % 100 == 0:
+                    log.warning("unreadable sample (%s %s frames %s): %s: %s; replacing it [%d replaced in this process]",
+                                source.name, clip.clip_id, positions, type(error).__name__, error, self.replaced)
                 continue
             stacked = np.stack(frames)
             box, flip = self.transform.draw(rng, stacked.shape[1], stacked.shape[2])

@@ -81,9 +81,15 @@ def _check_path(path: str | Path, what: str) -> Path:
     return path
 
 
+MAX_LOGGED_SKIPS = 20  # per source and reason; the rest are only counted (a 3.8M-row manifest can miss many)
+
+
 def _skip(skipped: Counter, reason: str, name: str, detail: str) -> None:
     skipped[reason] += 1
-    log.warning("skipping %s (%s): %s [%d %s so far]", name, reason, detail, skipped[reason], reason)
+    if skipped[reason] <= MAX_LOGGED_SKIPS:
+        log.warning("skipping %s (%s): %s [%d %s so far]", name, reason, detail, skipped[reason], reason)
+    if skipped[reason] == MAX_LOGGED_SKIPS:
+        log.warning("further %r skips of this source are counted but not logged one by one", reason)
 
 
 # ---------------------------------------------------------------------------------------------
