@@ -1,0 +1,220 @@
+"""[CLS] attention maps of frozen encoders (the STP paper's Figure 4) and `stp attention`.
+
+For a layer (the last by default) the map is the attention of the [CLS] query over the patch keys:
+row 0 of softmax(QK^T / sqrt(d)) per head, with the CLS key's column dropped and the remaining
+weights renormalised to sum to 1 over the patches; then averaged over heads, min-max normalised,
+upsampled to the image and overlaid with a colour map. It reads the encoder's own opt-in attention
+capture (stp.models.vit.Attention), so no attention code is duplicated and nothing is paid when off.
+Encoders without a [CLS] token (MaskViT's mean-pooled trunk) use the mean over all queries instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from stp.checkpoint import Encoder
+
+
+@torch.no_grad()
+def attention_maps(encoder: Encoder, images: torch.Tensor, layer: int = -1) -> torch.Tensor:
+    """(B, heads, h, w) attention of the [CLS] query over the patches of `layer`, each head summing to 1."""
+    backbone = encoder.backbone
+    blocks = backbone.blocks
+    index = layer % len(blocks)
+    backbone.set_attention_capture(True, layers=[index])
+    try:
+        encoder(images)
+        weights = blocks[index].attn.attention_weights  # (B, heads, N, N)
+    finally:
+        backbone.set_attention_capture(False)
+    if weights is None:
+        raise RuntimeError(f"layer {index} captured no attention (does this encoder use its ViT blocks?)")
+    grid = getattr(backbone, "grid_size", None)
+    has_cls = getattr(backbone, "has_cls_token", True)
+    if has_cls:
+        cls_row = weights[:, :, 0, 1:]  # drop the CLS key, renormalise over patches
+        maps = cls_row / cls_row.sum(dim=-1, keepdim=True).clamp_min(1e-12)
+    else:
+        maps = weights.mean(dim=2)
+        maps = maps / maps.sum(dim=-1, keepdim=True)
+    h, w = grid if grid is not None else (int(maps.shape[-1] ** 0.5),) * 2
+    return maps.reshape(maps.shape[0], maps.shape[1], h, w)
+
+
+def minmax(maps: torch.Tensor) -> torch.Tensor:
+    """Normalise each map to [0, 1] over its last two dimensions."""
+    low = maps.amin(dim=(-2, -1), keepdim=True)
+    high = maps.amax(dim=(-2, -1), keepdim=True)
+    return (maps - low) / (high - low).clamp_min(1e-12)
+
+
+def upsample(maps: torch.Tensor, size: tuple[int, int], mode: str = "bicubic") -> torch.Tensor:
+    """(B, h, w) -> (B, H, W), clipped to [0, 1] (bicubic overshoots)."""
+    if mode not in ("bilinear", "bicubic"):
+        raise ValueError(f"mode must be bilinear or bicubic, got {mode!r}")
+    return F.interpolate(maps.unsqueeze(1), size=size, mode=mode, align_corners=False)[:, 0].clamp(0, 1)
+
+
+def overlay(image: np.ndarray, heat: np.ndarray, alpha: float = 0.5, cmap: str = "jet") -> np.ndarray:
+    """Blend a [0, 1] heat map (H, W) into a uint8 image (H, W, 3) with a matplotlib colour map."""
+    from matplotlib import colormaps
+
+    colours = colormaps[cmap](heat)[..., :3]
+    blended = (1 - alpha) * image.astype(np.float32) / 255.0 + alpha * colours
+    return (blended.clip(0, 1) * 255).round().astype(np.uint8)
+
+
+def encoder_heatmaps(encoder: Encoder, frames: np.ndarray, layer: int = -1, mode: str = "bicubic") -> tuple[np.ndarray, np.ndarray]:
+    """uint8 frames (B, H, W, 3) -> (head-mean maps on the patch grid (B, h, w), upsampled heat maps (B, H, W))."""
+    maps = attention_maps(encoder, encoder.preprocess(frames), layer).mean(dim=1)
+    heat = upsample(minmax(maps), frames.shape[1:3], mode)
+    return maps.cpu().numpy(), heat.cpu().numpy()
+
+
+def save_grid(rows: Sequence[tuple[str, Sequence[np.ndarray]]], column_labels: Sequence[str], path: Path) -> None:
+    """One PNG: rows = encoders (labelled), columns = images (labelled)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n_rows, n_cols = len(rows), len(rows[0][1])
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(2.2 * n_cols, 2.2 * n_rows), squeeze=False)
+    for r, (label, images) in enumerate(rows):
+        for c, image in enumerate(images):
+            ax = axes[r, c]
+            ax.imshow(image)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if c == 0:
+                ax.set_ylabel(label, fontsize=9)
+            if r == 0:
+                ax.set_title(column_labels[c], fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------
+# Where the images come from
+# --------------------------------------------------------------------------------------------
+def images_from_files(paths: Sequence[str]) -> tuple[list[np.ndarray], list[str]]:
+    from PIL import Image
+
+    frames = []
+    for path in paths:
+        try:
+            frames.append(np.asarray(Image.open(path).convert("RGB")))
+        except (OSError, ValueError) as error:
+            raise ValueError(f"cannot read image {path}: {error}") from None
+    return frames, [Path(p).name for p in paths]
+
+
+def images_from_video(path: str, indices: Sequence[int]) -> tuple[list[np.ndarray], list[str]]:
+    import av
+
+    wanted = set(indices)
+    frames: dict[int, np.ndarray] = {}
+    try:
+        with av.open(path) as container:
+            for i, frame in enumerate(container.decode(video=0)):
+                if i in wanted:
+                    frames[i] = frame.to_ndarray(format="rgb24")
+                if len(frames) == len(wanted):
+                    break
+    except (av.error.FFmpegError, OSError) as error:
+        raise ValueError(f"cannot decode video {path}: {error}") from None
+    missing = sorted(wanted - set(frames))
+    if missing:
+        raise ValueError(f"video {path} has no frames {missing}")
+    return [frames[i] for i in indices], [f"frame {i}" for i in indices]
+
+
+def images_from_dataset(root: str, camera: str | None, indices: Sequence[int]) -> tuple[list[np.ndarray], list[str]]:
+    from eval.demos import open_dataset
+
+    dataset = open_dataset(root)
+    keys = [k for k in dataset.meta.camera_keys]
+    key = camera if camera is not None else keys[0]
+    if key not in keys:
+        raise ValueError(f"dataset {root} has no camera {key!r}; cameras: {keys}")
+    frames = []
+    for i in indices:
+        image = dataset[int(i)][key]  # (3, H, W) float in [0, 1]
+        frames.append((image.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8))
+    return frames, [f"{Path(root).name}[{i}]" for i in indices]
+
+
+def images_from_suite(suite_name: str, task: str, seeds: Sequence[int], camera: str | None, image_size: int) -> tuple[list[np.ndarray], list[str]]:
+    from eval.suites import get_suite
+
+    suite = get_suite(suite_name)
+    protocol = suite.protocol("cpu")
+    camera = camera or protocol.cameras[0]
+    frames = []
+    with suite.make_env(task, cameras=(camera,), image_size=image_size, render=protocol.render) as env:
+        for seed in seeds:
+            frames.append(env.reset(seed).images[camera])
+    return frames, [f"{task} seed {s}" for s in seeds]
+
+
+def _main(args: argparse.Namespace) -> int:
+    from stp import load_encoder
+
+    if args.images:
+        frames, labels = images_from_files(args.images)
+    elif args.video:
+        frames, labels = images_from_video(args.video, args.frames)
+    elif args.dataset:
+        frames, labels = images_from_dataset(args.dataset, args.camera, args.frames)
+    elif args.task:
+        frames, labels = images_from_suite(args.suite, args.task, args.seeds, args.camera, args.image_size)
+    else:
+        raise SystemExit("give images: --images FILES, --video FILE --frames ..., --dataset ROOT --frames ..., or --task TASK")
+    size = min(min(f.shape[:2]) for f in frames)
+    frames = [f[: size, : size] if f.shape[:2] != (size, size) else f for f in frames]
+    batch = np.stack(frames)
+    names = args.labels or [Path(p).stem if not p.startswith("random:") else p for p in args.encoder]
+    if len(names) != len(args.encoder):
+        raise SystemExit(f"--labels has {len(names)} names for {len(args.encoder)} encoders")
+    rows, raw = [("input", list(batch))], {}
+    for name, path in zip(names, args.encoder):
+        encoder = load_encoder(path, image_size=args.encoder_image_size) if args.encoder_image_size else load_encoder(path)
+        maps, heat = encoder_heatmaps(encoder, batch, args.layer, args.mode)
+        raw[name] = maps
+        rows.append((name, [overlay(frame, h, args.alpha, args.cmap) for frame, h in zip(batch, heat)]))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    save_grid(rows, labels, out / "attention.png")
+    np.savez(out / "attention_maps.npz", **raw, labels=np.array(labels))
+    print(f"wrote {out / 'attention.png'} and {out / 'attention_maps.npz'} ({len(args.encoder)} encoders x {len(labels)} images)")
+    return 0
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--encoder", action="append", required=True, help="checkpoint (repeatable; random:vit_tiny_patch16 for a random init)")
+    parser.add_argument("--labels", nargs="+", help="row labels, one per --encoder")
+    source = parser.add_argument_group("images (one of)")
+    source.add_argument("--images", nargs="+", help="image files")
+    source.add_argument("--video", help="a video file (with --frames)")
+    source.add_argument("--dataset", help="a LeRobot dataset root (with --frames, --camera)")
+    source.add_argument("--task", help="render the initial scenes of a suite task (with --suite, --seeds)")
+    parser.add_argument("--frames", nargs="+", type=int, default=[0])
+    parser.add_argument("--camera")
+    parser.add_argument("--suite", default="metaworld")
+    parser.add_argument("--seeds", nargs="+", type=int, default=[100, 101, 102, 103])
+    parser.add_argument("--image-size", type=int, default=224, help="render size for --task")
+    parser.add_argument("--encoder-image-size", type=int, help="resize every encoder's position embedding to this size")
+    parser.add_argument("--layer", type=int, default=-1)
+    parser.add_argument("--mode", default="bicubic", choices=["bilinear", "bicubic"])
+    parser.add_argument("--alpha", type=float, default=0.5)
+    parser.add_argument("--cmap", default="jet")
+    parser.add_argument("--out", default="runs/attention")
+    parser.set_defaults(func=_main)
