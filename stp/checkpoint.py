@@ -273,12 +273,13 @@ def load_encoder(
     """
     if isinstance(path, str) and path.startswith("random:"):
         return random_encoder(path.removeprefix("random:"), image_size or 224)
+    if str(path).endswith(".safetensors"):
+        from maskvit.model import encoder_from_checkpoint, is_maskvit_checkpoint
+
+        if is_maskvit_checkpoint(path):  # tokenizer + MaskViT trunk, mean-pooled (maskvit.model)
+            return encoder_from_checkpoint(path)
     state, config = read_checkpoint(path, weights_only=weights_only)
     source = str(path)
-    if config is not None and config.get("objective") == "maskvit":
-        from maskvit.model import load_maskvit_encoder
-
-        return load_maskvit_encoder(path)
     arguments = infer_vit_arguments(state, source, num_heads)
     name = Path(path).stem if config is None else f"{config['model_name']}@{config.get('step', 0)}"
     if config is not None:
