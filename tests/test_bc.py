@@ -1,0 +1,128 @@
+"""Behaviour cloning on real MetaWorld demos, and `stp bc` end to end."""
+
+import json
+
+import pytest
+import torch
+
+from eval.bc import FineTuneFeatures, build_encoder, completed_runs, demo_root, evaluation_epochs, train_bc
+from eval.demos import collect_demos
+from eval.features import load_demos, load_frames
+from eval.policy import make_policy
+from stp.checkpoint import random_encoder, save_checkpoint
+from stp.cli import main
+from stp.models import create_model
+
+CAMERA = "top_cap2"
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    """demos/{task}: two real expert episodes of drawer-open (64 px, 30 steps), the `stp demos` layout."""
+    folder = tmp_path_factory.mktemp("demos")
+    collect_demos("metaworld", ["drawer-open"], folder / "drawer-open", num_episodes=2, image_size=64, horizon=30,
+                  keep_failed=True, progress=False)
+    return folder
+
+
+def test_evaluation_epochs_every_n_and_the_last():
+    assert evaluation_epochs(100, 5) == list(range(5, 101, 5))
+    assert evaluation_epochs(7, 5) == [5, 7]
+    assert evaluation_epochs(3, 0) == [3]
+
+
+def test_bc_loss_falls_on_real_demos(demos, tmp_path):
+    encoder = random_encoder("vit_tiny_patch16", 64)
+    data = load_demos(encoder, demo_root(demos, "drawer-open"), [CAMERA], tmp_path, progress=False)
+    inputs = data.inputs([CAMERA], 3, True)
+    torch.manual_seed(0)
+    policy = make_policy("mlp3_relu", inputs.shape[1], 4)
+    seen = []
+    losses = train_bc(inputs.__getitem__, data.actions, policy, [{"params": policy.parameters(), "lr": 1e-3}],
+                      epochs=40, batch_size=16, seed=100, eval_epochs=[20, 40],
+                      on_evaluate=lambda epoch, loss: seen.append((epoch, loss)), progress=False)
+    assert len(losses) == 40 and [e for e, _ in seen] == [20, 40]
+    assert losses[-1] < 0.3 * losses[0], losses
+    policy.eval()
+    final = torch.nn.functional.mse_loss(policy(inputs), data.actions)
+    assert final < 0.3 * torch.mean(data.actions**2)  # far better than predicting zero
+
+
+def test_finetuning_trains_the_encoder_through_the_window(demos, tmp_path):
+    root = demo_root(demos, "drawer-open")
+    encoder = random_encoder("vit_tiny_patch16", 64).requires_grad_(True).train()
+    data = load_demos(encoder, root, [CAMERA], tmp_path, progress=False)
+    features = FineTuneFeatures(encoder, load_frames(root, [CAMERA]), data, [CAMERA], 3, True)
+    rows = torch.tensor([0, 31, 45])
+    x = features(rows)
+    # Same input function as the frozen path: equal to the cached embeddings' fused windows.
+    torch.testing.assert_close(x.detach(), data.inputs([CAMERA], 3, True)[rows], atol=1e-5, rtol=1e-5)
+    before = encoder.backbone.blocks[0].attn.qkv.weight.detach().clone()
+    policy = make_policy("mlp3_relu", x.shape[1], 4)
+    params = [{"params": policy.parameters(), "lr": 1e-3}, {"params": encoder.parameters(), "lr": 1e-4}]
+    train_bc(features, data.actions, policy, params, epochs=1, batch_size=20, seed=0, eval_epochs=[], on_evaluate=None,
+             progress=False)
+    assert not torch.equal(before, encoder.backbone.blocks[0].attn.qkv.weight)
+
+
+def test_random_encoder_floor_and_bad_inputs(tmp_path):
+    encoder, info = build_encoder("random:vit_tiny_patch16:64", 112)
+    assert encoder.image_size == 64 and info["name"] == "random:vit_tiny_patch16" and info["path"] is None
+    assert build_encoder("random:vit_tiny_patch16", 64)[1]["hash"] == info["hash"]  # same floor for every seed
+    with pytest.raises(FileNotFoundError, match="encoder checkpoint .*missing.pt does not exist"):
+        build_encoder(str(tmp_path / "missing.pt"), 64)
+    with pytest.raises(FileNotFoundError, match="no demo dataset for task 'hammer'"):
+        demo_root(tmp_path, "hammer")
+
+
+RECORD_FIELDS = {
+    "run_id": str, "encoder": dict, "mode": str, "suite": str, "task": str, "seed": int, "episodes": int, "epoch": int,
+    "epochs": int, "final": bool, "metric": str, "value": float, "success": float, "success_any": float, "score": float,
+    "return": float, "wall_time": float, "eval_time": float, "profile": str, "protocol": dict, "demos": dict,
+    "episode_results": list, "train_loss": float,
+}
+
+
+@pytest.mark.slow
+def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
+    checkpoint = save_checkpoint(tmp_path / "mae_tiny", create_model("mae_vit_tiny_patch16", img_size=64), objective="mae")
+    out = tmp_path / "run"
+    args = ["bc", "--encoder", str(checkpoint), "--name", "mae-tiny", "--demos", str(demos), "--task", "drawer-open",
+            "--out", str(out), "--seed", "100", "--set", "episodes=2", "--set", "horizon=20", "--set", "bc_epochs=4",
+            "--set", "bc_eval_every=2", "--set", "image_size=64", "--set", "num_demos=2", "--workers", "2",
+            "--cache-dir", str(tmp_path / "cache"), "--no-progress"]
+    assert main(args) == 0
+    lines = (out / "results.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    assert [r["epoch"] for r in records] == [2, 4] and [r["final"] for r in records] == [False, True]
+    for record in records:
+        for key, kind in RECORD_FIELDS.items():
+            assert isinstance(record[key], kind), (key, record[key])
+        assert record["encoder"]["name"] == "mae-tiny" and record["encoder"]["path"] == str(checkpoint.resolve())
+        assert len(record["encoder"]["hash"]) == 16 and record["mode"] == "frozen"
+        assert (record["suite"], record["task"], record["seed"], record["episodes"]) == ("metaworld", "drawer-open", 100, 2)
+        assert [e[0] for e in record["episode_results"]] == [100, 101]
+        assert 0 <= record["success"] <= record["success_any"] <= 100 and record["value"] == record["success"]
+        assert record["protocol"]["horizon"] == 20 and record["demos"]["episodes"] == 2
+    assert records[0]["run_id"] == records[1]["run_id"] in completed_runs(out / "results.jsonl")
+    assert (out / "config.yaml").is_file() and (out / "bc.log").is_file()
+    assert (out / "policies" / "drawer-open" / "seed100.safetensors").is_file()
+
+    # Rerun: the complete (task, seed) is skipped; a fine-tuning run is a new run in the same file.
+    assert main(args) == 0
+    assert (out / "results.jsonl").read_text().splitlines() == lines
+    assert main(args + ["--finetune", "--set", "bc_epochs=1", "--set", "finetune_batch_size=16"]) == 0
+    finetuned = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()[2:]]
+    assert [(r["mode"], r["epoch"], r["final"], r["lr"], r["batch_size"]) for r in finetuned] == [("finetune", 1, True, 5e-5, 16)]
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    report = capsys.readouterr().out
+    assert "| mae-tiny |" in report and "| mae-tiny (E2E FT) |" in report
