@@ -17,7 +17,15 @@ from eval.experts.planner import (
     load_experts_config,
 )
 from eval.suites import RenderConfig, get_suite
-from eval.suites.dmcontrol import TASKS, DMControlEnv, load_env, replay_episode
+from eval.suites.dmcontrol import (
+    REPLAY_FROM_ENV,
+    TASKS,
+    DMControlEnv,
+    ReplayExpert,
+    load_env,
+    replay_episode,
+    rerender_dataset,
+)
 from stp.config import ConfigError
 
 EVAL_TASKS = ("finger-spin", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
@@ -222,7 +230,7 @@ def test_replay_reproduces_recorded_episode(task):
 
 
 @pytest.mark.slow
-def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path):
+def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path, monkeypatch):
     """`stp demos --suite dmcontrol` (eval/demos.py) writes a LeRobot dataset; its actions replayed
     from its episode seeds reproduce its recorded states and frames."""
     from eval.demos import collect_demos, open_dataset
@@ -247,6 +255,23 @@ def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path):
         for t in (0, len(indices) - 1):
             frame = dataset[indices[t]]["observation.images.0"]  # (3, H, W) float in [0, 1]
             np.testing.assert_allclose(frame.permute(1, 2, 0).numpy(), replay["image.0"][t] / 255.0, atol=1e-6)
+    # The whole dataset re-rendered at another size by replay (no planning): same episodes and states.
+    monkeypatch.setenv(REPLAY_FROM_ENV, str(root))
+    with DMControlEnv("reacher-hard", cameras=(), image_size=0) as env:
+        replayer = get_suite("dmcontrol").make_expert(env)
+        assert isinstance(replayer, ReplayExpert)
+        observation = env.reset(4)
+        replayer.reset(4)
+        np.testing.assert_array_equal(replayer.act(observation), np.asarray(episode[0]["action"]))  # seed 4's first
+    monkeypatch.delenv(REPLAY_FROM_ENV)
+    rerendered = rerender_dataset(root, tmp_path / "reacher48", image_size=48)
+    assert rerendered["tasks"]["reacher-hard"]["seeds"] == [3, 4]
+    again = open_dataset(tmp_path / "reacher48")
+    assert tuple(again.features["observation.images.0"]["shape"]) == (48, 48, 3)
+    columns = ["observation.environment_state", "action", "episode_seed"]
+    old, new = (d.hf_dataset.select_columns(columns).with_format("numpy") for d in (dataset, again))
+    for column in columns:
+        np.testing.assert_array_equal(np.stack(new[column]), np.stack(old[column]))
     # Short episodes never reach the demo return threshold: without keep_failed they are dropped.
     with pytest.raises(RuntimeError, match="kept no episode"):
         collect_demos("dmcontrol", ["reacher-hard"], tmp_path / "dropped", num_episodes=1, base_seed=3, image_size=32,

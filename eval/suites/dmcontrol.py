@@ -16,12 +16,16 @@ camera 0, no proprio, history 3, metric = episode return / 10 (max 100).
   "the return so far has reached DEMO_MIN_RETURN[task]" (90% of the return of the state-based
   experts the reference demos came from), so success at the last step, which the generic demo
   collection keeps, drops expert episodes below that return (and counts them).
+- Replay: `replay_episode` re-simulates an episode from its seed and actions;
+  `python -m eval.suites.dmcontrol --replay-from DATASET --root NEW --image-size 224` re-renders a
+  whole demo dataset through eval/demos.py (same episodes, no re-planning).
 - Rendering: `mujoco.Renderer` on the physics' own model/data, camera 0 (or a named camera) at the
   requested square size, with RenderConfig's shadow/reflection flags applied; closed explicitly.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -207,6 +211,138 @@ class DMControlSuite(Suite):
         """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml."""
         from eval.experts.planner import PlanningExpert
 
+        import os
+
         if not isinstance(env, DMControlEnv):
             raise TypeError(f"the dmcontrol expert needs a DMControlEnv, got {type(env).__name__}")
-        return PlanningExpert(env, action_noise=action_noise)
+        planner = PlanningExpert(env, action_noise=action_noise)
+        replay_from = os.environ.get(REPLAY_FROM_ENV)
+        if replay_from:  # rerender_dataset: play the source dataset's actions
+            return ReplayExpert(env, recorded_actions(replay_from), planner)
+        return planner
+
+
+# --------------------------------------------------------------------------------------------
+# Re-rendering a demo dataset by replay (another image size or camera, no re-planning)
+# --------------------------------------------------------------------------------------------
+REPLAY_FROM_ENV = "STP_DMCONTROL_REPLAY_FROM"  # set by rerender_dataset; read by make_expert (also in workers)
+
+
+def recorded_actions(root: str | Path) -> dict[tuple[str, int], np.ndarray]:
+    """(task, episode_seed) -> (T, A) actions of every episode of a demo dataset at `root`."""
+    from eval.demos import open_dataset
+
+    dataset = open_dataset(root)
+    columns = dataset.hf_dataset.select_columns(["action", "episode_seed", "episode_index", "task_index"]).with_format("numpy")
+    tasks = {int(index): str(name) for name, index in zip(dataset.meta.tasks.index, dataset.meta.tasks["task_index"])}
+    actions = np.stack(columns["action"]).astype(np.float32)
+    seeds = np.asarray(columns["episode_seed"]).reshape(-1)
+    episodes = np.asarray(columns["episode_index"]).reshape(-1)
+    task_index = np.asarray(columns["task_index"]).reshape(-1)
+    out = {}
+    for episode in np.unique(episodes):
+        rows = np.flatnonzero(episodes == episode)
+        out[(tasks[int(task_index[rows[0]])], int(seeds[rows[0]]))] = actions[rows]
+    return out
+
+
+class ReplayExpert(Expert):
+    """Plays an episode's recorded actions; seeds the dataset lacks (dropped episodes) are re-planned.
+
+    The planner is seeded by the episode seed, so a re-planned dropped episode fails again and is
+    dropped again: the re-rendered dataset keeps the same episodes as its source.
+    """
+
+    def __init__(self, env: TaskEnv, episodes: dict[tuple[str, int], np.ndarray], fallback: Expert):
+        self.env, self.episodes, self.fallback = env, episodes, fallback
+        self.actions: np.ndarray | None = None
+        self.t = 0
+
+    def reset(self, seed: int) -> None:
+        self.actions = self.episodes.get((self.env.task, int(seed)))
+        self.t = 0
+        if self.actions is None:
+            self.fallback.reset(seed)
+
+    def act(self, observation: Observation) -> np.ndarray:
+        if self.actions is None:
+            return self.fallback.act(observation)
+        if self.t >= len(self.actions):
+            raise IndexError(f"{self.env.task}: the recorded episode has {len(self.actions)} actions; the replay asked for more")
+        self.t += 1
+        return self.actions[self.t - 1]
+
+
+def rerender_dataset(
+    source: str | Path,
+    root: str | Path,
+    image_size: int | None = None,
+    cameras: tuple[str, ...] | None = None,
+    render: RenderConfig | None = None,
+    workers: int = 1,
+    overwrite: bool = False,
+) -> dict[str, Any]:
+    """Write the demos of dataset `source` again at `root` with another image size / camera / render
+    settings, by replaying its recorded actions from its episode seeds through eval/demos.py."""
+    import json
+    import os
+
+    from eval.demos import collect_demos
+
+    source = Path(source).expanduser().resolve()
+    meta = source / "meta" / "stp_demos.json"
+    if not meta.is_file():
+        raise FileNotFoundError(f"{source}: {meta} is missing (not a dataset written by `stp demos`)")
+    summary = json.loads(meta.read_text())
+    if summary["suite"] != "dmcontrol":
+        raise ValueError(f"{source}: a {summary['suite']!r} dataset, expected a dmcontrol one")
+    spec = summary["spec"]
+    tasks = list(summary["tasks"])
+    episodes = recorded_actions(source)
+    seeds = [seed for _, seed in episodes]
+    num_episodes = max(info["kept"] for info in summary["tasks"].values())
+    base_seed = min(seeds)
+    keep_failed = any(info["kept"] > round(info["expert_success_rate"] * info["attempted"]) for info in summary["tasks"].values())
+    previous = os.environ.get(REPLAY_FROM_ENV)
+    os.environ[REPLAY_FROM_ENV] = str(source)
+    try:
+        return collect_demos(
+            "dmcontrol", tasks, root, num_episodes=num_episodes, base_seed=base_seed,
+            cameras=tuple(spec["cameras"]) if cameras is None else tuple(cameras),
+            image_size=int(spec["image_size"]) if image_size is None else int(image_size),
+            render=RenderConfig(spec["shadows"], spec["reflections"]) if render is None else render,
+            action_noise=float(spec["action_noise"]), horizon=int(spec["horizon"]),
+            stop_after_success=spec["stop_after_success"], workers=workers, keep_failed=keep_failed,
+            max_attempts=max(seeds) - base_seed + 1, overwrite=overwrite,
+        )
+    finally:
+        if previous is None:
+            os.environ.pop(REPLAY_FROM_ENV, None)
+        else:
+            os.environ[REPLAY_FROM_ENV] = previous
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import json
+    import logging
+
+    parser = argparse.ArgumentParser(description="Re-render a dmcontrol demo dataset by replaying its recorded actions.")
+    parser.add_argument("--replay-from", type=Path, required=True, help="a dataset written by `stp demos --suite dmcontrol`")
+    parser.add_argument("--root", type=Path, required=True, help="the new dataset's folder")
+    parser.add_argument("--image-size", type=int, default=None, help="default: the source's")
+    parser.add_argument("--camera", action="append", default=None, help="camera (repeatable; default: the source's)")
+    parser.add_argument("--shadows", action="store_true")
+    parser.add_argument("--reflections", action="store_true")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--overwrite", action="store_true")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    render = RenderConfig(args.shadows, args.reflections) if args.shadows or args.reflections else None
+    summary = rerender_dataset(args.replay_from, args.root, args.image_size, args.camera, render, args.workers, args.overwrite)
+    print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"]}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
