@@ -1,0 +1,12 @@
+# `make demo`: the default pipeline on the embedded data (about 20 minutes on 2 CPU cores).
+out: runs/demo
+suite: metaworld
+task: button-press-topdown
+profile: cpu                    # configs/suites/metaworld/cpu.yaml: 112 px, 10 demos, 200-step horizon
+pretrain_config: pretrain/cpu_stp
+pretrain_overrides: []
+random_arch: vit_tiny_patch16
+demo_base_seed: 1000
+bc_overrides: []
+seeds: []                       # the protocol's base seeds
+workers: 2

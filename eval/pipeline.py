@@ -1,0 +1,106 @@
+"""`stp demo` (what `make demo` runs): the default pipeline on the embedded data, end to end.
+
+    default corpus (MetaWorld videos of non-evaluation tasks; built once, cached)
+      -> pre-train a tiny STP encoder (configs/pretrain/cpu_stp.yaml)
+      -> expert demos of one MetaWorld evaluation task (LeRobot dataset)
+      -> frozen-encoder BC + seeded evaluation, for the STP encoder and a random-init encoder
+      -> results JSONL -> Markdown table + PNG bar chart
+
+Every stage writes into the run folder and is skipped when its output is already complete,
+so an interrupted `make demo` continues where it stopped. Configured by configs/pipeline/demo.yaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+log = logging.getLogger("stp.pipeline")
+
+
+@dataclass
+class PipelineConfig:
+    out: str = "runs/demo"
+    suite: str = "metaworld"
+    task: str = "button-press-topdown"
+    profile: str = "cpu"
+    pretrain_config: str = "pretrain/cpu_stp"
+    pretrain_overrides: list[str] = field(default_factory=list)
+    random_arch: str = "vit_tiny_patch16"
+    demo_base_seed: int = 1000  # demo scenes disjoint from the evaluation seeds (100-124, 200-224, 300-324)
+    bc_overrides: list[str] = field(default_factory=list)
+    seeds: list[int] = field(default_factory=list)  # default: the protocol's
+    workers: int = 2
+
+
+def _stage(number: int, text: str) -> None:
+    print(f"\n[{number}/5] {text}", flush=True)
+
+
+def run_pipeline(cfg: PipelineConfig) -> str:
+    from eval.bc import BCConfig, run_bc
+    from eval.demos import collect_demos, ensure_corpus
+    from eval.report import write_report
+    from stp.config import load_config
+    from stp.data import SourceConfig
+    from stp.train import TrainConfig, latest_checkpoint, run_training
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.time()
+
+    _stage(1, "default video corpus (MetaWorld tasks other than the five evaluation tasks)")
+    corpus = ensure_corpus(workers=cfg.workers)
+    print(f"corpus: {corpus}")
+
+    _stage(2, f"pre-training a tiny STP encoder on the corpus ({cfg.pretrain_config})")
+    train_cfg = load_config(TrainConfig, cfg.pretrain_config, [f"run_dir={out / 'pretrain'}", *cfg.pretrain_overrides])
+    train_cfg.data.sources = [SourceConfig(kind="lerobot", path=str(corpus))]
+    done = latest_checkpoint(Path(train_cfg.run_dir))
+    target = train_cfg.max_steps
+    if done is not None and target is not None and done.name == f"step_{target:08d}":
+        checkpoint = done
+        print(f"already trained: {checkpoint}")
+    else:
+        checkpoint = run_training(train_cfg, resume=True)
+    print(f"encoder checkpoint: {checkpoint} (previews in {out / 'pretrain' / 'previews'})")
+
+    _stage(3, f"expert demonstrations for {cfg.suite} {cfg.task}")
+    demos = out / "demos" / cfg.task
+    if not (demos / "meta" / "info.json").is_file():
+        summary = collect_demos(cfg.suite, cfg.task, demos, base_seed=cfg.demo_base_seed, workers=cfg.workers,
+                                profile=cfg.profile)
+        print(f"demos: {summary}")
+    print(f"demos: {demos}")
+
+    results = out / "bc"
+    for stage, (encoder, name) in enumerate([(str(checkpoint), "stp-tiny (default corpus)"),
+                                             (f"random:{cfg.random_arch}", f"random-init {cfg.random_arch}")], start=4):
+        _stage(stage, f"behaviour cloning on the frozen {name} encoder, seeded evaluation")
+        run_bc(BCConfig(encoder=encoder, demos=str(demos), out=str(results), suite=cfg.suite, profile=cfg.profile,
+                        overrides=tuple(cfg.bc_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
+                        workers=cfg.workers))
+
+    table = write_report([results / "results.jsonl"], out / "report")
+    print("\n" + table)
+    print(f"\nreport: {out / 'report'}  (Markdown tables and PNG bar charts)")
+    print(f"total time: {(time.time() - start) / 60:.1f} min")
+    return table
+
+
+def _main(args: argparse.Namespace) -> int:
+    from stp.config import load_config
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    cfg = load_config(PipelineConfig, args.config, args.overrides)
+    run_pipeline(cfg)
+    return 0
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default="pipeline/demo", help="pipeline config (default configs/pipeline/demo.yaml)")
+    parser.add_argument("overrides", nargs="*", metavar="key=value", help="e.g. task=drawer-open out=runs/demo2")
+    parser.set_defaults(func=_main)
