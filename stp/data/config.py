@@ -150,7 +150,7 @@ def make_loader(
     sampler: torch.utils.data.Sampler | None = None,
     num_workers: int = 4,
     drop_last: bool = True,
-    prefetch_factor: int = 4,
+    prefetch_factor: int = 2,
 ) -> torch.utils.data.DataLoader:
     """DataLoader over `dataset` in worker processes: persistent workers (call
     `dataset.set_epoch(e)` before each epoch's `iter(loader)`), pinned memory only with CUDA.

@@ -351,19 +351,20 @@ class LeRobotSource(FrameSource):
             from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
             self._dataset = LeRobotDataset(self.repo_id, root=self.root, video_backend="pyav")
-            self._rows = None
+            self._columns = {}
         return self._dataset
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_dataset"] = None
-        state["_rows"] = None
+        state["_columns"] = {}
         return state
 
-    def _raw_rows(self):
-        if self._rows is None:
-            self._rows = self.dataset.hf_dataset.with_format(None)
-        return self._rows
+    def _column(self, key: str, rows: list[int]) -> list:
+        """Raw values of one parquet column (PIL images for image features), without the other columns."""
+        if key not in self._columns:
+            self._columns[key] = self.dataset.hf_dataset.select_columns([key]).with_format(None)
+        return self._columns[key][rows][key]
 
     def read_frames(self, clip: Clip, indices: Sequence[int]) -> list[np.ndarray]:
         ep, key, first_row = clip.ref
@@ -379,14 +380,14 @@ class LeRobotSource(FrameSource):
             timestamps = [offset + int(i) / clip.fps for i in indices]
             frames = decode_video_frames(path, timestamps, ds.tolerance_s, "pyav", return_uint8=True)
             return [np.ascontiguousarray(f.permute(1, 2, 0).numpy()) for f in frames]
-        images = self._raw_rows()[[first_row + int(i) for i in indices]][key]
+        images = self._column(key, [first_row + int(i) for i in indices])
         return [np.asarray(image.convert("RGB")) for image in images]
 
     def read_actions(self, clip: Clip, indices: Sequence[int]) -> np.ndarray:
         if not self.has_actions:
             raise DataError(f"lerobot source {self.name!r}: the dataset has no `action` feature")
         _, _, first_row = clip.ref
-        actions = self._raw_rows()[[first_row + int(i) for i in indices]]["action"]
+        actions = self._column("action", [first_row + int(i) for i in indices])
         return np.asarray(actions, dtype=np.float32).reshape(len(indices), -1)
 
 
