@@ -430,7 +430,8 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
             log.warning("%s: only %d of %d episodes kept after %d attempts", task, per_task[task]["kept"], scheduler.num_episodes, len(results))
         log.info("%s: expert success %.2f over %d episodes", task, per_task[task]["expert_success_rate"], len(results))
 
-    first = np.load(episodes_dir / _safe(selected[0][0]) / f"{selected[0][1]}.npz")
+    with np.load(episodes_dir / _safe(selected[0][0]) / f"{selected[0][1]}.npz") as archive:
+        first = {key: archive[key] for key in archive.files}
     fps = int(scheduler.results[selected[0][0]][selected[0][1]]["fps"])
     features = _features(spec, first)
     state_key = "proprio" if first["proprio"].shape[1] > 0 else "state"
@@ -443,7 +444,8 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
     frames_total = 0
     try:
         for task, seed in selected:
-            data = np.load(episodes_dir / _safe(task) / f"{seed}.npz")
+            with np.load(episodes_dir / _safe(task) / f"{seed}.npz") as archive:
+                data = {key: archive[key] for key in archive.files}  # NpzFile re-reads on every access
             for t in range(data["action"].shape[0]):
                 frame = {f"observation.images.{camera}": data[f"image.{camera}"][t] for camera in spec.cameras}
                 frame.update({
