@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import mujoco
 import numpy as np
@@ -272,6 +273,18 @@ def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path, monk
     old, new = (d.hf_dataset.select_columns(columns).with_format("numpy") for d in (dataset, again))
     for column in columns:
         np.testing.assert_array_equal(np.stack(new[column]), np.stack(old[column]))
+    # `stp bc --suite dmcontrol` trains and evaluates through the shared BC code (a random encoder).
+    from stp.cli import main
+
+    out = tmp_path / "bc"
+    code = main([
+        "bc", "--encoder", "random:vit_tiny_patch16:32", "--demos", str(root), "--suite", "dmcontrol", "--out", str(out),
+        "--set", "bc_epochs=1", "--set", "bc_eval_every=1", "--set", "episodes=1", "--set", "horizon=20", "--set", "image_size=32",
+        "--task", "reacher-hard", "--seed", "100", "--workers", "0", "--cache-dir", str(tmp_path / "cache"), "--no-progress",
+    ])
+    assert code == 0
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert records and records[-1]["task"] == "reacher-hard" and 0.0 <= records[-1]["score"] <= 2.0  # 20 steps: return <= 20
     # Short episodes never reach the demo return threshold: without keep_failed they are dropped.
     with pytest.raises(RuntimeError, match="kept no episode"):
         collect_demos("dmcontrol", ["reacher-hard"], tmp_path / "dropped", num_episodes=1, base_seed=3, image_size=32,
