@@ -242,6 +242,43 @@ def test_no_augmentation_is_a_plain_resize(egoclip):
     np.testing.assert_allclose(frames[:, :, 2].mean(), frame_image(index)[:, :, 2].mean(), atol=1.0)
 
 
+def test_released_pair_matches_the_release_support():
+    """The support of `released_pair` is the release's `_sample_indices` (numpy randint, high exclusive)."""
+    from stp.data import released_pair
+
+    rng = np.random.default_rng(0)
+
+    def support(n, d, draws=3000):
+        pairs = [released_pair(n, d, 0.3, rng) for _ in range(draws)]
+        return {p[0] for p in pairs}, {p[1] for p in pairs}, {p[1] - p[0] for p in pairs}
+
+    starts, ends, gaps = support(100, 16)
+    assert starts == set(range(20, 70)) and gaps == {16}  # randint(20, 100 - 30), start + 16
+    starts, ends, gaps = support(20000, 16, draws=20000)
+    assert min(starts) == 20 and max(starts) < 10240 - 10 - 30 and gaps == {16}  # length capped at 10230
+    starts, ends, gaps = support(61, 16)
+    assert starts == set(range(20, 31)) and gaps == {16}
+    starts, ends, _ = support(60, 16)  # 60 is a short clip: randint(0, 2 + 18), randint(42 - 2, 60)
+    assert starts == set(range(0, 20)) and ends == set(range(40, 60))
+    starts, ends, gaps = support(100, 40)  # d > 30: the start range shrinks so the future frame stays in the clip
+    assert starts == set(range(20, 60)) and gaps == {40}
+    starts, ends, _ = support(5, 16)  # randint(0, 3), randint(1, 5): clamped and put in time order
+    assert starts | ends <= set(range(5)) and all(p[0] <= p[1] for p in (released_pair(5, 16, 0.3, rng) for _ in range(200)))
+
+
+def test_crop_boxes_follow_random_resized_crop():
+    from stp.data import random_resized_crop_box
+
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        box = random_resized_crop_box(rng, 256, 320, (0.8, 1.0), (3 / 4, 4 / 3))
+        area = box.height * box.width / (256 * 320)
+        assert 0.79 <= area <= 1.0 and 3 / 4 - 0.02 <= box.width / box.height <= 4 / 3 + 0.02
+        assert 0 <= box.top <= 256 - box.height and 0 <= box.left <= 320 - box.width
+    fallback = random_resized_crop_box(rng, 10, 100, (0.99, 1.0), (1.0, 1.0))  # impossible: centre crop
+    assert (fallback.height, fallback.width, fallback.left) == (10, 10, 45)
+
+
 # ------------------------------------------------------------------------------------------------
 # Determinism, workers, resume
 # ------------------------------------------------------------------------------------------------
