@@ -6,8 +6,9 @@ from the same env state three ways, in this one process:
   2. `mujoco.rollout` on the calling thread (1 thread),
   3. the same candidate rollouts as a Python loop of dm_control `physics.set_control` +
      `physics.step` per physics step, rewards from the recorded states (the same vectorised reward).
-The rewards of 1 and 3 are checked to agree, then ms per control step and the ratio loop / rollout
-are printed. The machine is shared: rerun for a stable number; only ratios from one run compare.
+The rewards of 1 and 3 are checked to agree, then the median ms per control step (the three
+methods interleaved step by step) and the ratio loop / rollout are printed. On a shared machine
+thread pools suffer most from other processes: only ratios from one run compare.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/expert.py
     .venv/bin/python benchmarks/expert.py --tasks walker-walk cheetah-run --steps 5
@@ -46,17 +47,15 @@ def loop_simulate(planner: SamplingPlanner, physics, knots: np.ndarray, state: n
     return planner.reward(qpos, qvel, sensors) + planner.reward.planning_bonus(qpos, qvel, sensors)
 
 
-def time_planner(planner: SamplingPlanner, env: DMControlEnv, steps: int, simulate=None) -> float:
-    """Seconds per control step of `steps` planning steps from the env's current state (env not stepped)."""
-    state, warmstart = env.physics_state(), env.physics.data.ptr.qacc_warmstart.copy()
+def time_step(planner: SamplingPlanner, plan: np.ndarray, state: np.ndarray, warmstart: np.ndarray, simulate=None) -> float:
+    """Seconds of one steady-state planning step (`iterations`, not the warm-up) from `plan` at `state`."""
+    planner.plan, planner.steps = plan.copy(), 1
     if simulate is not None:
         original = planner.simulate
         planner.simulate = lambda knots, s, w: (simulate(knots, s, w), np.einsum("hk,bku->bhu", planner.weights, knots))
-    planner.steps = 1  # steady state: `iterations`, not the warm-up
     start = time.perf_counter()
-    for _ in range(steps):
-        planner.action(state, warmstart)
-    seconds = (time.perf_counter() - start) / steps
+    planner.action(state, warmstart)
+    seconds = time.perf_counter() - start
     if simulate is not None:
         planner.simulate = original
     return seconds
@@ -65,14 +64,14 @@ def time_planner(planner: SamplingPlanner, env: DMControlEnv, steps: int, simula
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", nargs="+", default=["reacher-hard", "walker-stand", "walker-walk", "cheetah-run", "finger-spin"])
-    parser.add_argument("--steps", type=int, default=3, help="control steps timed per method")
+    parser.add_argument("--steps", type=int, default=10, help="control steps timed per method (median reported)")
     parser.add_argument("--warmup-steps", type=int, default=20, help="expert steps before timing (a state mid-motion)")
     args = parser.parse_args()
     cores = os.cpu_count() or 1
     experts = load_experts_config()
-    print(f"planner cost per control step; rollout threads = {cores} cores; {args.steps} steps per method")
-    print("| task | K x H x substeps x iters | rollout (cores) ms | rollout (1 thread) ms | Python loop ms | loop / rollout |")
-    print("|---|---|---|---|---|---|")
+    print(f"planner cost per control step (median of {args.steps}, interleaved); rollout threads = {cores} cores")
+    print("| task | K x H x substeps x iters | rollout (cores) ms | us / physics step | rollout (1 thread) ms | Python loop ms | loop / rollout |")
+    print("|---|---|---|---|---|---|---|")
     for task in args.tasks:
         config = experts.task(task)
         with DMControlEnv(task, cameras=(), image_size=0) as env:
@@ -92,17 +91,22 @@ def main() -> int:
             if not np.allclose(reference, looped, atol=1e-6):
                 raise RuntimeError(f"{task}: rollout and Python-loop rewards differ by {np.abs(reference - looped).max():.3g}")
             plan = planner.plan.copy()
-            fast = time_planner(planner, env, args.steps)
-            planner.plan = plan.copy()
             single = SamplingPlanner(env.physics.model.ptr, planner.reward, config, env.env._n_sub_steps, nthread=1)
-            single.plan = plan.copy()
-            one = time_planner(single, env, args.steps)
+            looped_simulate = lambda k, s, w: loop_simulate(planner, physics, k, s, w)  # noqa: E731
+            times = {"fast": [], "one": [], "slow": []}
+            for _ in range(args.steps):  # interleaved, so a change in the machine's load hits all three
+                times["fast"].append(time_step(planner, plan, state, warmstart))
+                times["one"].append(time_step(single, plan, state, warmstart))
+                times["slow"].append(time_step(planner, plan, state, warmstart, simulate=looped_simulate))
+            fast, one, slow = (float(np.median(times[key])) for key in ("fast", "one", "slow"))
             single.close()
-            planner.plan = plan.copy()
-            slow = time_planner(planner, env, args.steps, simulate=lambda k, s, w: loop_simulate(planner, physics, k, s, w))
             expert.close()
         shape = f"{config.num_samples} x {config.horizon} x {planner.n_sub} x {config.iterations}"
-        print(f"| {task} | {shape} | {fast * 1e3:.1f} | {one * 1e3:.1f} | {slow * 1e3:.1f} | {slow / fast:.1f} |", flush=True)
+        physics_steps = config.num_samples * (config.horizon * planner.n_sub + 1) * config.iterations
+        print(
+            f"| {task} | {shape} | {fast * 1e3:.1f} | {fast * 1e6 / physics_steps:.2f} | {one * 1e3:.1f} | {slow * 1e3:.1f} | {slow / fast:.1f} |",
+            flush=True,
+        )
     return 0
 
 
