@@ -317,6 +317,10 @@ def collect_demos(
     with _lock(root.with_name(root.name + ".lock")):
         if (root / "meta" / "info.json").is_file() and not overwrite:
             raise FileExistsError(f"{root} already holds a dataset (pass overwrite=True / --overwrite to rebuild it)")
+        if root.is_dir() and not any(root.iterdir()):
+            root.rmdir()  # an empty folder is no dataset; the finished one is renamed into its place
+        elif root.exists() and not overwrite:
+            raise FileExistsError(f"{root} exists and is not a dataset; choose another root or pass --overwrite")
         episodes_dir = partial / "episodes"
         spec_path = partial / SPEC_FILE
         spec_json = json.dumps(dataclasses.asdict(spec), sort_keys=True)

@@ -205,3 +205,30 @@ def test_killed_run_leaves_no_dataset_and_resumes(tmp_path):
     summary = collect_demos("metaworld", "reach", root, num_episodes=6, image_size=SIZE, horizon=40, keep_failed=True,
                             progress=False)
     assert summary["resumed_episodes"] == done and open_dataset(root).num_episodes == 6
+
+
+@pytest.mark.slow
+def test_large_images_are_stored_as_video(tmp_path):
+    """Above 128 px the frames go to a video (LeRobot's default codec) and decode with pyav."""
+    collect_demos("metaworld", "reach", tmp_path / "v", num_episodes=1, image_size=136, horizon=6, keep_failed=True,
+                  progress=False)
+    dataset = open_dataset(tmp_path / "v")
+    assert dataset.meta.features["observation.images.top_cap2"]["dtype"] == "video"
+    suite = get_suite("metaworld")
+    with suite.make_env("reach", cameras=("top_cap2",), image_size=136) as env:
+        frames, _ = demos.rollout_expert(env, suite.make_expert(env), 0, horizon=6)
+    decoded = dataset[3]["observation.images.top_cap2"].permute(1, 2, 0).numpy() * 255
+    assert decoded.shape == (136, 136, 3)
+    assert np.abs(decoded - frames["image.top_cap2"][3]).mean() < 8  # lossy codec, same picture
+
+
+def test_root_that_is_not_a_dataset_is_refused(tmp_path):
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "notes.txt").write_text("mine")
+    with pytest.raises(FileExistsError, match="not a dataset"):
+        collect_demos("metaworld", "reach", tmp_path / "busy", num_episodes=1, image_size=SIZE, horizon=4,
+                      keep_failed=True, progress=False)
+    (tmp_path / "empty").mkdir()
+    collect_demos("metaworld", "reach", tmp_path / "empty", num_episodes=1, image_size=SIZE, horizon=4,
+                  keep_failed=True, progress=False)
+    assert open_dataset(tmp_path / "empty").num_frames == 4
