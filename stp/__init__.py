@@ -4,6 +4,7 @@ import os
 
 # Nothing is ever fetched from a hub: datasets and weights are local files.
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("HF_DATASETS_DISABLE_PROGRESS_BARS", "1")  # LeRobot datasets: no "Map" bars per episode
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 
 
