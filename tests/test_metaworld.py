@@ -174,3 +174,17 @@ def test_expert_measurement_command(tmp_path, capsys):
     assert record["task"] == "button-press-topdown" and record["episodes"] == 2 and record["horizon"] == 200
     assert record["success_rate"] == 1.0 and record["seconds_per_episode"] > 0
     assert "| button-press-topdown | 1.00 |" in capsys.readouterr().out
+
+
+def test_no_egl_errors_at_exit():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = ("from eval.suites import get_suite\n"
+            "env = get_suite('metaworld').make_env('reach', cameras=('top_cap2', 'corner'), image_size=32)\n"
+            "env.reset(0); env.close()\n")
+    result = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "Traceback" not in result.stderr and "EGLError" not in result.stderr
