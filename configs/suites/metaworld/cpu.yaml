@@ -4,12 +4,15 @@
 # reference's last-step success metric needs. 112 px renders without shadows (~4x faster).
 _base_: gpu.yaml
 image_size: 112
-seeds: [100]
+# BC (eval/bc.py, docs/evaluation.md): the paper's 3 base seeds and 100 epochs (training is
+# seconds on cached embeddings); 5 episodes per evaluation and 2 evaluation points (epochs 50
+# and 100) instead of 25 episodes x 20 points: rollouts are the cost on a CPU.
+seeds: [100, 200, 300]
 episodes: 5
 horizon: 200
 num_demos: 10
-bc_epochs: 20
-bc_eval_every: 5
+bc_epochs: 100
+bc_eval_every: 50
 post_pretrain_epochs: 5
 post_pretrain_warmup_epochs: 1
 post_pretrain_batch_size: 64
