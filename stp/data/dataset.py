@@ -44,7 +44,6 @@ log = logging.getLogger(__name__)
 
 RELEASED_MAX_LENGTH = 10240 - 10  # the release caps clip lengths here
 RELEASED_LONG_CLIP = 60  # clips longer than this use the fixed-interval rule
-NOT_UNREADABLE = ("too short",)  # skip reasons that do not count towards max_unreadable_fraction
 
 
 def released_pair(n: int, interval: int, alpha: float, rng: np.random.Generator) -> list[int]:
@@ -119,14 +118,15 @@ class ClipDataset(torch.utils.data.Dataset):
 
         # Which clips are long enough; then the unreadable-fraction check, per source.
         min_length = self.min_clip_length
+        self.too_short = 0  # clips skipped for this dataset's sampling rule (the sources' own skips are in source.skipped)
         self.items: list[tuple[int, Clip]] = []
         for s_index, source in enumerate(self.sources):
             short = [c for c in source.clips if c.num_frames < min_length]
             if short:
-                source.skipped["too short"] += len(short)
+                self.too_short += len(short)
                 log.warning("%s: skipping %d clip(s) shorter than %d frames (e.g. %s, %d frames)",
                             source.name, len(short), min_length, short[0].clip_id, short[0].num_frames)
-            unreadable = sum(v for k, v in source.skipped.items() if k not in NOT_UNREADABLE)
+            unreadable = sum(source.skipped.values())
             if source.num_seen and unreadable / source.num_seen > max_unreadable_fraction:
                 raise DataError(
                     f"{source.name}: {unreadable} of {source.num_seen} clips cannot be read "
@@ -135,11 +135,12 @@ class ClipDataset(torch.utils.data.Dataset):
             self.items.extend((s_index, c) for c in source.clips if c.num_frames >= min_length)
         if not self.items:
             details = "; ".join(f"{s.name}: {len(s.clips)} readable, skipped {dict(s.skipped)}" for s in self.sources)
-            raise DataError(f"ClipDataset: no usable clip (need >= {min_length} frames per clip): {details}")
+            raise DataError(f"ClipDataset: no usable clip (need >= {min_length} frames per clip; "
+                            f"{self.too_short} too short): {details}")
         counts = [1 if frames_per_sample <= 0 else max(1, c.num_frames // frames_per_sample) for _, c in self.items]
         self._ends = np.cumsum(counts)
-        log.info("ClipDataset: %d samples per epoch from %d clips in %d source(s)%s", len(self), len(self.items),
-                 len(self.sources), "".join(f"; {s.name}: skipped {dict(s.skipped)}" for s in self.sources if s.skipped))
+        log.info("ClipDataset: %d samples per epoch from %d clips in %d source(s); skipped %s", len(self),
+                 len(self.items), len(self.sources), dict(self.skipped))
 
     @property
     def min_clip_length(self) -> int:
@@ -152,10 +153,12 @@ class ClipDataset(torch.utils.data.Dataset):
 
     @property
     def skipped(self) -> Counter:
-        """Clips skipped when the sources were opened and checked, by reason, over all sources."""
+        """Clips skipped, by reason, over all sources (unreadable when opened, too short for the sampling rule)."""
         total = Counter()
         for source in self.sources:
             total.update(source.skipped)
+        if self.too_short:
+            total["too short"] += self.too_short
         return total
 
     @property
