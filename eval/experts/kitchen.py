@@ -42,6 +42,7 @@ IK_GUESSES = (
     np.array([0.0, -0.5, 0.0, -2.2, 0.0, 1.7, 0.0]),
     np.array([-1.5, -0.9, 1.5, -1.0, 0.0, 1.0, 0.8]),
 )
+REF_LEAD = 0.06  # metres the IK reference may run ahead of the hand (bounds the push force)
 READY_TOL = 0.1  # rad: the joint-space move to the pre-grasp posture is done
 
 
@@ -56,6 +57,13 @@ def rot_axis(axis: np.ndarray, angle: float) -> np.ndarray:
     mat = np.zeros(9)
     mujoco.mju_quat2Mat(mat, quat)
     return mat.reshape(3, 3)
+
+
+def reach_yaw(pos: np.ndarray, share: float = 0.5) -> float:
+    """A yaw that turns the fingers part of the way towards `pos` as seen from the robot base
+    (at the world origin, facing +y): far-left targets are out of reach with the fingers
+    pointing straight ahead."""
+    return share * float(np.arctan2(-pos[0], pos[1]))
 
 
 def orientation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
@@ -110,6 +118,7 @@ class KitchenExpert(Expert):
         self.phase = "approach"
         self.timer = 0
         self.memory: dict[str, float] = {}
+        self.ref = None
         first = self.plan()
         self.q_nominal = self.solve_ik(first.pos, first.rot)
         self.ready_grip = first.grip
@@ -121,8 +130,8 @@ class KitchenExpert(Expert):
             if np.abs(self.data.qpos[:7] - self.q_nominal).max() < READY_TOL:
                 self.goto("approach")
         else:
-            target = self.plan()
-            action = self.track(target)
+            self.target = self.plan()
+            action = self.track(self.target)
         self.timer += 1
         if self.action_noise > 0:
             action[:7] = action[:7] + self.rng.normal(0.0, self.action_noise, 7)
@@ -147,32 +156,45 @@ class KitchenExpert(Expert):
         jid = self.model.joint(name).id
         return self.data.xanchor[jid].copy(), self.data.xaxis[jid].copy()
 
-    def solve_ik(self, pos: np.ndarray, rot: np.ndarray, iterations: int = 150) -> np.ndarray:
-        """Kinematic DLS IK (on a scratch copy of the state) from a few start guesses.
+    def ik(
+        self, pos: np.ndarray, rot: np.ndarray, q: np.ndarray, iterations: int, null_gain: float, margin: float = 0.0
+    ) -> tuple[np.ndarray, float]:
+        """Kinematic damped least-squares IK on a scratch copy of the state.
 
-        Returns the solution with the smallest pose error, then the largest joint-limit margin;
-        it becomes the ready posture and the nullspace posture of the episode.
+        Position and (weighted) orientation of the `end_effector` site; the nullspace pulls
+        towards `q_nominal`; joint limits are handled by projecting each iterate into the range.
+        Returns the joints and the remaining position error.
         """
         model, scratch = self.model, self.scratch
         scratch.qpos[:] = self.data.qpos
-        best, best_score = None, np.inf
         jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+        low, high = self.q_low + margin, self.q_high - margin
+        q = np.clip(q, low, high)
+        eye6, eye7 = self.damping**2 * np.eye(6), np.eye(7)
+        for _ in range(iterations):
+            scratch.qpos[:7] = q
+            mujoco.mj_kinematics(model, scratch)
+            mujoco.mj_comPos(model, scratch)
+            mujoco.mj_jacSite(model, scratch, jacp, jacr, self.ee_site)
+            jac = np.vstack([jacp[:, :7], self.rot_weight * jacr[:, :7]])
+            dp = pos - scratch.site_xpos[self.ee_site]
+            dr = orientation_error(rot, scratch.site_xmat[self.ee_site].reshape(3, 3))
+            err = np.concatenate([dp, self.rot_weight * dr])
+            pinv = jac.T @ np.linalg.inv(jac @ jac.T + eye6)
+            dq = pinv @ err + (eye7 - pinv @ jac) @ (null_gain * (self.q_nominal - q))
+            q = np.clip(q + dq, low, high)
+        scratch.qpos[:7] = q
+        mujoco.mj_kinematics(model, scratch)
+        return q, float(np.linalg.norm(pos - scratch.site_xpos[self.ee_site]))
+
+    def solve_ik(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+        """The pre-grasp posture: the best IK solution from a few start guesses (smallest
+        position error, then the largest joint-limit margin). It is the episode's ready posture
+        (reached by a joint-space move) and its nullspace posture."""
+        best, best_score = None, np.inf
         for guess in (*IK_GUESSES, self.data.qpos[:7].copy()):
-            q = np.clip(guess, self.q_low, self.q_high)
-            for _ in range(iterations):
-                scratch.qpos[:7] = q
-                mujoco.mj_kinematics(model, scratch)
-                mujoco.mj_comPos(model, scratch)
-                mujoco.mj_jacSite(model, scratch, jacp, jacr, self.ee_site)
-                jac = np.vstack([jacp[:, :7], jacr[:, :7]])
-                err = np.concatenate(
-                    [pos - scratch.site_xpos[self.ee_site],
-                     orientation_error(rot, scratch.site_xmat[self.ee_site].reshape(3, 3))]
-                )
-                dq = jac.T @ np.linalg.solve(jac @ jac.T + 0.01 * np.eye(6), err)
-                margin_pull = 0.05 * ((self.q_low + self.q_high) / 2 - q)
-                q = np.clip(q + dq + margin_pull, self.q_low, self.q_high)
-            error = np.linalg.norm(err[:3]) + 0.1 * np.linalg.norm(err[3:])
+            self.q_nominal = np.clip(guess, self.q_low, self.q_high)
+            q, error = self.ik(pos, rot, guess, iterations=100, null_gain=0.02, margin=0.15)
             margin = np.min(np.minimum(q - self.q_low, self.q_high - q))
             score = error + 0.01 * max(0.0, 0.3 - margin)
             if score < best_score:
@@ -181,49 +203,52 @@ class KitchenExpert(Expert):
 
     def track_joints(self, q_target: np.ndarray, grip: float = OPEN) -> np.ndarray:
         """Joint-space move (used to leave the env's folded start posture for the ready posture)."""
-        q = self.data.qpos[:7]
-        ctrl = q + self.gain * (q_target - q) + self.data.qfrc_bias[:7] / self.kp
-        action = np.zeros(9)
-        action[:7] = (ctrl - self.env.observed_qpos[:7]) / self.env.action_scale
-        action[7:] = grip
-        return action
+        return self.joint_action(self.gain * (q_target - self.data.qpos[:7]), grip)
 
     def track(self, target: Target) -> np.ndarray:
-        """One DLS IK step towards `target`, as an env action (gravity feed-forward included)."""
-        model, data = self.model, self.data
-        jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
-        mujoco.mj_jacSite(model, data, jacp, jacr, self.ee_site)
-        jac = np.vstack([jacp[:, :7], self.rot_weight * jacr[:, :7]])
-        dp = target.pos - self.ee_pos
-        norm = np.linalg.norm(dp)
+        """Move a reference point along the straight line to the target (at most `max_step`
+        per step, at most REF_LEAD ahead of the hand), solve IK for it and command those joints
+        with gravity feed-forward (`qfrc_bias / kp`: position actuators sag otherwise)."""
+        ee = self.ee_pos
+        if self.ref is None:
+            self.ref = ee
+        step = target.pos - self.ref
+        norm = np.linalg.norm(step)
         if norm > target.max_step:
-            dp *= target.max_step / norm
-        dr = orientation_error(target.rot, self.ee_rot)
-        rnorm = np.linalg.norm(dr)
-        if rnorm > 0.15:
-            dr *= 0.15 / rnorm
-        err = np.concatenate([dp, self.rot_weight * dr])
-        q = data.qpos[:7].copy()
-        free = np.ones(7, dtype=bool)
-        for _ in range(4):  # joint-limit handling: lock joints that would pass a limit, re-solve
-            jf = jac * free
-            pinv = jf.T @ np.linalg.inv(jf @ jf.T + self.damping**2 * np.eye(6))
-            dq = pinv @ err
-            dq += ((np.eye(7) - pinv @ jf) @ (self.null_gain * (self.q_nominal - q))) * free
-            step = q + self.gain * dq
-            blocked = free & (((step < self.q_low) & (dq < 0)) | ((step > self.q_high) & (dq > 0)))
-            if not blocked.any():
-                break
-            free &= ~blocked
-        q_target = np.clip(q + self.gain * dq, self.q_low, self.q_high)
-        ctrl = q_target + data.qfrc_bias[:7] / self.kp
+            step *= target.max_step / norm
+        self.ref = self.ref + step
+        lead = self.ref - ee
+        if np.linalg.norm(lead) > REF_LEAD:
+            self.ref = ee + lead * (REF_LEAD / np.linalg.norm(lead))
+        q = self.data.qpos[:7].copy()
+        q_sol, _ = self.ik(self.ref, target.rot, q, iterations=6, null_gain=self.null_gain / 6)
+        return self.joint_action(self.gain * (q_sol - q), target.grip)
+
+    def joint_action(self, dq: np.ndarray, grip: float) -> np.ndarray:
+        """The env action for the joint targets q + dq, plus gravity feed-forward.
+
+        The env clips each action to [-1, 1] (0.16 rad per step); the motion part is scaled down
+        as a whole instead, so the hand keeps its Cartesian direction.
+        """
+        hold = self.data.qpos[:7] + self.data.qfrc_bias[:7] / self.kp - self.env.observed_qpos[:7]
+        a_hold, a_move = hold / self.env.action_scale, dq / self.env.action_scale
+        peak = np.abs(a_move).max()
+        room = 1.0 - np.abs(a_hold).max()
+        if peak > room > 0:
+            a_move *= room / peak
         action = np.zeros(9)
-        action[:7] = (ctrl - self.env.observed_qpos[:7]) / self.env.action_scale
-        action[7:] = target.grip
+        action[:7] = a_hold + a_move
+        action[7:] = grip
         return action
 
     def near(self, pos: np.ndarray, tol: float) -> bool:
         return bool(np.linalg.norm(self.ee_pos - pos) < tol)
+
+    def settled(self, speed: float = 0.1) -> bool:
+        """The end effector moves slower than `speed` m/s (no overshoot into a handle)."""
+        jacp = np.zeros((3, self.model.nv))
+        mujoco.mj_jacSite(self.model, self.data, jacp, None, self.ee_site)
+        return bool(np.linalg.norm(jacp @ self.data.qvel) < speed)
 
     def goto(self, phase: str) -> None:
         self.phase, self.timer = phase, 0
@@ -242,7 +267,7 @@ class KitchenExpert(Expert):
             return self.hold(OPEN)
         pre = handle + np.array([0.0, -0.12, 0.0])
         if self.phase == "approach":
-            if self.near(pre, 0.03):
+            if self.near(pre, 0.015) and self.settled():
                 self.goto("insert")
             return Target(pre, R_FORWARD, OPEN)
         if self.phase == "insert":
@@ -268,7 +293,7 @@ class KitchenExpert(Expert):
         approach = rot[:, 2]
         pre = handle - 0.12 * approach
         if self.phase == "approach":
-            if self.near(pre, 0.03):
+            if self.near(pre, 0.015) and self.settled():
                 self.goto("insert")
             return Target(pre, rot, OPEN)
         if self.phase == "insert":
@@ -296,10 +321,12 @@ class KitchenExpert(Expert):
         if angle > 1.35:
             return self.hold(OPEN)
         anchor, axis = self.joint_frame("right_hinge_cabinet")
-        rot = R_FORWARD
-        pre = handle + np.array([0.0, -0.12, 0.0])
+        if "yaw" not in self.memory:  # fixed for the episode: the finger far from the hinge pushes
+            self.memory["yaw"] = reach_yaw(handle)
+        rot = rot_z(self.memory["yaw"]) @ R_FORWARD
+        pre = handle - 0.12 * rot[:, 2]  # in line with the fingers
         if self.phase == "approach":
-            if self.near(pre, 0.03):
+            if self.near(pre, 0.015) and self.settled():
                 self.goto("insert")
             return Target(pre, rot, OPEN)
         if self.phase == "insert":
@@ -329,7 +356,7 @@ class KitchenExpert(Expert):
         side = np.array([0.045, 0.0, 0.0])
         pre = lever + side + np.array([0.0, -0.1, 0.0])
         if self.phase == "approach":
-            if self.near(pre, 0.03):
+            if self.near(pre, 0.015) and self.settled():
                 self.goto("insert")
             return Target(pre, R_FORWARD, CLOSE)
         if self.phase == "insert":
@@ -350,7 +377,7 @@ class KitchenExpert(Expert):
         _, axis = self.joint_frame(f"knob_Joint_{name}")
         pre = knob + np.array([0.0, -0.12, 0.0])
         if self.phase == "approach":
-            if self.near(pre, 0.03):
+            if self.near(pre, 0.015) and self.settled():
                 self.goto("insert")
             return Target(pre, R_FORWARD, OPEN)
         if self.phase == "insert":
