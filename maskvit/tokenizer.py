@@ -173,9 +173,7 @@ class VQTokenizer(nn.Module):
 
     def decode(self, indices: torch.Tensor) -> torch.Tensor:
         """(B, h, w) indices -> (B, 3, H, W) frames in roughly [-1, 1]."""
-        zq = self.quantizer.get_output_from_indices(indices.reshape(indices.shape[0], -1))  # (B, h*w, latent)
-        h, w = indices.shape[-2:]
-        zq = zq.reshape(indices.shape[0], h, w, -1).permute(0, 3, 1, 2)
+        zq = self.quantizer.get_output_from_indices(indices)  # (B, latent, h, w) (accept_image_fmap layout)
         return self.decoder(zq)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -22,6 +22,15 @@ from maskvit.model import (
 from maskvit.tokenizer import TokenizerConfig, VQTokenizer, tokenize_clips
 
 
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One intra-op thread: on the shared 2-core machine, 2 threads under load run ~10x slower."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def tiny_cfg(**kw) -> MaskViTConfig:
     base = dict(
         codebook_size=32, frames=4, grid=8, embed_dim=32, depth=1, num_heads=2,
@@ -287,14 +296,14 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
 
 
 # ------------------------------------------------------------------ tiny overfit
-def moving_square_videos(n: int, T: int, size: int) -> torch.Tensor:
-    """(n, T, 3, size, size) in [-1, 1]: a bright square moving right 4 px per frame."""
+def moving_square_videos(n: int, T: int, size: int, side: int = 4, speed: int = 2) -> torch.Tensor:
+    """(n, T, 3, size, size) in [-1, 1]: a coloured square moving right `speed` px per frame."""
     videos = torch.full((n, T, 3, size, size), -1.0)
     for i in range(n):
-        y0, x0 = 4 + 3 * (i % 4), 2 + 2 * (i // 4)
+        y0, x0 = 1 + 3 * (i % 4), 1 + (i // 4)
         for t in range(T):
-            x = x0 + 4 * t
-            videos[i, t, :, y0 : y0 + 8, x : x + 8] = torch.tensor([1.0, 0.2, -0.4]).view(3, 1, 1)
+            x = x0 + speed * t
+            videos[i, t, :, y0 : y0 + side, x : x + side] = torch.tensor([1.0, 0.2, -0.4]).view(3, 1, 1)
     return videos
 
 
@@ -306,11 +315,11 @@ def psnr(a: torch.Tensor, b: torch.Tensor) -> float:
 @pytest.mark.slow
 def test_tiny_model_overfits_tiny_video_set():
     torch.manual_seed(0)
-    videos = moving_square_videos(8, 4, 32)
-    tok = VQTokenizer(TokenizerConfig(image_size=32, channels=(16, 32, 32), latent_dim=32, codebook_size=64, codebook_dim=8))
+    videos = moving_square_videos(8, 4, 16)  # 16 px frames -> 8 x 8 codes (x2 tokenizer, to stay fast)
+    tok = VQTokenizer(TokenizerConfig(image_size=16, channels=(16, 32), latent_dim=32, codebook_size=64, codebook_dim=8))
     opt = torch.optim.Adam(tok.parameters(), lr=2e-3)
     frames = videos.flatten(0, 1)
-    for _ in range(300):
+    for _ in range(120):
         out = tok({"frames": frames})
         opt.zero_grad()
         out["loss"].backward()
@@ -318,9 +327,9 @@ def test_tiny_model_overfits_tiny_video_set():
     tok.eval()
     codes = tokenize_clips(tok, videos)  # (8, 4, 8, 8)
     model = MaskViT(tiny_cfg(codebook_size=64, embed_dim=64, depth=2, num_heads=4))
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
     losses = []
-    for _ in range(400):
+    for _ in range(200):
         out = model({"tokens": codes})
         opt.zero_grad()
         out["loss"].backward()
@@ -330,7 +339,7 @@ def test_tiny_model_overfits_tiny_video_set():
     model.eval()
     pred, _ = model.predict(codes, steps=8, schedule="cosine", temperature=1.0, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
-        pred_frames = tok.decode(pred[:, 1:].flatten(0, 1)).reshape(8, 3, 3, 32, 32)
+        pred_frames = tok.decode(pred[:, 1:].flatten(0, 1)).reshape(8, 3, 3, 16, 16)
     truth = videos[:, 1:]
     copy_last = videos[:, :1].expand_as(truth)
     assert psnr(pred_frames, truth) > psnr(copy_last, truth) + 3.0
