@@ -592,7 +592,7 @@ def ensure_corpus(root: str | Path | None = None, workers: int = 2) -> Path:
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--suite", default="metaworld", help="suite name (metaworld, dmcontrol, kitchen)")
     parser.add_argument("--task", action="append", default=None, help="task name (repeatable); default: the suite's evaluation tasks")
-    parser.add_argument("--root", type=Path, default=None, help="dataset folder (one per task unless --one-dataset); default ./demos/{suite}")
+    parser.add_argument("--root", type=Path, default=None, help="dataset folder; with several tasks one dataset per task under it, unless --one-dataset (default ./demos/{suite})")
     parser.add_argument("--profile", default="cpu", help="protocol giving the defaults below (configs/suites/{suite}/{profile}.yaml)")
     parser.add_argument("--episodes", type=int, default=None, help="kept episodes per task (default: the protocol's num_demos)")
     parser.add_argument("--base-seed", type=int, default=0, help="episode seeds are base_seed, base_seed+1, ...")
@@ -614,6 +614,10 @@ def register(parser: argparse.ArgumentParser) -> None:
 def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.corpus:
+        root = default_corpus_root() if args.root is None else args.root
+        if (root / "meta" / "info.json").is_file() and not args.overwrite:
+            print(f"{root}: the corpus is already built (--overwrite rebuilds it)")
+            return 0
         summary = build_corpus(args.root, workers=max(1, args.workers), overwrite=args.overwrite)
         print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"],
                           "seconds": round(summary["collect_seconds"], 1)}))
