@@ -316,49 +316,45 @@ def load_maskvit(path: str | Path):
     return model.eval(), tokenizer.eval()
 
 
-class MaskViTEncoder(nn.Module):
+class MaskViTBackbone(nn.Module):
     """Frozen MaskViT trunk as a representation: frame -> codes -> token stem -> trunk (one frame) -> mean pool.
 
-    Same interface as the ViT encoders of `stp.checkpoint.load_encoder`: `encoder(images)` maps
-    (B, 3, H, W) floats normalised with `mean`/`std` to (B, embed_dim); `preprocess(frames)` turns
-    uint8 (B, H, W, 3) frames into such inputs. mean = std = 0.5 maps [0, 1] pixels to the
-    tokenizer's [-1, 1] range.
+    Wrapped by `stp.checkpoint.Encoder` (preprocessing, freezing, fingerprint), so it has the same
+    interface as the ViT encoders. Inputs are normalised with mean = std = 0.5, which maps [0, 1]
+    pixels to the tokenizer's [-1, 1] range. The spatiotemporal windows shrink to 1 x 4 x 4 on a
+    single frame (relative biases of time offset 0). It stays in eval mode: in training mode the
+    VQ codebook's EMA would update.
     """
+
+    mean = (0.5, 0.5, 0.5)
+    std = (0.5, 0.5, 0.5)
 
     def __init__(self, model: MaskViT, tokenizer):
         super().__init__()
-        self.model = model.eval()
-        self.tokenizer = tokenizer.eval()
+        self.model = model
+        self.tokenizer = tokenizer
         self.embed_dim = model.cfg.embed_dim
         self.image_size = tokenizer.cfg.image_size
-        self.mean = (0.5, 0.5, 0.5)
-        self.std = (0.5, 0.5, 0.5)
-        for p in self.parameters():
-            p.requires_grad_(False)
+        self.requires_grad_(False)
+        self.train(False)
 
-    def train(self, mode: bool = True) -> "MaskViTEncoder":
-        return super().train(False)  # frozen: the VQ codebook must never update
+    def train(self, mode: bool = True) -> "MaskViTBackbone":
+        return super().train(False)
 
     @torch.no_grad()
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        codes = self.tokenizer.encode(images)  # normalised with mean = std = 0.5 == tokenizer range
+        codes = self.tokenizer.encode(images)
         actions = None
-        if self.model.action_embed is not None:
+        if self.model.action_embed is not None:  # no action: a zero action for the single frame
             actions = torch.zeros(images.shape[0], 1, self.model.cfg.action_dim, device=images.device)
         return self.model.features(codes[:, None], actions).mean(dim=(1, 2, 3))
 
-    @torch.no_grad()
-    def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
-        """uint8 (B, H, W, 3) -> normalised float (B, 3, image_size, image_size)."""
-        x = torch.as_tensor(frames).permute(0, 3, 1, 2).float() / 255.0
-        if x.shape[-1] != self.image_size or x.shape[-2] != self.image_size:
-            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
-        mean = torch.tensor(self.mean).view(1, 3, 1, 1)
-        std = torch.tensor(self.std).view(1, 3, 1, 1)
-        return (x - mean) / std
 
+def encoder_from_checkpoint(path: str | Path):
+    """The frozen `stp.checkpoint.Encoder` of a MaskViT checkpoint (what `load_encoder` returns for one)."""
+    from stp.checkpoint import Encoder
 
-def encoder_from_checkpoint(path: str | Path) -> MaskViTEncoder:
-    """What `stp.checkpoint.load_encoder` calls for a MaskViT checkpoint (see `is_maskvit_checkpoint`)."""
     model, tokenizer = load_maskvit(path)
-    return MaskViTEncoder(model, tokenizer)
+    backbone = MaskViTBackbone(model, tokenizer)
+    return Encoder(backbone, backbone.image_size, backbone.mean, backbone.std, name=f"maskvit:{Path(path).stem}",
+                   source=str(path), embed_dim=backbone.embed_dim)

@@ -13,13 +13,13 @@ from maskvit.model import (
     MaskViT,
     MaskViTConfig,
     WindowLayer,
-    encoder_from_checkpoint,
     is_maskvit_checkpoint,
     save_maskvit,
     window_partition,
     window_reverse,
 )
 from maskvit.tokenizer import TokenizerConfig, VQTokenizer, tokenize_clips
+from stp.checkpoint import load_encoder
 
 
 @pytest.fixture(autouse=True)
@@ -280,7 +280,7 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     path = tmp_path / "maskvit.safetensors"
     save_maskvit(path, model, tok)
     assert is_maskvit_checkpoint(path)
-    encoder = encoder_from_checkpoint(path)
+    encoder = load_encoder(path)  # the project's loader dispatches to maskvit.model.encoder_from_checkpoint
     frames = torch.randint(0, 256, (3, 48, 48, 3), dtype=torch.uint8)  # resized to 32 by preprocess
     x = encoder.preprocess(frames)
     assert x.shape == (3, 3, 32, 32) and x.min() >= -1 and x.max() <= 1
@@ -288,7 +288,7 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     assert features.shape == (3, encoder.embed_dim)
     assert not any(p.requires_grad for p in encoder.parameters())
     encoder.train()
-    assert not encoder.training and not encoder.tokenizer.training
+    assert not encoder.backbone.training and not encoder.backbone.tokenizer.training
     # identical to running the stem + trunk on the one-frame token video by hand
     codes = tok.eval().encode(x)
     ref = model.eval().features(codes[:, None]).mean(dim=(1, 2, 3))
