@@ -344,11 +344,13 @@ def collect_demos(
             _run_jobs(scheduler, spec, episodes_dir, keep_failed, workers, bar)
             bar.close()
             collect_seconds = time.perf_counter() - start
-            summary = _write_dataset(suite_name, tasks, scheduler, episodes_dir, partial, root, spec, overwrite)
-            summary.update(collect_seconds=collect_seconds, workers=workers, resumed_episodes=resumed)
+            target = partial / "dataset"
+            summary = _write_dataset(suite_name, tasks, scheduler, episodes_dir, partial, target, root.name, spec)
+            summary.update(root=str(root), collect_seconds=collect_seconds, workers=workers, resumed_episodes=resumed)
             log.info("wrote %s: %s", root, json.dumps(summary["tasks"]))
-            _atomic_text(root / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
-            shutil.copy(partial / "collect.log", root / "meta" / "collect.log")
+            _atomic_text(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
+            shutil.copy(partial / "collect.log", target / "meta" / "collect.log")
+            _move_into_place(target, root, overwrite)
         finally:
             log.removeHandler(handler)
             handler.close()
@@ -414,8 +416,22 @@ def _features(spec: CollectionSpec, sample: dict[str, np.ndarray]) -> dict[str, 
     return features
 
 
-def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path, partial: Path, root: Path, spec, overwrite):
-    """Write the kept episodes (task order, then seed order) as one LeRobot dataset and move it to `root`."""
+def _move_into_place(target: Path, root: Path, overwrite: bool) -> None:
+    """Rename the finished dataset to `root` (replacing an old one only with `overwrite`)."""
+    if not root.exists():
+        os.replace(target, root)
+        return
+    if not overwrite:
+        raise FileExistsError(f"{root} appeared while collecting; not replacing it")
+    old = root.with_name(root.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    os.replace(root, old)
+    os.replace(target, root)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path, partial: Path, target: Path, name: str, spec):
+    """Write the kept episodes (task order, then seed order) as one LeRobot dataset at `target`."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     selected = [(task, seed) for task in tasks for seed in scheduler.selected(task)]
@@ -439,10 +455,9 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
     fps = int(scheduler.results[selected[0][0]][selected[0][1]]["fps"])
     features = _features(spec, first)
     state_key = "proprio" if first["proprio"].shape[1] > 0 else "state"
-    target = partial / "dataset"
     shutil.rmtree(target, ignore_errors=True)  # a write killed half-way starts over
     dataset = LeRobotDataset.create(
-        repo_id=f"local/{root.name}", fps=fps, features=features, root=target,
+        repo_id=f"local/{name}", fps=fps, features=features, root=target,
         use_videos=any(f["dtype"] == "video" for f in features.values()), image_writer_threads=2,
     )
     frames_total = 0
@@ -469,19 +484,8 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
     images = target / "images"  # LeRobot's scratch folder for PNGs, empty once embedded
     if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
         shutil.rmtree(images)
-    if root.exists():
-        if not overwrite:
-            raise FileExistsError(f"{root} appeared while collecting; not replacing it")
-        old = root.with_name(root.name + ".old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(root, old)
-        os.replace(target, root)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(target, root)
     return {
         "suite": suite_name,
-        "root": str(root),
         "episodes": len(selected),
         "frames": frames_total,
         "fps": fps,
