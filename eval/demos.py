@@ -581,6 +581,12 @@ def build_corpus(
 def ensure_corpus(root: str | Path | None = None, workers: int = 2) -> Path:
     """The default corpus' root, rendered on first use (a few minutes on 2 cores) and cached."""
     root = (default_corpus_root() if root is None else Path(root)).expanduser().resolve()
+    summary = root / "meta" / "stp_demos.json"
+    if summary.is_file():
+        spec = json.loads(summary.read_text()).get("spec", {})
+        if spec.get("action_noise") != CORPUS_NOISE or spec.get("horizon") != CORPUS_HORIZON:
+            log.warning("%s was rendered with other corpus settings (%s); `stp demos --corpus --overwrite` rebuilds it",
+                        root, spec)
     if not (root / "meta" / "info.json").is_file():
         log.info("rendering the default video corpus into %s (first use)", root)
         try:
