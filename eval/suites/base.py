@@ -92,6 +92,7 @@ class TaskEnv(abc.ABC):
     horizon: int
     action_low: np.ndarray
     action_high: np.ndarray
+    fps: int = 30  # the control rate (actions per simulated second); demo datasets record it
 
     @property
     def action_dim(self) -> int:
