@@ -104,6 +104,20 @@ def demo_root(demos: str | Path, task: str) -> Path:
                             f"(collect them with `stp demos --task {task} --root {demos / task}`)")
 
 
+def check_demos(root: Path, protocol: SuiteProtocol) -> None:
+    """The demos must be rendered like the rollouts will be: same cameras at the protocol's image size."""
+    from eval.features import image_key, read_info
+
+    features = read_info(root)["features"]
+    for camera in protocol.cameras:
+        feature = features.get(image_key(camera))
+        if feature is None:
+            raise KeyError(f"{root}: no frames of camera {camera!r} (protocol cameras {list(protocol.cameras)})")
+        if tuple(feature["shape"][:2]) != (protocol.image_size, protocol.image_size):
+            raise ValueError(f"{root}: {camera} frames are {feature['shape'][:2]} but the protocol renders rollouts at "
+                             f"{protocol.image_size} px; collect demos at that size or --set image_size={feature['shape'][0]}")
+
+
 def protocol_record(protocol: SuiteProtocol) -> dict[str, Any]:
     from stp.config import to_dict
 
@@ -236,6 +250,7 @@ def run_task(
             log.info("%s seed %d: complete in %s, skipped", task, seed, results)
     if not pending:
         return []
+    check_demos(root, protocol)
     cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
     demos = load_demos(encoder, root, protocol.cameras, cache_dir, encoder_info["hash"], progress=config.progress, task=task)
     if demos.num_episodes < protocol.num_demos:

@@ -5,6 +5,9 @@ Every demo frame is encoded once per (encoder, dataset, camera, preprocessing) a
 encoder's weights and config, the dataset's meta/info.json and episode count, the camera and the
 image size, so a changed encoder or setting never reuses a stale cache.
 
+(The dataset part also hashes meta/stats.json and the episode metadata, so a re-collection with
+other seeds but the same shape is a new key.)
+
 The policy input is built by ONE function, `policy_inputs`, for training (windows gathered from the
 cached demo embeddings by `history_indices`) and for rollouts (a running `History`), so the two
 cannot disagree. Fusion is CortexBench's "flare": for a window e_{t-k+1..t},
@@ -157,10 +160,17 @@ def read_info(root: str | Path) -> dict[str, Any]:
 
 
 def dataset_fingerprint(root: str | Path) -> str:
-    """sha256 of the dataset's meta/info.json (features, counts, fps) plus its episode count."""
+    """sha256 of the dataset's meta/info.json (features, counts, fps), its episode count, and its
+    content-dependent metadata (meta/stats.json, meta/tasks.parquet, meta/episodes/): two collections
+    with the same shape but other seeds have the same info.json, not the same statistics."""
     info = read_info(root)
-    text = json.dumps(info, sort_keys=True) + f"|episodes={info.get('total_episodes')}"
-    return hashlib.sha256(text.encode()).hexdigest()
+    digest = hashlib.sha256((json.dumps(info, sort_keys=True) + f"|episodes={info.get('total_episodes')}").encode())
+    meta = Path(root) / "meta"
+    for path in [meta / "stats.json", meta / "tasks.parquet", *sorted((meta / "episodes").rglob("*.parquet"))]:
+        if path.is_file():
+            digest.update(str(path.relative_to(meta)).encode())
+            digest.update(path.read_bytes())
+    return digest.hexdigest()
 
 
 def read_columns(dataset: Any, keys: Sequence[str]) -> dict[str, np.ndarray]:

@@ -107,8 +107,13 @@ class PolicyAgent:
         proprio = None
         if self.use_proprio:
             proprio = torch.from_numpy(np.stack([obs.proprio for obs in observations]).astype(np.float32)).to(windows[0].device)
+        x = policy_inputs(windows, proprio)
+        expected = getattr(self.policy, "input_dim", x.shape[1])
+        if x.shape[1] != expected:
+            raise ValueError(f"rollout inputs have {x.shape[1]} dims but the policy was trained on {expected}: the env's "
+                             f"proprio ({proprio.shape[1] if proprio is not None else 0} dims) or embeddings differ from the demos'")
         self.policy.eval()
-        return self.policy(policy_inputs(windows, proprio)).double().cpu().numpy()
+        return self.policy(x).double().cpu().numpy()
 
     def start(self, observations: Sequence[Observation]) -> np.ndarray:
         return self._act(self.history.reset(self._embed(observations)), observations)

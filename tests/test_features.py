@@ -7,6 +7,7 @@ import torch
 from eval.demos import collect_demos, open_dataset
 from eval.features import (
     History,
+    dataset_fingerprint,
     encode_frames,
     fuse_history,
     history_indices,
@@ -93,6 +94,14 @@ def test_cache_reused_and_invalidated_on_real_demos(demos, tmp_path):
         changed.backbone.norm.weight.add_(0.5)
     assert load_demos(changed, demos, [CAMERA], cache, progress=False).cache_hits == {CAMERA: False}
     assert len(list(cache.glob("*.safetensors"))) == 4 and not list(cache.glob("*.tmp"))
+
+
+def test_recollected_demos_with_the_same_shape_are_a_new_key(demos, tmp_path):
+    other = tmp_path / "drawer-open"
+    collect_demos("metaworld", ["drawer-open"], other, num_episodes=2, base_seed=7, image_size=64, horizon=25,
+                  keep_failed=True, progress=False)
+    assert (other / "meta" / "info.json").read_text() == (demos / "meta" / "info.json").read_text()
+    assert dataset_fingerprint(other) != dataset_fingerprint(demos)
 
 
 def test_first_episodes_and_missing_camera(demos, tmp_path):

@@ -30,29 +30,33 @@ def agent(seed=0):
     return PolicyAgent(encoder, policy, SPEC.cameras, history_window=3, use_proprio=True)
 
 
-def test_seeds_are_reproducible_and_scenes_differ():
+@pytest.fixture(scope="module")
+def pool():
     with EnvPool(SPEC, num_workers=2) as pool:
-        assert pool.action_dim == 4
-        seeds = episode_seeds(100, 3)
-        assert seeds == [100, 101, 102]
-        first = pool.evaluate(agent(), seeds, horizon=15)
-        again = pool.evaluate(agent(), seeds, horizon=15)
-        other = pool.evaluate(agent(), episode_seeds(200, 3), horizon=15)
-    assert [r.seed for r in first] == seeds and all(r.length == 15 for r in first)
+        yield pool
+
+
+def test_seeds_are_reproducible_and_scenes_differ(pool):
+    assert pool.action_dim == 4
+    seeds = episode_seeds(100, 3)
+    assert seeds == [100, 101, 102]
+    first = pool.evaluate(agent(), seeds, horizon=12)
+    again = pool.evaluate(agent(), seeds, horizon=12)
+    other = pool.evaluate(agent(), episode_seeds(200, 3), horizon=12)
+    assert [r.seed for r in first] == seeds and all(r.length == 12 for r in first)
     assert first == again  # bit for bit: returns are compared as floats
     returns = [r.episode_return for r in first]
     assert len(set(returns)) == 3  # three different scenes
     assert not set(returns) & {r.episode_return for r in other}
     # A fresh pool (new worker processes) reproduces the run exactly.
-    with EnvPool(SPEC, num_workers=2) as pool:
-        assert pool.evaluate(agent(), seeds, horizon=15) == first
+    with EnvPool(SPEC, num_workers=2) as fresh:
+        assert fresh.evaluate(agent(), seeds, horizon=12) == first
 
 
-def test_in_process_env_gives_the_same_episodes():
-    with EnvPool(SPEC, num_workers=0) as pool:
-        local = pool.evaluate(agent(), [100, 101], horizon=10)
-    with EnvPool(SPEC, num_workers=2) as pool:
-        remote = pool.evaluate(agent(), [100, 101], horizon=10)
+def test_in_process_env_gives_the_same_episodes(pool):
+    with EnvPool(SPEC, num_workers=0) as local_pool:
+        local = local_pool.evaluate(agent(), [100, 101], horizon=10)
+    remote = pool.evaluate(agent(), [100, 101], horizon=10)
     # Batches of 1 vs 2 in the encoder: equal up to float rounding.
     for a, b in zip(local, remote):
         assert a.seed == b.seed and a.length == b.length

@@ -6,8 +6,10 @@ image_size: 112
 seeds: [100]
 episodes: 5
 num_demos: 10
-bc_epochs: 20
-bc_eval_every: 5
+# BC (docs/evaluation.md): the paper's 100 epochs (seconds on cached embeddings), evaluated at
+# epochs 50 and 100 only: a 1000-step rollout is the cost on a CPU.
+bc_epochs: 100
+bc_eval_every: 50
 post_pretrain_epochs: 5
 post_pretrain_warmup_epochs: 1
 post_pretrain_batch_size: 64
