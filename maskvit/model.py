@@ -141,6 +141,9 @@ class MaskViTBlock(nn.Module):
 # Model
 # --------------------------------------------------------------------------------------------
 class MaskViT(nn.Module):
+    objective = "maskvit"
+    model_name = "maskvit"  # what stp.checkpoint.save_checkpoint records (the loop's checkpoints)
+
     def __init__(self, cfg: MaskViTConfig):
         super().__init__()
         cfg.validate()
@@ -168,6 +171,10 @@ class MaskViT(nn.Module):
     @property
     def mask_id(self) -> int:
         return self.cfg.mask_id
+
+    @property
+    def model_kwargs(self) -> dict:
+        return asdict(self.cfg)
 
     def context_mask(self, T: int | None = None, device=None) -> torch.Tensor:
         """(T,) bool: frames given as context (never masked, never predicted)."""

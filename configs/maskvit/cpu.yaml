@@ -1,0 +1,52 @@
+# MaskViT on a shared 2-core CPU: the paper's design at toy width. 64 px frames -> 16 x 16 codes
+# (x4 tokenizer), 6-frame clips (1 context + 5 predicted), 2 blocks of spatial (1x16x16) +
+# spatiotemporal (6x4x4) window layers at 64 dim, action-conditioned, random-action MetaWorld
+# reach videos. CEM sized down (see docs/maskvit.md: 32 samples, horizon 5, 2 iterations).
+_base_: gpu.yaml
+run_dir: runs/maskvit_cpu
+threads: 1
+videos:
+  episodes: 64
+  frames: 6
+held_out_episodes: 8
+tokenizer:
+  channels: [16, 32, 32]
+  res_blocks: 1
+  latent_dim: 32
+  codebook_size: 256
+  codebook_dim: 16
+  disc_start_step: -1
+tokenizer_train:
+  steps: 300
+  batch_size: 16
+  lr: 1.0e-3
+  steps_per_epoch: 50
+model:
+  codebook_size: 256
+  frames: 6
+  embed_dim: 64
+  depth: 2
+  num_heads: 4
+  spatiotemporal_window: [6, 4, 4]
+train:
+  batch_size: 4
+  max_steps: 300
+  optim:
+    lr: 1.0e-3
+    warmup_steps: 20
+  checkpoint_every: 100
+  log_every: 10
+decode:
+  steps: 8
+  schedule: cosine
+  temperature: 4.5
+  top_p: 1.0
+plan:
+  horizon: 5
+  samples: 32
+  iterations: 2
+  elite_fraction: 0.1
+  replan_every: 3
+  decode_steps: 3
+  episode_steps: 9
+  episodes: 5

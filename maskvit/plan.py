@@ -1,0 +1,169 @@
+"""CEM visual MPC over MaskViT-predicted frames (MaskViT paper, A.2 and Table 6).
+
+Each planning round samples M action sequences of horizon H around a per-step mean with per-step
+std; the noise is correlated over time, n_i = (1 - beta) u_i + beta n_{i-1}, u_i ~ N(0, sigma_i^2);
+MaskViT predicts the H future frames from the current frame and the actions (iterative decoding,
+few steps); the cost is the pixel L2 to the goal image summed over the predicted frames with the
+last one weighted `last_step_weight`; the elites' mean/std become the next distribution. The
+first `replan_every` actions of the final mean are executed, then it replans.
+
+The goal image is the camera image of the same seeded scene with the arm at the goal, obtained by
+running the suite's scripted expert until success. A random Gaussian policy (the paper's baseline)
+runs on the same seeds.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from maskvit.sim import VideoConfig, frame_of, make_env, step_env
+from maskvit.tokenizer import to_model_range
+
+
+def correlated_noise(std: torch.Tensor, samples: int, beta: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """(M, H, A) noise with n_i = (1 - beta) u_i + beta n_{i-1}, u_i ~ N(0, std_i^2) (Nagabandi et al. 2019)."""
+    H, A = std.shape
+    u = torch.randn(samples, H, A, generator=generator) * std
+    n = torch.empty_like(u)
+    n[:, 0] = u[:, 0]
+    for i in range(1, H):
+        n[:, i] = (1 - beta) * u[:, i] + beta * n[:, i - 1]
+    return n
+
+
+def cem_optimize(
+    cost_fn: Callable[[torch.Tensor], torch.Tensor],
+    horizon: int,
+    action_dim: int,
+    samples: int,
+    iterations: int,
+    elite_fraction: float,
+    beta: float,
+    init_std: float = 1.0,
+    low: float = -1.0,
+    high: float = 1.0,
+    mean: torch.Tensor | None = None,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, list[float]]:
+    """Minimise cost_fn((M, H, A) actions) -> (M,) costs; returns (mean plan (H, A), best cost per iteration)."""
+    mu = torch.zeros(horizon, action_dim) if mean is None else mean.clone()
+    sigma = torch.full((horizon, action_dim), float(init_std))
+    n_elite = max(1, int(round(elite_fraction * samples)))
+    best = []
+    for _ in range(iterations):
+        actions = (mu + correlated_noise(sigma, samples, beta, generator)).clamp(low, high)
+        costs = cost_fn(actions)
+        elite = actions[costs.argsort()[:n_elite]]
+        mu, sigma = elite.mean(0), elite.std(0, unbiased=False) + 1e-3
+        best.append(float(costs.min()))
+    return mu, best
+
+
+class VisualCost:
+    """Predict H frames for (M, H, A) action sequences from the current frame; pixel L2 to the goal."""
+
+    def __init__(self, model, tokenizer, decode_steps: int, last_step_weight: float, generator: torch.Generator | None = None):
+        self.model, self.tokenizer = model.eval(), tokenizer.eval()
+        self.decode_steps, self.last_step_weight, self.generator = decode_steps, last_step_weight, generator
+        self.context_tokens: torch.Tensor | None = None
+        self.goal: torch.Tensor | None = None
+
+    def set_state(self, frame: np.ndarray, goal: np.ndarray) -> None:
+        x = to_model_range(torch.from_numpy(np.ascontiguousarray(frame))[None])
+        self.context_tokens = self.tokenizer.encode(x)  # (1, h, w)
+        self.goal = to_model_range(torch.from_numpy(np.ascontiguousarray(goal)))
+
+    @torch.no_grad()
+    def __call__(self, actions: torch.Tensor) -> torch.Tensor:
+        M, H, A = actions.shape
+        T = self.model.cfg.frames
+        if H != T - 1:
+            raise ValueError(f"plan horizon {H} must equal the model's frames - 1 = {T - 1} (one context frame)")
+        tokens = torch.full((M, T, *self.context_tokens.shape[-2:]), self.model.mask_id, dtype=torch.long)
+        tokens[:, 0] = self.context_tokens
+        acts = torch.cat([actions, torch.zeros(M, 1, A)], dim=1)  # action t is taken at frame t; none after the last
+        pred, _ = self.model.predict(tokens, acts, steps=self.decode_steps, schedule="cosine", temperature=4.5, generator=self.generator)
+        frames = self.tokenizer.decode(pred[:, 1:].flatten(0, 1)).reshape(M, H, 3, *self.goal.shape[-2:])
+        per_step = ((frames.clamp(-1, 1) - self.goal) ** 2).mean(dim=(2, 3, 4))  # (M, H)
+        weights = torch.ones(H)
+        weights[-1] = self.last_step_weight
+        return (per_step * weights).sum(-1)
+
+
+def goal_image(env, suite_name: str, seed: int, repeat: int, max_steps: int = 300) -> tuple[np.ndarray, bool]:
+    """The camera image of scene `seed` with the arm at the goal (scripted expert until success)."""
+    from eval.suites import get_suite
+
+    expert = get_suite(suite_name).make_expert(env)
+    obs = env.reset(seed)
+    expert.reset(seed)
+    for _ in range(max_steps):
+        obs, _, _, _ = env.step(expert.act(obs))
+        if obs.success:
+            break
+    frame = frame_of(obs)
+    return frame, bool(obs.success)
+
+
+def hand_goal_distance(env) -> float:
+    obs = env.raw_observation  # MetaWorld: hand xyz first, goal xyz last
+    return float(np.linalg.norm(obs[:3] - obs[-3:]))
+
+
+def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_cfg: VideoConfig, cost: VisualCost | None, rng: np.random.Generator, generator) -> dict:
+    obs = env.reset(seed)
+    success_any = False
+    plan: torch.Tensor | None = None
+    t0 = time.perf_counter()
+    A = env.action_dim
+    for step in range(plan_cfg.episode_steps):
+        k = step % plan_cfg.replan_every
+        if policy == "random":
+            action = np.clip(rng.normal(0.0, plan_cfg.init_std, size=A), -1, 1).astype(np.float32)
+        else:
+            if k == 0:
+                cost.set_state(frame_of(obs), goal)
+                warm = None if plan is None else torch.cat([plan[plan_cfg.replan_every :], torch.zeros(plan_cfg.replan_every, A)])[: plan_cfg.horizon]
+                plan, _ = cem_optimize(cost, plan_cfg.horizon, A, plan_cfg.samples, plan_cfg.iterations, plan_cfg.elite_fraction,
+                                       plan_cfg.beta, plan_cfg.init_std, mean=warm, generator=generator)
+            action = plan[k].numpy().astype(np.float32)
+        obs, succ = step_env(env, action, video_cfg.action_repeat)
+        success_any = success_any or succ
+    return {
+        "policy": policy, "seed": seed, "success": bool(obs.success), "success_any": success_any,
+        "final_distance": hand_goal_distance(env), "steps": plan_cfg.episode_steps, "wall_s": time.perf_counter() - t0,
+    }
+
+
+def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, results_path: str | Path) -> list[dict]:
+    """MaskViT-CEM and a random Gaussian policy on `plan_cfg.episodes` seeds; results appended to JSONL (resumable)."""
+    results_path = Path(results_path)
+    done = []
+    if results_path.is_file():
+        done = [json.loads(line) for line in results_path.read_text().splitlines() if line.strip()]
+    seen = {(r["policy"], r["seed"]) for r in done}
+    env = make_env(video_cfg)
+    generator = torch.Generator().manual_seed(plan_cfg.seed)
+    cost = VisualCost(model, tokenizer, plan_cfg.decode_steps, plan_cfg.last_step_weight, generator)
+    records = list(done)
+    try:
+        jobs = [(p, plan_cfg.seed + i) for i in range(plan_cfg.episodes) for p in ("maskvit_cem", "random")]
+        for policy, seed in tqdm([j for j in jobs if j not in seen], desc="visual MPC"):
+            goal, reached = goal_image(env, video_cfg.suite, seed, video_cfg.action_repeat)
+            record = run_episode(env, policy, seed, goal, plan_cfg, video_cfg, cost, np.random.default_rng(seed), generator)
+            record.update({"goal_reached_by_expert": reached, "task": f"{video_cfg.suite}/{video_cfg.task}",
+                           "samples": plan_cfg.samples, "horizon": plan_cfg.horizon, "iterations": plan_cfg.iterations})
+            results_path.parent.mkdir(parents=True, exist_ok=True)
+            with results_path.open("a") as f:
+                f.write(json.dumps(record) + "\n")
+            records.append(record)
+    finally:
+        env.close()
+    return records
