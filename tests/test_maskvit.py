@@ -343,3 +343,63 @@ def test_tiny_model_overfits_tiny_video_set():
     truth = videos[:, 1:]
     copy_last = videos[:, :1].expand_as(truth)
     assert psnr(pred_frames, truth) > psnr(copy_last, truth) + 3.0
+
+
+# ------------------------------------------------------------------ planning
+def test_correlated_noise_follows_the_recursion():
+    from maskvit.plan import correlated_noise
+
+    std = torch.full((6, 2), 0.5)
+    gen = torch.Generator().manual_seed(0)
+    n = correlated_noise(std, 4000, beta=0.3, generator=gen)
+    u = torch.randn(4000, 6, 2, generator=torch.Generator().manual_seed(0)) * std
+    expected = u.clone()
+    for i in range(1, 6):
+        expected[:, i] = 0.7 * u[:, i] + 0.3 * expected[:, i - 1]
+    assert torch.allclose(n, expected)
+    lag1 = torch.corrcoef(torch.stack([n[:, 2, 0], n[:, 3, 0]]))[0, 1]
+    assert 0.3 < lag1 < 0.6  # correlated across time (0.3 / sqrt(0.7^2 + 0.3^2 (..)) ~ 0.4)
+
+
+def test_cem_finds_the_minimum_of_a_quadratic():
+    from maskvit.plan import cem_optimize
+
+    target = torch.tensor([[0.5, -0.3], [0.1, 0.8], [-0.6, 0.2]])
+    cost = lambda a: ((a - target) ** 2).sum(dim=(1, 2))  # noqa: E731
+    mean, best = cem_optimize(cost, 3, 2, samples=256, iterations=6, elite_fraction=0.05, beta=0.3,
+                              generator=torch.Generator().manual_seed(0))
+    assert best[-1] < best[0]
+    assert (mean - target).abs().max() < 0.15
+
+
+@pytest.mark.slow
+def test_cli_pipeline_end_to_end(tmp_path):
+    """videos -> tokenizer -> stp.train loop -> predict (media + PSNR/SSIM) -> plan, at toy size."""
+    import json as _json
+
+    from stp.cli import main
+
+    overrides = [
+        f"run_dir={tmp_path}", "videos.episodes=4", "videos.frames=3", "videos.image_size=16", "held_out_episodes=2",
+        "tokenizer.image_size=16", "tokenizer.channels=[8,16]", "tokenizer.latent_dim=16", "tokenizer.codebook_size=32",
+        "tokenizer.codebook_dim=8", "tokenizer_train.steps=10", "tokenizer_train.batch_size=6", "tokenizer_train.steps_per_epoch=5",
+        "model.codebook_size=32", "model.frames=3", "model.grid=8", "model.embed_dim=16", "model.depth=1", "model.num_heads=2",
+        "model.spatial_window=[1,8,8]", "model.spatiotemporal_window=[3,4,4]", "train.batch_size=2", "train.max_steps=4",
+        "train.checkpoint_every=2", "decode.steps=3", "plan.horizon=2", "plan.samples=4", "plan.iterations=1",
+        "plan.episode_steps=2", "plan.replan_every=2", "plan.decode_steps=2", "plan.episodes=1",
+    ]
+    for step in ("tokenizer", "train", "predict", "plan"):
+        assert main(["maskvit", step, *overrides]) == 0
+    usage = [_json.loads(line) for line in (tmp_path / "tokenizer_metrics.jsonl").read_text().splitlines()]
+    assert len(usage) == 2 and all(0 < r["code_usage"] <= 1 for r in usage)
+    assert (tmp_path / "transformer" / "metrics.jsonl").is_file()
+    assert list((tmp_path / "token_cache").glob("tokens-*.pt"))
+    metrics = _json.loads((tmp_path / "predict" / "metrics.json").read_text())
+    assert metrics["videos"] == 2 and metrics["maskvit"]["psnr"] > 0 and -1 <= metrics["copy_last_frame"]["ssim"] <= 1
+    assert metrics["lpips"].startswith("not computed") and metrics["fvd"].startswith("not computed")
+    assert (tmp_path / "predict" / "strip_000.png").is_file() and (tmp_path / "predict" / "video_000.gif").is_file()
+    records = [_json.loads(line) for line in (tmp_path / "plan_results.jsonl").read_text().splitlines()]
+    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "random"]
+    # rerunning resumes: nothing is redone or appended
+    assert main(["maskvit", "plan", *overrides]) == 0
+    assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 2
