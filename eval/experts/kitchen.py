@@ -21,6 +21,7 @@ controller is closed-loop, so it corrects the noise on the next step.
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import sys
 import time
@@ -42,6 +43,9 @@ IK_GUESSES = (
     np.array([0.0, -0.5, 0.0, -2.2, 0.0, 1.7, 0.0]),
     np.array([-1.5, -0.9, 1.5, -1.0, 0.0, 1.0, 0.8]),
 )
+HINGE_DROP = 0.135  # m below the handle centre, under its lower standoff
+HINGE_YAW = 0.5  # share of the reach yaw
+KNOB_PITCH = -0.3  # rad about world x: fingers tilted up a little, which keeps the wrist (joint 6) off its limit
 REF_LEAD = 0.06  # metres the IK reference may run ahead of the hand (bounds the push force)
 READY_TOL = 0.1  # rad: the joint-space move to the pre-grasp posture is done
 
@@ -271,7 +275,7 @@ class KitchenExpert(Expert):
                 self.goto("insert")
             return Target(pre, R_FORWARD, OPEN)
         if self.phase == "insert":
-            if self.near(handle, 0.015) or self.timer > 20:
+            if self.near(handle, 0.015) or self.timer > 12:
                 self.goto("pull")
             return Target(handle, R_FORWARD, OPEN, max_step=0.03)
         # pull: the left finger pushes the handle along the slide axis
@@ -297,7 +301,7 @@ class KitchenExpert(Expert):
                 self.goto("insert")
             return Target(pre, rot, OPEN)
         if self.phase == "insert":
-            if self.near(handle, 0.015) or self.timer > 20:
+            if self.near(handle, 0.015) or self.timer > 12:
                 self.goto("grasp")
             return Target(handle, rot, OPEN, max_step=0.03)
         if self.phase == "grasp":
@@ -316,13 +320,14 @@ class KitchenExpert(Expert):
 
     def _hinge_cabinet(self) -> Target:
         """Right door: fingers around the handle; the finger on the hinge-far side pushes it along the arc."""
-        handle = self.site("hinge_site2")
+        # The handle's lower part: the cabinet hangs at the edge of the arm's reach.
+        handle = self.site("hinge_site2") + np.array([0.0, 0.0, -HINGE_DROP])
         angle = self.joint("right_hinge_cabinet")
         if angle > 1.35:
             return self.hold(OPEN)
         anchor, axis = self.joint_frame("right_hinge_cabinet")
         if "yaw" not in self.memory:  # fixed for the episode: the finger far from the hinge pushes
-            self.memory["yaw"] = reach_yaw(handle)
+            self.memory["yaw"] = reach_yaw(handle, HINGE_YAW)
         rot = rot_z(self.memory["yaw"]) @ R_FORWARD
         pre = handle - 0.12 * rot[:, 2]  # in line with the fingers
         if self.phase == "approach":
@@ -330,7 +335,7 @@ class KitchenExpert(Expert):
                 self.goto("insert")
             return Target(pre, rot, OPEN)
         if self.phase == "insert":
-            if self.near(handle, 0.015) or self.timer > 20:
+            if self.near(handle, 0.015) or self.timer > 12:
                 self.goto("grasp")
             return Target(handle, rot, OPEN, max_step=0.03)
         if self.phase == "grasp":
@@ -360,7 +365,7 @@ class KitchenExpert(Expert):
                 self.goto("insert")
             return Target(pre, R_FORWARD, CLOSE)
         if self.phase == "insert":
-            if self.near(lever + side, 0.015) or self.timer > 20:
+            if self.near(lever + side, 0.015) or self.timer > 12:
                 self.goto("push")
             return Target(lever + side, R_FORWARD, CLOSE, max_step=0.03)
         nxt = anchor + rot_axis(axis, -0.3) @ (lever - anchor)
@@ -375,20 +380,23 @@ class KitchenExpert(Expert):
         if angle < -0.85:
             return self.hold(OPEN)
         _, axis = self.joint_frame(f"knob_Joint_{name}")
-        pre = knob + np.array([0.0, -0.12, 0.0])
+        grasp_rot = rot_axis(np.array([1.0, 0.0, 0.0]), KNOB_PITCH) @ R_FORWARD
+        pre = knob - 0.12 * grasp_rot[:, 2]
         if self.phase == "approach":
             if self.near(pre, 0.015) and self.settled():
                 self.goto("insert")
-            return Target(pre, R_FORWARD, OPEN)
+            return Target(pre, grasp_rot, OPEN)
         if self.phase == "insert":
-            if self.near(knob, 0.01) or self.timer > 20:
+            if self.near(knob, 0.01) or self.timer > 12:
                 self.goto("grasp")
-            return Target(knob, R_FORWARD, OPEN, max_step=0.03)
+            return Target(knob, grasp_rot, OPEN, max_step=0.03)
         if self.phase == "grasp":
             if self.timer > 4:
                 self.goto("twist")
-            return Target(knob, R_FORWARD, CLOSE)
-        rot = rot_axis(axis, min(angle - 0.3, 0.0)) @ R_FORWARD
+            return Target(knob, grasp_rot, CLOSE)
+        # Twist about the fingers' own axis (the last joint; the knob axis up to the pitch):
+        # the knob turns negatively about its axis, which points at the robot (-y).
+        rot = grasp_rot @ rot_z(-min(angle - 0.3, 0.0))
         return Target(knob, rot, CLOSE, max_step=0.02)
 
 

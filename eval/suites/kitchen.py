@@ -54,7 +54,7 @@ CAMERAS = ("left_cap", "right_cap")
 JOINT_JITTER = 0.03  # fraction of each arm joint's range
 DESK_SHIFT = 0.1  # metres, x and y
 HOLD_STEPS = 6  # success held for more than 5 steps ends the episode
-HORIZON = 120
+HORIZON = 150
 
 
 def canonical_task(task: str) -> str:
