@@ -65,9 +65,10 @@ class DataConfig:
     num_workers: int = 4
     cache_dir: str | None = None  # video frame-count index (default ~/.cache/stp/index)
 
-    def validate(self) -> None:
-        """Raise ValueError naming the key of the first bad value."""
-        if not self.sources:
+    def validate(self, require_sources: bool = True) -> None:
+        """Raise ValueError naming the key of the first bad value (`require_sources=False` for a config
+        whose sources are filled in later, e.g. from `--data` or the default corpus)."""
+        if require_sources and not self.sources:
             raise ValueError("data.sources is empty: give at least one {kind, path}")
         for k, source in enumerate(self.sources):
             if source.kind not in SOURCE_KINDS:
