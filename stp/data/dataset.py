@@ -119,28 +119,34 @@ class ClipDataset(torch.utils.data.Dataset):
         # Which clips are long enough; then the unreadable-fraction check, per source.
         min_length = self.min_clip_length
         self.too_short = 0  # clips skipped for this dataset's sampling rule (the sources' own skips are in source.skipped)
-        self.items: list[tuple[int, Clip]] = []
+        item_source, item_clip, item_length = [], [], []  # the usable clips, as numpy columns (cheap to fork)
         for s_index, source in enumerate(self.sources):
-            short = [c for c in source.clips if c.num_frames < min_length]
-            if short:
-                self.too_short += len(short)
-                log.warning("%s: skipping %d clip(s) shorter than %d frames (e.g. %s, %d frames)",
-                            source.name, len(short), min_length, short[0].clip_id, short[0].num_frames)
+            lengths = source.clip_lengths()
+            usable = np.flatnonzero(lengths >= min_length)
+            if len(usable) < len(lengths):
+                self.too_short += len(lengths) - len(usable)
+                first = int(np.flatnonzero(lengths < min_length)[0])
+                log.warning("%s: skipping %d clip(s) shorter than %d frames (e.g. %s, %d frames)", source.name,
+                            len(lengths) - len(usable), min_length, source.clips[first].clip_id, lengths[first])
             unreadable = sum(source.skipped.values())
             if source.num_seen and unreadable / source.num_seen > max_unreadable_fraction:
                 raise DataError(
                     f"{source.name}: {unreadable} of {source.num_seen} clips cannot be read "
                     f"({dict(source.skipped)}), more than max_unreadable_fraction={max_unreadable_fraction}"
                 )
-            self.items.extend((s_index, c) for c in source.clips if c.num_frames >= min_length)
-        if not self.items:
+            item_source.append(np.full(len(usable), s_index, dtype=np.int64))
+            item_clip.append(usable)
+            item_length.append(lengths[usable])
+        self._item_source, self._item_clip = np.concatenate(item_source), np.concatenate(item_clip)
+        lengths = np.concatenate(item_length)
+        if not len(lengths):
             details = "; ".join(f"{s.name}: {len(s.clips)} readable, skipped {dict(s.skipped)}" for s in self.sources)
             raise DataError(f"ClipDataset: no usable clip (need >= {min_length} frames per clip; "
                             f"{self.too_short} too short): {details}")
-        counts = [1 if frames_per_sample <= 0 else max(1, c.num_frames // frames_per_sample) for _, c in self.items]
+        counts = np.ones_like(lengths) if frames_per_sample <= 0 else np.maximum(1, lengths // frames_per_sample)
         self._ends = np.cumsum(counts)
         log.info("ClipDataset: %d samples per epoch from %d clips in %d source(s); skipped %s", len(self),
-                 len(self.items), len(self.sources), dict(self.skipped))
+                 len(lengths), len(self.sources), dict(self.skipped))
 
     @property
     def min_clip_length(self) -> int:
@@ -172,9 +178,15 @@ class ClipDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return int(self._ends[-1])
 
+    @property
+    def num_clips(self) -> int:
+        return len(self._item_clip)
+
     def clip_of(self, index: int) -> tuple[FrameSource, Clip]:
-        s_index, clip = self.items[int(np.searchsorted(self._ends, index, side="right"))]
-        return self.sources[s_index], clip
+        """The source and clip sample `index` is drawn from."""
+        k = int(np.searchsorted(self._ends, index, side="right"))
+        source = self.sources[int(self._item_source[k])]
+        return source, source.clips[int(self._item_clip[k])]
 
     def sample_indices(self, num_frames_in_clip: int, rng: np.random.Generator) -> list[int]:
         """Frame positions of one sample in a clip of `num_frames_in_clip` frames."""

@@ -49,13 +49,38 @@ class Clip:
     ref: Any = field(default=None, compare=False, repr=False)  # source-private address of the clip
 
 
+class ClipTable(Sequence[Clip]):
+    """Clips stored column-wise in numpy arrays. A 3.8M-row manifest stays two buffers instead of
+    millions of Python objects, which forked DataLoader workers would each copy as they touch
+    their reference counts."""
+
+    def __init__(self, source: str, clip_ids: Sequence[str], lengths: Sequence[int], fps: float):
+        self.source, self.fps = source, fps
+        self.ids = np.array([c.encode() for c in clip_ids], dtype=bytes)
+        self.lengths = np.asarray(lengths, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.lengths)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            return [self[i] for i in range(*index.indices(len(self)))]
+        return Clip(self.source, self.ids[index].decode(), int(self.lengths[index]), self.fps)
+
+
 class FrameSource:
     """Base class: `clips`, `skipped` (reason -> count), `read_frames`, optionally `read_actions`."""
 
     name: str
-    clips: list[Clip]
+    clips: Sequence[Clip]
     skipped: Counter
     has_actions: bool = False
+
+    def clip_lengths(self) -> np.ndarray:
+        """Frames per clip, in `clips` order."""
+        if isinstance(self.clips, ClipTable):
+            return self.clips.lengths
+        return np.asarray([c.num_frames for c in self.clips], dtype=np.int64)
 
     def read_frames(self, clip: Clip, indices: Sequence[int]) -> list[np.ndarray]:
         raise NotImplementedError
@@ -272,23 +297,25 @@ class EgoClipSource(FrameSource):
                     f"egoclip manifest {str(manifest)!r}: missing column(s) {', '.join(missing)} "
                     f"(found {reader.fieldnames}); expected {', '.join(EGOCLIP_COLUMNS)}"
                 )
-            rows = list(reader)
+            clip_ids, lengths, rows = [], [], 0
+            for line, row in enumerate(reader, start=2):
+                rows += 1
+                clip_id = egoclip_clip_id(row)
+                try:
+                    length = int(float(row["length"]))
+                    if length <= 0:
+                        raise ValueError
+                except (TypeError, ValueError):
+                    _skip(self.skipped, "bad length", f"{manifest}:{line}", f"length {row['length']!r} is not a positive integer")
+                    continue
+                if verify_files and not (root / clip_id).is_dir():
+                    _skip(self.skipped, "unreadable", f"{manifest}:{line}", f"frame folder {str(root / clip_id)!r} does not exist")
+                    continue
+                clip_ids.append(clip_id)
+                lengths.append(length)
         if not rows:
             raise DataError(f"egoclip manifest {str(manifest)!r} has no rows")
-        self.clips = []
-        for line, row in enumerate(rows, start=2):
-            clip_id = egoclip_clip_id(row)
-            try:
-                length = int(float(row["length"]))
-                if length <= 0:
-                    raise ValueError
-            except (TypeError, ValueError):
-                _skip(self.skipped, "bad length", f"{manifest}:{line}", f"length {row['length']!r} is not a positive integer")
-                continue
-            if verify_files and not (root / clip_id).is_dir():
-                _skip(self.skipped, "unreadable", f"{manifest}:{line}", f"frame folder {str(root / clip_id)!r} does not exist")
-                continue
-            self.clips.append(Clip(self.name, clip_id, length, fps, row.get("clip_text", "")))
+        self.clips = ClipTable(self.name, clip_ids, lengths, fps)
 
     def read_frames(self, clip: Clip, indices: Sequence[int]) -> list[np.ndarray]:
         from PIL import Image
@@ -413,6 +440,6 @@ def open_source(kind: str, path: str, manifest: str | None = None, camera_keys: 
 
 
 __all__ = [
-    "Clip", "DataError", "EgoClipSource", "FrameSource", "LeRobotSource", "VideoFolderSource",
+    "Clip", "ClipTable", "DataError", "EgoClipSource", "FrameSource", "LeRobotSource", "VideoFolderSource",
     "VIDEO_EXTENSIONS", "default_cache_dir", "egoclip_clip_id", "open_source", "probe_video",
 ]
