@@ -6,12 +6,12 @@ import pytest
 import torch
 
 from eval.bc import FineTuneFeatures, build_encoder, completed_runs, demo_root, evaluation_epochs, train_bc
-from eval.demos import collect_demos
 from eval.features import load_demos, load_frames
 from eval.policy import make_policy
 from stp.checkpoint import random_encoder, save_checkpoint
 from stp.cli import main
 from stp.models import create_model
+from test_features import shared_demos
 
 CAMERA = "top_cap2"
 
@@ -26,11 +26,8 @@ def one_thread():
 
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
-    """demos/{task}: two real expert episodes of drawer-open (64 px, 30 steps), the `stp demos` layout."""
-    folder = tmp_path_factory.mktemp("demos")
-    collect_demos("metaworld", ["drawer-open"], folder / "drawer-open", num_episodes=2, image_size=64, horizon=30,
-                  keep_failed=True, progress=False)
-    return folder
+    """demos/drawer-open: two real expert episodes (64 px, 30 steps), shared with tests/test_features.py."""
+    return shared_demos(tmp_path_factory)
 
 
 def test_evaluation_epochs_every_n_and_the_last():

@@ -1,5 +1,7 @@
 """Flare history fusion, the shared train/rollout input function, and the on-disk embedding cache."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -20,12 +22,20 @@ from stp.checkpoint import random_encoder
 CAMERA = "top_cap2"
 
 
+def shared_demos(tmp_path_factory) -> Path:
+    """demos/{task}: two real expert episodes of drawer-open (64 px, 30 steps), the `stp demos` layout.
+
+    Collected once per test session (tests/test_bc.py uses the same folder)."""
+    folder = tmp_path_factory.getbasetemp() / "bc-demos"
+    if not (folder / "drawer-open" / "meta" / "info.json").is_file():
+        collect_demos("metaworld", ["drawer-open"], folder / "drawer-open", num_episodes=2, image_size=64, horizon=30,
+                      keep_failed=True, progress=False)
+    return folder
+
+
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
-    """Two short real MetaWorld demos (expert, 64 px, 25 steps) in a LeRobot dataset."""
-    root = tmp_path_factory.mktemp("demos") / "drawer-open"
-    collect_demos("metaworld", ["drawer-open"], root, num_episodes=2, image_size=64, horizon=25, keep_failed=True, progress=False)
-    return root
+    return shared_demos(tmp_path_factory) / "drawer-open"
 
 
 def test_flare_fusion_on_a_known_sequence():
@@ -73,10 +83,10 @@ def test_cache_reused_and_invalidated_on_real_demos(demos, tmp_path):
     assert first.cache_files[CAMERA].with_suffix(".json").is_file()
     # The cached embeddings are the encoder's embeddings of the dataset's frames.
     frames = np.concatenate(list(iter_frames(open_dataset(demos), CAMERA)))
-    assert frames.shape == (50, 64, 64, 3) and frames.dtype == np.uint8
+    assert frames.shape == (60, 64, 64, 3) and frames.dtype == np.uint8
     torch.testing.assert_close(first.embeddings[CAMERA], encode_frames(encoder, frames, batch_size=7))
-    assert first.actions.shape == (50, 4) and first.proprio.shape == (50, 4) and first.num_episodes == 2
-    assert first.inputs([CAMERA], 3, True).shape == (50, 3 * 192 + 4)
+    assert first.actions.shape == (60, 4) and first.proprio.shape == (60, 4) and first.num_episodes == 2
+    assert first.inputs([CAMERA], 3, True).shape == (60, 3 * 192 + 4)
 
     second = load_demos(encoder, demos, [CAMERA], cache, progress=False)
     assert second.cache_hits == {CAMERA: True} and second.cache_files == first.cache_files
@@ -96,9 +106,10 @@ def test_cache_reused_and_invalidated_on_real_demos(demos, tmp_path):
     assert len(list(cache.glob("*.safetensors"))) == 4 and not list(cache.glob("*.tmp"))
 
 
+@pytest.mark.slow
 def test_recollected_demos_with_the_same_shape_are_a_new_key(demos, tmp_path):
     other = tmp_path / "drawer-open"
-    collect_demos("metaworld", ["drawer-open"], other, num_episodes=2, base_seed=7, image_size=64, horizon=25,
+    collect_demos("metaworld", ["drawer-open"], other, num_episodes=2, base_seed=7, image_size=64, horizon=30,
                   keep_failed=True, progress=False)
     assert (other / "meta" / "info.json").read_text() == (demos / "meta" / "info.json").read_text()
     assert dataset_fingerprint(other) != dataset_fingerprint(demos)
@@ -108,7 +119,7 @@ def test_first_episodes_and_missing_camera(demos, tmp_path):
     encoder = random_encoder("vit_tiny_patch16", 64, seed=0)
     data = load_demos(encoder, demos, [CAMERA], tmp_path, progress=False)
     one = data.first_episodes(1)
-    assert one.num_episodes == 1 and len(one.actions) == 25 and one.rows.tolist() == list(range(25))
+    assert one.num_episodes == 1 and len(one.actions) == 30 and one.rows.tolist() == list(range(30))
     with pytest.raises(KeyError, match="no camera 'corner'.*top_cap2"):
         load_demos(encoder, demos, ["corner"], tmp_path, progress=False)
     with pytest.raises(KeyError, match="no demos of task 'hammer'.*drawer-open"):
