@@ -87,6 +87,22 @@ def loader_rate(dataset: ClipDataset, batch_size: int, workers: int, batches: in
     return rate
 
 
+def manifest_scale(rows: int, folder: Path) -> None:
+    """Open a synthetic EgoClip manifest of `rows` rows (verify_files=False) and build the dataset."""
+    import resource
+
+    manifest = folder / "big.csv"
+    with open(manifest, "w") as handle:
+        handle.write("video_uid\tnarration_source\tnarration_ind\tclip_text\tlength\n")
+        for i in range(rows):
+            handle.write(f"{i % 5000:08d}-aaaa-bbbb-cccc-0123456789ab\tnarration_pass_1\t{i}\t#C C picks a cup\t{60 + i % 50}\n")
+    start = time.perf_counter()
+    source = EgoClipSource(folder, manifest, verify_files=False)
+    dataset = ClipDataset([source], num_frames=2)
+    print(f"manifest: {rows} rows opened in {time.perf_counter() - start:.1f} s ({len(dataset)} samples), "
+          f"clip ids {source.clips.ids.nbytes / 1e6:.0f} MB, peak RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3:.0f} MB")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--image-size", type=int, default=112)
@@ -97,7 +113,12 @@ def main() -> None:
     parser.add_argument("--frames-per-clip", type=int, default=96)
     parser.add_argument("--model", default="stp_vit_tiny_patch16")
     parser.add_argument("--threads", type=int, default=min(2, os.cpu_count() or 1), help="torch threads of the training step")
+    parser.add_argument("--manifest-rows", type=int, default=0, help="only time opening a synthetic EgoClip manifest this long")
     args = parser.parse_args()
+    if args.manifest_rows:
+        with tempfile.TemporaryDirectory() as tmp:
+            manifest_scale(args.manifest_rows, Path(tmp))
+        return
     logging.basicConfig(level=logging.WARNING)
     torch.set_num_threads(args.threads)
     print(f"machine: {os.cpu_count()} CPU cores, torch {torch.__version__}, {args.threads} training threads; "
