@@ -31,7 +31,8 @@ class PipelineConfig:
     pretrain_overrides: list[str] = field(default_factory=list)
     random_arch: str = "vit_tiny_patch16"
     demo_base_seed: int = 1000  # demo scenes disjoint from the evaluation seeds (100-124, 200-224, 300-324)
-    bc_overrides: list[str] = field(default_factory=list)
+    protocol_overrides: list[str] = field(default_factory=list)  # SuiteProtocol key=value, for demos and BC
+    pretrain_data: list[str] = field(default_factory=list)  # pre-train on these sources instead of the corpus
     seeds: list[int] = field(default_factory=list)  # default: the protocol's
     workers: int = 2
 
@@ -41,24 +42,29 @@ def _stage(number: int, text: str) -> None:
 
 
 def run_pipeline(cfg: PipelineConfig) -> str:
-    from eval.bc import BCConfig, run_bc
+    from eval.bc import BCConfig, load_protocol, run_bc
     from eval.demos import collect_demos, ensure_corpus
     from eval.report import write_report
     from stp.config import load_config
     from stp.data import SourceConfig
-    from stp.train import TrainConfig, latest_checkpoint, run_training
+    from stp.train import TrainConfig, latest_checkpoint, run_training, source_from_argument
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
 
-    _stage(1, "default video corpus (MetaWorld tasks other than the five evaluation tasks)")
-    corpus = ensure_corpus(workers=cfg.workers)
-    print(f"corpus: {corpus}")
+    if cfg.pretrain_data:
+        _stage(1, f"pre-training data given: {cfg.pretrain_data} (the default corpus is not needed)")
+        sources = [source_from_argument(text) for text in cfg.pretrain_data]
+    else:
+        _stage(1, "default video corpus (MetaWorld tasks other than the five evaluation tasks)")
+        corpus = ensure_corpus(workers=cfg.workers)
+        print(f"corpus: {corpus}")
+        sources = [SourceConfig(kind="lerobot", path=str(corpus))]
 
-    _stage(2, f"pre-training a tiny STP encoder on the corpus ({cfg.pretrain_config})")
+    _stage(2, f"pre-training a tiny STP encoder ({cfg.pretrain_config})")
     train_cfg = load_config(TrainConfig, cfg.pretrain_config, [f"run_dir={out / 'pretrain'}", *cfg.pretrain_overrides])
-    train_cfg.data.sources = [SourceConfig(kind="lerobot", path=str(corpus))]
+    train_cfg.data.sources = sources
     done = latest_checkpoint(Path(train_cfg.run_dir))
     target = train_cfg.max_steps
     if done is not None and target is not None and done.name == f"step_{target:08d}":
@@ -68,21 +74,25 @@ def run_pipeline(cfg: PipelineConfig) -> str:
         checkpoint = run_training(train_cfg, resume=True)
     print(f"encoder checkpoint: {checkpoint} (previews in {out / 'pretrain' / 'previews'})")
 
+    results = out / "bc"
+    def bc_config(encoder: str, name: str) -> BCConfig:
+        return BCConfig(encoder=encoder, demos=str(demos), out=str(results), suite=cfg.suite, profile=cfg.profile,
+                        overrides=tuple(cfg.protocol_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
+                        workers=cfg.workers)
+
     _stage(3, f"expert demonstrations for {cfg.suite} {cfg.task}")
     demos = out / "demos" / cfg.task
+    protocol = load_protocol(bc_config("", ""))
     if not (demos / "meta" / "info.json").is_file():
-        summary = collect_demos(cfg.suite, cfg.task, demos, base_seed=cfg.demo_base_seed, workers=cfg.workers,
-                                profile=cfg.profile)
+        summary = collect_demos(cfg.suite, cfg.task, demos, num_episodes=protocol.num_demos, base_seed=cfg.demo_base_seed,
+                                cameras=protocol.cameras, image_size=protocol.image_size, render=protocol.render,
+                                horizon=protocol.horizon, workers=cfg.workers, profile=cfg.profile)
         print(f"demos: {summary}")
     print(f"demos: {demos}")
 
-    results = out / "bc"
-    for stage, (encoder, name) in enumerate([(str(checkpoint), "stp-tiny (default corpus)"),
-                                             (f"random:{cfg.random_arch}", f"random-init {cfg.random_arch}")], start=4):
+    for stage, (encoder, name) in enumerate([(str(checkpoint), "stp-tiny"), (f"random:{cfg.random_arch}", "random-init")], start=4):
         _stage(stage, f"behaviour cloning on the frozen {name} encoder, seeded evaluation")
-        run_bc(BCConfig(encoder=encoder, demos=str(demos), out=str(results), suite=cfg.suite, profile=cfg.profile,
-                        overrides=tuple(cfg.bc_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
-                        workers=cfg.workers))
+        run_bc(bc_config(encoder, name))
 
     table = write_report([results / "results.jsonl"], out / "report")
     print("\n" + table)

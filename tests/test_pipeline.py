@@ -1,0 +1,45 @@
+"""`stp demo` end to end at a tiny size: pre-train -> demos -> BC for two encoders -> report."""
+
+import json
+
+import pytest
+
+from eval.demos import collect_demos
+from stp.cli import main
+
+
+@pytest.mark.slow
+def test_default_pipeline_end_to_end_tiny(tmp_path, capsys):
+    videos = tmp_path / "videos"
+    collect_demos("metaworld", "reach", videos, num_episodes=2, base_seed=5000, cameras=("top_cap2",), image_size=64,
+                  horizon=40, keep_failed=True, workers=1, progress=False)
+    out = tmp_path / "demo"
+    code = main([
+        "demo", f"out={out}", "task=button-press-topdown", f"pretrain_data=[{videos}]", "workers=1",
+        "pretrain_overrides=[max_steps=4, batch_size=4, data.image_size=64, data.num_workers=0, log_every=2,"
+        " checkpoint_every=2, model.kwargs.depth=2]",
+        "protocol_overrides=[image_size=64, num_demos=2, horizon=60, bc_epochs=2, bc_eval_every=1, episodes=2,"
+        " bc_batch_size=32]",
+        "seeds=[100]",
+    ])
+    assert code == 0
+    printed = capsys.readouterr().out
+    for stage in range(1, 6):
+        assert f"[{stage}/5]" in printed
+    assert (out / "pretrain" / "checkpoints" / "step_00000004" / "model.safetensors").is_file()
+    assert (out / "demos" / "button-press-topdown" / "meta" / "info.json").is_file()
+    records = [json.loads(line) for line in (out / "bc" / "results.jsonl").read_text().splitlines()]
+    names = {r["encoder"]["name"] if isinstance(r["encoder"], dict) else r["encoder"] for r in records}
+    assert len(names) == 2
+    assert {r["epoch"] for r in records} == {1, 2}
+    report = (out / "report" / "report.md").read_text()
+    assert "button-press-topdown" in report and "stp-tiny" in report and "random-init" in report
+    assert (out / "report" / "best.png").stat().st_size > 1000
+    # A second run finds every stage complete and only rebuilds the report.
+    assert main(["demo", f"out={out}", "task=button-press-topdown", f"pretrain_data=[{videos}]", "workers=1",
+                 "pretrain_overrides=[max_steps=4, batch_size=4, data.image_size=64, data.num_workers=0,"
+                 " model.kwargs.depth=2]",
+                 "protocol_overrides=[image_size=64, num_demos=2, horizon=60, bc_epochs=2, bc_eval_every=1, episodes=2,"
+                 " bc_batch_size=32]", "seeds=[100]"]) == 0
+    assert "already trained" in capsys.readouterr().out
+    assert len((out / "bc" / "results.jsonl").read_text().splitlines()) == len(records)
