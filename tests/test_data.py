@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import pickle
 import shutil
 from pathlib import Path
 
@@ -358,6 +359,10 @@ def test_lerobot_episodes_cameras_and_actions(lerobot_images):
             assert sample["actions"][:, 1].tolist() == idx  # each frame's own action
     with pytest.raises(DataError, match="observation.images.side"):
         LeRobotSource(lerobot_images, camera_keys=["observation.images.side"])
+    # Picklable without its open LeRobotDataset (spawn-started workers, DDP): reopens lazily, same samples.
+    clone = pickle.loads(pickle.dumps(dataset))
+    assert clone.sources[0]._dataset is None
+    torch.testing.assert_close(clone[1]["frames"], dataset[1]["frames"], rtol=0, atol=0)
 
 
 def test_lerobot_video_features_and_several_datasets(lerobot_images, tmp_path):
