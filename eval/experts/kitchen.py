@@ -101,6 +101,7 @@ class KitchenExpert(Expert):
         self.action_noise = float(action_noise)
         self.ee_site = self.model.site("end_effector").id
         self.q_nominal = IK_GUESSES[0].copy()
+        self.roll = np.eye(3)
         self.scratch = mujoco.MjData(self.model)
         self.q_low = self.model.jnt_range[:7, 0] + 0.01
         self.q_high = self.model.jnt_range[:7, 1] - 0.01
@@ -124,7 +125,11 @@ class KitchenExpert(Expert):
         self.memory: dict[str, float] = {}
         self.ref = None
         first = self.plan()
-        self.q_nominal = self.solve_ik(first.pos, first.rot)
+        # The hand is symmetric under a half turn about its axis: grasp with whichever roll
+        # leaves the joints further from their limits.
+        solutions = [self.solve_ik(first.pos, first.rot @ rot_z(roll)) for roll in (0.0, np.pi)]
+        self.roll = rot_z(np.pi) if solutions[1][1] < solutions[0][1] else np.eye(3)
+        self.q_nominal = min(solutions, key=lambda sol: sol[1])[0]
         self.ready_grip = first.grip
         self.goto("ready")
 
@@ -191,7 +196,7 @@ class KitchenExpert(Expert):
         mujoco.mj_kinematics(model, scratch)
         return q, float(np.linalg.norm(pos - scratch.site_xpos[self.ee_site]))
 
-    def solve_ik(self, pos: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    def solve_ik(self, pos: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, float]:
         """The pre-grasp posture: the best IK solution from a few start guesses (smallest
         position error, then the largest joint-limit margin). It is the episode's ready posture
         (reached by a joint-space move) and its nullspace posture."""
@@ -203,7 +208,7 @@ class KitchenExpert(Expert):
             score = error + 0.01 * max(0.0, 0.3 - margin)
             if score < best_score:
                 best, best_score = q.copy(), score
-        return best
+        return best, best_score
 
     def track_joints(self, q_target: np.ndarray, grip: float = OPEN) -> np.ndarray:
         """Joint-space move (used to leave the env's folded start posture for the ready posture)."""
@@ -225,7 +230,7 @@ class KitchenExpert(Expert):
         if np.linalg.norm(lead) > REF_LEAD:
             self.ref = ee + lead * (REF_LEAD / np.linalg.norm(lead))
         q = self.data.qpos[:7].copy()
-        q_sol, _ = self.ik(self.ref, target.rot, q, iterations=6, null_gain=self.null_gain / 6)
+        q_sol, _ = self.ik(self.ref, target.rot @ self.roll, q, iterations=6, null_gain=self.null_gain / 6)
         return self.joint_action(self.gain * (q_sol - q), target.grip)
 
     def joint_action(self, dq: np.ndarray, grip: float) -> np.ndarray:
@@ -258,10 +263,10 @@ class KitchenExpert(Expert):
         self.phase, self.timer = phase, 0
 
     def hold(self, grip: float = CLOSE) -> Target:
-        if "hold" not in self.memory:
+        if "hold" not in self.memory:  # keep the hand where the task was solved
             self.memory["hold"] = 1.0
-            self._hold = self.ee_pos
-        return Target(self._hold, self.ee_rot, grip)
+            self._hold = (self.ee_pos, self.ee_rot @ self.roll.T)
+        return Target(self._hold[0], self._hold[1], grip)
 
     # --- tasks ------------------------------------------------------------------------------
     def _slide_cabinet(self) -> Target:
