@@ -102,6 +102,7 @@ class KitchenTaskEnv(TaskEnv):
         self.action_low = self.env.action_space.low.astype(np.float32)
         self.action_high = self.env.action_space.high.astype(np.float32)
         self.dt = float(self.env.robot_env.dt)
+        self.fps = int(self.env.metadata["render_fps"])  # 12 (the control rate is 1 / 0.08 s = 12.5 Hz)
         # Position-actuator targets are ctrl = q_obs + action * ACTION_SCALE (velocity x dt).
         self.action_scale = float(self.env.robot_env.act_rng[0] * self.dt)
         self.desk_id = self.model.body("desk").id

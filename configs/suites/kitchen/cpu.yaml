@@ -1,0 +1,13 @@
+# Franka Kitchen on a 2-core CPU: the paper's protocol shrunk so one task x seed runs in minutes.
+# Two 112 px views without shadows (shadows cost ~8x per frame on Mesa llvmpipe); 10 demos,
+# 5 episodes per evaluation and 2 evaluation points. The experts finish within 130 steps
+# (docs/kitchen.md), so the 150-step horizon is kept.
+_base_: gpu.yaml
+image_size: 112
+episodes: 5
+num_demos: 10
+bc_epochs: 100
+bc_eval_every: 50
+post_pretrain_epochs: 5
+post_pretrain_warmup_epochs: 1
+post_pretrain_batch_size: 64
