@@ -5,7 +5,8 @@ reference: one env in this process, shadows and reflections on (MuJoCo's default
            and policy per step: the CortexBench / R3M evaluation loop.
 ours:      eval.rollout.EnvPool: `--workers` env processes, every running episode's frame encoded
            in ONE batch per step, shadows and reflections off (the protocol's render settings).
-Also shown: ours with shadows on, to separate the renderer's share from the loop's.
+Also shown: each loop with the other render setting, to separate the renderer's share of the
+speed-up from the loop's.
 Same encoder (random-init ViT, or --checkpoint), same policy, task, image size and seeds.
 Torch runs with one thread in both loops (more threads are slower on a shared 2-core machine).
 
@@ -92,13 +93,16 @@ def main() -> None:
           f"encoder {encoder.name} at {encoder.image_size} px (D={encoder.embed_dim}), history 3, mlp3_relu")
     ref_steps, ref_seconds = reference_loop(encoder, policy, reference, seeds, args.horizon, k)
     ref_rate = ref_steps / ref_seconds
-    print(f"reference loop (1 env, shadows on, 1 encoder call/step): {ref_rate:7.1f} steps/s  ({ref_steps} steps, {ref_seconds:.1f} s)")
-    for label, spec in (("ours, shadows on ", reference), ("ours, shadows off", ours)):
+    print(f"reference loop, shadows on  (1 env, 1 encoder call/step): {ref_rate:7.1f} steps/s  ({ref_steps} steps, {ref_seconds:.1f} s)")
+    steps, seconds = reference_loop(encoder, policy, ours, seeds, args.horizon, k)
+    ref_off_rate = steps / seconds
+    print(f"reference loop, shadows off (1 env, 1 encoder call/step): {ref_off_rate:7.1f} steps/s  ({steps} steps, {seconds:.1f} s)"
+          f"  ratio {ref_off_rate / ref_rate:.2f}x")
+    for label, spec, same_render in (("shadows on ", reference, ref_rate), ("shadows off", ours, ref_off_rate)):
         steps, seconds, startup = pool_loop(encoder, policy, spec, seeds, args.horizon, k, args.workers)
         rate = steps / seconds
-        print(f"{label} ({args.workers} workers, batched):      {rate:7.1f} steps/s  ({steps} steps, {seconds:.1f} s; "
-              f"worker start {startup:.1f} s)  ratio {rate / ref_rate:.2f}x")
-
+        print(f"ours, {label} ({args.workers} workers, batched encoder): {rate:7.1f} steps/s  ({steps} steps, {seconds:.1f} s; "
+              f"worker start {startup:.1f} s)  ratio {rate / ref_rate:.2f}x (loop alone, same render: {rate / same_render:.2f}x)")
 
 if __name__ == "__main__":
     main()
