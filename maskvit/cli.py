@@ -270,7 +270,8 @@ def step_plan(cfg: MaskViTRunConfig, checkpoint: str | None) -> list[dict]:
     from maskvit.plan import evaluate_planning
 
     model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
-    return evaluate_planning(model, tokenizer, cfg.videos, cfg.plan, run_path(cfg, "plan_results.jsonl"))
+    return evaluate_planning(model, tokenizer, cfg.videos, cfg.plan, run_path(cfg, "plan_results.jsonl"),
+                             cfg.decode.schedule, cfg.decode.temperature)
 
 
 # --------------------------------------------------------------------------------------------

@@ -69,8 +69,10 @@ def cem_optimize(
 class VisualCost:
     """Predict H frames for (M, H, A) action sequences from the current frame; pixel L2 to the goal."""
 
-    def __init__(self, model, tokenizer, decode_steps: int, last_step_weight: float, generator: torch.Generator | None = None):
+    def __init__(self, model, tokenizer, decode_steps: int, last_step_weight: float, generator: torch.Generator | None = None,
+                 schedule: str = "cosine", temperature: float = 4.5):
         self.model, self.tokenizer = model.eval(), tokenizer.eval()
+        self.schedule, self.temperature = schedule, temperature
         self.decode_steps, self.last_step_weight, self.generator = decode_steps, last_step_weight, generator
         self.context_tokens: torch.Tensor | None = None
         self.goal: torch.Tensor | None = None
@@ -89,7 +91,8 @@ class VisualCost:
         tokens = torch.full((M, T, *self.context_tokens.shape[-2:]), self.model.mask_id, dtype=torch.long)
         tokens[:, 0] = self.context_tokens
         acts = torch.cat([actions, torch.zeros(M, 1, A)], dim=1)  # action t is taken at frame t; none after the last
-        pred, _ = self.model.predict(tokens, acts, steps=self.decode_steps, schedule="cosine", temperature=4.5, generator=self.generator)
+        pred, _ = self.model.predict(tokens, acts, steps=self.decode_steps, schedule=self.schedule,
+                                    temperature=self.temperature, generator=self.generator)
         frames = self.tokenizer.decode(pred[:, 1:].flatten(0, 1)).reshape(M, H, 3, *self.goal.shape[-2:])
         per_step = ((frames.clamp(-1, 1) - self.goal) ** 2).mean(dim=(2, 3, 4))  # (M, H)
         weights = torch.ones(H)
@@ -142,7 +145,8 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
     }
 
 
-def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, results_path: str | Path) -> list[dict]:
+def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, results_path: str | Path,
+                      schedule: str = "cosine", temperature: float = 4.5) -> list[dict]:
     """MaskViT-CEM and a random Gaussian policy on `plan_cfg.episodes` seeds; results appended to JSONL (resumable)."""
     results_path = Path(results_path)
     done = []
@@ -151,7 +155,7 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
     seen = {(r["policy"], r["seed"]) for r in done}
     env = make_env(video_cfg)
     generator = torch.Generator().manual_seed(plan_cfg.seed)
-    cost = VisualCost(model, tokenizer, plan_cfg.decode_steps, plan_cfg.last_step_weight, generator)
+    cost = VisualCost(model, tokenizer, plan_cfg.decode_steps, plan_cfg.last_step_weight, generator, schedule, temperature)
     records = list(done)
     try:
         jobs = [(p, plan_cfg.seed + i) for i in range(plan_cfg.episodes) for p in ("maskvit_cem", "random")]

@@ -1,7 +1,8 @@
 # MaskViT on a shared 2-core CPU: the paper's design at toy width. 64 px frames -> 16 x 16 codes
 # (x4 tokenizer), 6-frame clips (1 context + 5 predicted), 2 blocks of spatial (1x16x16) +
 # spatiotemporal (6x4x4) window layers at 64 dim, action-conditioned, random-action MetaWorld
-# reach videos. CEM sized down (see docs/maskvit.md: 32 samples, horizon 5, 2 iterations).
+# reach videos. CEM sized down (docs/maskvit.md): 32 samples, horizon 5, 2 iterations, 10% elites,
+# 3 decoding steps, 12 control steps of 4 physics steps, replanning every 3.
 _base_: gpu.yaml
 run_dir: runs/maskvit_cpu
 threads: 1
@@ -48,5 +49,5 @@ plan:
   elite_fraction: 0.1
   replan_every: 3
   decode_steps: 3
-  episode_steps: 9
+  episode_steps: 12
   episodes: 5
