@@ -104,8 +104,8 @@ def iterative_decode(
         ratio = (t + 1) / steps
         logits = logits_fn(tokens)
         passes += 1
-        sampled, logp = sample_tokens(logits, sample_temperature, top_p, generator)
-        sampled = torch.where(unknown, sampled, tokens)
+        sampled, logp = tokens.clone(), torch.zeros(tokens.shape, device=tokens.device)
+        sampled[unknown], logp[unknown] = sample_tokens(logits[unknown], sample_temperature, top_p, generator)  # unknown only
         u = torch.rand(logp.shape, generator=generator, device=logp.device).clamp_(1e-20, 1 - 1e-7)
         gumbel = -torch.log(-torch.log(u))
         confidence = logp + temperature * (1 - ratio) * gumbel
