@@ -75,3 +75,15 @@ def test_summary_metrics_by_hand():
 def test_worker_errors_surface_in_the_main_process():
     with pytest.raises(RuntimeError, match="(?s)env worker failed.*unknown MetaWorld task"):
         EnvPool(EnvSpec("metaworld", "no-such-task", ("top_cap2",), 64), num_workers=1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("suite, task, cameras", [("dmcontrol", "reacher-hard", ("0",)), ("kitchen", "microwave", ("left_cap", "right_cap"))])
+def test_the_same_loop_runs_other_suites(suite, task, cameras):
+    """No suite-specific branch: DMControl (no proprio, score) and Kitchen (two views) through the same pool."""
+    encoder = random_encoder("vit_tiny_patch16", 64)
+    with EnvPool(EnvSpec(suite, task, cameras, 64), num_workers=2) as pool:
+        policy = make_policy("mlp3_relu", 3 * encoder.embed_dim * len(cameras), pool.action_dim)
+        results = pool.evaluate(PolicyAgent(encoder, policy, cameras, 3, use_proprio=False), [100, 101], horizon=5)
+    assert [r.seed for r in results] == [100, 101] and all(r.length == 5 for r in results)
+    assert np.isfinite(summarize(results, "score")["value"])
