@@ -73,7 +73,7 @@ def test_renders_both_cameras_upright():
     """Both views, uint8, upright: the range hood (painted red) appears above the kettle (painted blue)."""
     with KitchenTaskEnv("microwave", cameras=CAMERAS, image_size=64, render=RenderConfig()) as env:
         model = env.model
-        for body, rgba in (("hoodroot", (1, 0, 0, 1)), ("kettle", (0, 0, 1, 1))):
+        for body, rgba in (("hoodroot", (1, 0, 0, 1)), ("kettleroot", (0, 0, 1, 1))):
             geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] == model.body(body).id]
             model.geom_matid[geoms] = -1
             model.geom_rgba[geoms] = rgba

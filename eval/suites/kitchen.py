@@ -51,10 +51,30 @@ TASKS: dict[str, str] = {
 EVALUATION_TASKS = ("slide-cabinet", "light-switch", "hinge-cabinet", "bottom-burner", "microwave")
 CAMERAS = ("left_cap", "right_cap")
 
+# The env's own left_cap / right_cap sit at counter height (z 1.8) and see counter tops and
+# cabinet fronts, not the arm or the objects; like R3M's left_cap2 / right_cap2 views, the suite
+# re-poses them to look at the workspace from the front left and front right (world frame,
+# fixed: the desk moves in the images). Camera position -> point it looks at; vertical fov.
+CAMERA_POSES = {
+    "left_cap": ((-1.1, -0.5, 2.75), (-0.3, 0.55, 2.15)),
+    "right_cap": ((0.8, -0.5, 2.75), (-0.3, 0.55, 2.15)),
+}
+CAMERA_FOVY = 60.0
 JOINT_JITTER = 0.03  # fraction of each arm joint's range
 DESK_SHIFT = 0.1  # metres, x and y
 HOLD_STEPS = 6  # success held for more than 5 steps ends the episode
 HORIZON = 150
+
+
+def look_at_quat(pos: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """MuJoCo camera orientation (it looks along its -z, image up is its +y) facing `target`."""
+    z = (pos - target) / np.linalg.norm(pos - target)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.stack([x, y, z], axis=1).reshape(-1))
+    return quat
 
 
 def canonical_task(task: str) -> str:
@@ -110,6 +130,10 @@ class KitchenTaskEnv(TaskEnv):
         self.init_qpos = self.env.robot_env.init_qpos.copy()
         self.arm_range = self.model.jnt_range[:7].copy()
         self.desk_offset = np.zeros(3)
+        for camera, (pos, target) in CAMERA_POSES.items():
+            cam = self.model.cam(camera)
+            cam.pos[:], cam.quat[:] = pos, look_at_quat(np.array(pos), np.array(target))
+            self.model.cam_fovy[cam.id] = CAMERA_FOVY
         self.renderer: mujoco.Renderer | None = None
         if self.cameras:
             self.renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
