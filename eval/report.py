@@ -217,13 +217,34 @@ def plot(table: Table, path: str | Path) -> Path:
     return path
 
 
+def protocols(records: Sequence[dict[str, Any]]) -> str:
+    """One line per distinct evaluation protocol in the records: what the numbers were measured with."""
+    seen: dict[tuple, dict[str, set]] = {}
+    for r in records:
+        proto = r.get("protocol", {})
+        key = (r["suite"], r.get("profile", "?"), r.get("mode", "frozen"), r.get("episodes"), proto.get("horizon"),
+               r.get("demos", {}).get("episodes"), r.get("epochs"), proto.get("image_size"), proto.get("history_window"))
+        entry = seen.setdefault(key, {"seeds": set(), "epochs": set(), "encoders": set()})
+        entry["seeds"].add(int(r["seed"]))
+        entry["epochs"].add(int(r["epoch"]))
+        entry["encoders"].add(encoder_label(r))
+    lines = []
+    for (suite, profile, mode, episodes, horizon, demos, epochs, size, k), entry in sorted(seen.items(), key=str):
+        lines.append(f"- {suite} `{profile}` ({mode}): {episodes} episodes per evaluation x base seeds "
+                     f"{sorted(entry['seeds'])}, horizon {horizon}, {demos} demos, {size} px, history {k}, "
+                     f"{epochs} epochs evaluated at {sorted(entry['epochs'])}; encoders {sorted(entry['encoders'])}")
+    return "\n".join(lines)
+
+
 def write_report(paths: Sequence[str | Path], out: str | Path | None = None) -> str:
     """Markdown for both selections (returned); with `out`, also report.md and best.png / last.png there."""
-    runs = collect_runs(read_records(paths))
+    records = read_records(paths)
+    runs = collect_runs(records)
     if not runs.values:
         raise ValueError(f"no complete runs in {[str(p) for p in paths]} ({len(runs.incomplete)} incomplete)")
     sources = ", ".join(str(p) for p in paths)
     text = f"## BC results\n\nFrom {sources}. Cells: mean over seeds [95% bootstrap interval over seeds].\n\n"
+    text += f"Protocols:\n{protocols(records)}\n\n"
     tables = {selection: build_table(runs, selection) for selection in SELECTIONS}
     text += "\n".join(markdown(tables[s]) for s in SELECTIONS)
     if runs.incomplete:

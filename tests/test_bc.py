@@ -123,3 +123,5 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
     assert main(["report", str(out)]) == 0
     report = capsys.readouterr().out
     assert "| mae-tiny |" in report and "| mae-tiny (E2E FT) |" in report
+    assert "- metaworld `cpu` (frozen): 2 episodes per evaluation x base seeds [100], horizon 20, 2 demos, 64 px, " \
+           "history 3, 4 epochs evaluated at [2, 4]; encoders ['mae-tiny']" in report
