@@ -113,6 +113,12 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
     assert (out / "config.yaml").is_file() and (out / "bc.log").is_file()
     assert (out / "policies" / "drawer-open" / "seed100.safetensors").is_file()
 
+    # The same run in another folder reproduces every number bit for bit (training and rollouts).
+    assert main([a if a != str(out) else str(tmp_path / "again") for a in args]) == 0
+    again = [json.loads(line) for line in (tmp_path / "again" / "results.jsonl").read_text().splitlines()]
+    for a, b in zip(records, again):
+        assert (a["train_loss"], a["episode_results"], a["run_id"]) == (b["train_loss"], b["episode_results"], b["run_id"])
+
     # Rerun: the complete (task, seed) is skipped; a fine-tuning run is a new run in the same file.
     assert main(args) == 0
     assert (out / "results.jsonl").read_text().splitlines() == lines
