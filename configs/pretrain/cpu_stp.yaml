@@ -22,6 +22,7 @@ optim:
 batch_size: 32
 max_steps: 400
 amp: none
+threads: 1          # with 2 loader workers on 2 cores, more main-process threads spin and slow everything down
 checkpoint_every: 100
 keep_last: 2
 log_every: 10
