@@ -17,7 +17,7 @@ import argparse
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +25,9 @@ import torch
 
 from maskvit.model import MaskViT, MaskViTConfig, load_maskvit, save_maskvit
 from maskvit.sim import VideoConfig, load_videos, videos_or_collect
-from maskvit.tokenizer import TokenizerConfig, VQTokenizer, load_tokenizer, save_tokenizer, to_model_range, to_uint8, tokenize_clips, train_tokenizer
+from maskvit.tokenizer import (
+    TokenizerConfig, VQTokenizer, data_fingerprint, load_tokenizer, save_tokenizer, to_model_range, to_uint8, tokenize_clips, train_tokenizer,
+)
 from stp.config import load_config, save_config
 from stp.data import DataConfig
 from stp.train import TrainConfig
@@ -73,7 +75,8 @@ class MaskViTRunConfig:
     frames_from: str = "videos"  # "videos" (random-action sim videos) or "data" (stp.data sources)
     videos: VideoConfig = field(default_factory=VideoConfig)
     held_out_episodes: int = 8  # evaluation videos, seeds after the training ones
-    data: DataConfig | None = None
+    data: DataConfig | None = None  # frames_from: data -> training clips (e.g. LeRobot demos with with_actions)
+    heldout_data: DataConfig | None = None  # frames_from: data -> held-out clips for predict
     tokenizer: TokenizerConfig = field(default_factory=TokenizerConfig)
     tokenizer_train: TokenizerTrainConfig = field(default_factory=TokenizerTrainConfig)
     model: MaskViTConfig = field(default_factory=MaskViTConfig)
@@ -117,12 +120,15 @@ def clip_tensors(cfg: MaskViTRunConfig, split: str) -> tuple[torch.Tensor, torch
         return to_model_range(frames), actions, f"videos-{split}-{first}-{len(frames)}"
     from stp.data import build_dataset
 
-    data_cfg = DataConfig(**{**asdict(cfg.data), "num_frames": cfg.model.frames, "mean": (0.5,) * 3, "std": (0.5,) * 3})
-    dataset = build_dataset(data_cfg, seed=0 if split == "train" else 1)
-    samples = [dataset[i] for i in range(len(dataset))]
+    source = cfg.data if split == "train" else cfg.heldout_data
+    if source is None:
+        raise ValueError("frames_from: data needs heldout_data: (a DataConfig of held-out clips) for evaluation")
+    data_cfg = replace(source, num_frames=cfg.model.frames, mean=(0.5,) * 3, std=(0.5,) * 3)  # [-1, 1], the tokenizer's range
+    dataset = build_dataset(data_cfg, seed=cfg.train.seed)
+    samples = [dataset[i] for i in range(len(dataset))]  # epoch 0's clips, fixed once (they are tokenised and cached)
     clips = torch.stack([s["frames"] for s in samples])
     actions = torch.stack([s["actions"] for s in samples]) if "actions" in samples[0] else None
-    return clips, actions, f"data-{split}-{len(samples)}"
+    return clips, actions, f"data-{split}-{data_fingerprint(clips)}"
 
 
 class TokenClipDataset(torch.utils.data.Dataset):
@@ -194,7 +200,7 @@ def step_train(cfg: MaskViTRunConfig, force: bool = False) -> Path:
     _, tokens, actions = tokens_of(cfg, tokenizer, "train")
     torch.manual_seed(cfg.train.seed)
     model = MaskViT(cfg.model)
-    train_cfg = TrainConfig(**{**{f: getattr(cfg.train, f) for f in cfg.train.__dataclass_fields__}, "run_dir": str(run_path(cfg, "transformer"))})
+    train_cfg = replace(cfg.train, run_dir=str(run_path(cfg, "transformer")))
     train(model, TokenClipDataset(tokens, actions if cfg.model.action_dim > 0 else None), train_cfg, resume=True, objective="maskvit")
     save_maskvit(out, model.eval(), tokenizer)
     return out

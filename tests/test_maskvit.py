@@ -403,3 +403,44 @@ def test_cli_pipeline_end_to_end(tmp_path):
     # rerunning resumes: nothing is redone or appended
     assert main(["maskvit", "plan", *overrides]) == 0
     assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 2
+
+
+@pytest.mark.slow
+def test_cli_trains_on_stp_data_video_folders(tmp_path):
+    """frames_from: data reads clips through stp.data (here mp4 folders) for training and held-out prediction."""
+    import json as _json
+
+    import av
+
+    from stp.cli import main
+
+    videos = ((moving_square_videos(6, 8, 16, side=4, speed=1) + 1) * 127.5).round().to(torch.uint8).permute(0, 1, 3, 4, 2).numpy()
+    for split, ids in (("train", range(4)), ("heldout", range(4, 6))):
+        folder = tmp_path / split
+        folder.mkdir()
+        for i in ids:
+            with av.open(str(folder / f"clip{i}.mp4"), "w") as container:
+                stream = container.add_stream("libx264", rate=10)
+                stream.width, stream.height, stream.pix_fmt, stream.options = 16, 16, "yuv420p", {"crf": "8"}
+                for frame in videos[i]:
+                    for packet in stream.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(frame), format="rgb24")):
+                        container.mux(packet)
+                for packet in stream.encode():
+                    container.mux(packet)
+    data = lambda split: [  # noqa: E731
+        f"{split}.sources=[{{kind: videos, path: {tmp_path / ('train' if split == 'data' else 'heldout')}}}]",
+        f"{split}.image_size=16", f"{split}.frame_interval=1", f"{split}.sampling=fixed", f"{split}.augment.enabled=false",
+        f"{split}.num_workers=0", f"{split}.cache_dir={tmp_path / 'index'}",
+    ]
+    overrides = [
+        f"run_dir={tmp_path / 'run'}", "frames_from=data", *data("data"), *data("heldout_data"),
+        "tokenizer.image_size=16", "tokenizer.channels=[8,16]", "tokenizer.latent_dim=16", "tokenizer.codebook_size=32",
+        "tokenizer.codebook_dim=8", "tokenizer_train.steps=5", "tokenizer_train.batch_size=6", "tokenizer_train.steps_per_epoch=5",
+        "model.codebook_size=32", "model.frames=3", "model.grid=8", "model.embed_dim=16", "model.depth=1", "model.num_heads=2",
+        "model.spatial_window=[1,8,8]", "model.spatiotemporal_window=[3,4,4]", "model.action_dim=0",
+        "train.batch_size=2", "train.max_steps=2", "decode.steps=2",
+    ]
+    for step in ("tokenizer", "train", "predict"):
+        assert main(["maskvit", step, *overrides]) == 0
+    metrics = _json.loads((tmp_path / "run" / "predict" / "metrics.json").read_text())
+    assert metrics["videos"] == 2 and metrics["frames"] == 3
