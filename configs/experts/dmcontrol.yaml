@@ -37,12 +37,12 @@ walker_walk:
   method: mppi  # exp-weighted average of the candidates: same returns, half the action jitter
   temperature: 0.05
   timestep_scale: 2
-cheetah_run:
-  num_samples: 64
-  horizon: 50
-  num_knots: 10
+cheetah_run:  # K=64, H=50, 10 knots, 3 iters (the reference table's) reached 645 +- 19 here (seeds 1-5)
+  num_samples: 192
+  horizon: 40
+  num_knots: 8
   noise_std: 1.0
-  iterations: 3  # keep-the-best: mppi averaging lowered the return (0.58 vs 0.67 per step at steps 225-300)
+  iterations: 2  # keep-the-best: mppi averaging lowered the return (0.58 vs 0.67 per step at steps 225-300)
 finger_spin:
   num_samples: 64
   horizon: 25
