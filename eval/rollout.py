@@ -135,8 +135,12 @@ class EnvPool:
         else:
             context = mp.get_context("spawn")  # fresh EGL contexts; no forked renderer state
             self.envs = [_RemoteEnv(spec, context) for _ in range(num_workers)]
-            for env in self.envs:
-                env.info = env.recv()
+            try:
+                for env in self.envs:
+                    env.info = env.recv()
+            except BaseException:
+                self.close()
+                raise
         self.action_dim, self.env_horizon = self.envs[0].info
 
     def evaluate(self, agent: PolicyAgent, seeds: Sequence[int], horizon: int, progress: bool = False) -> list[EpisodeResult]:
@@ -148,8 +152,8 @@ class EnvPool:
     def main_threads(self) -> int:
         """Torch threads of the main process while workers render: the cores the workers leave.
 
-        On a busy 2-core machine a 2-thread encoder call next to 2 rendering workers was measured
-        40x slower than a 1-thread call (OpenMP threads spinning for the cores)."""
+        On the shared 2-core sandbox (other jobs holding the cores) a 2-thread ViT-tiny call on two
+        64 px frames took 1.5 s against 37 ms with one thread (OpenMP threads waiting for cores)."""
         workers = len(self.envs) if isinstance(self.envs[0], _RemoteEnv) else 0
         return max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) - workers))
 
