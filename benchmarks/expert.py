@@ -91,7 +91,7 @@ def main() -> int:
             if not np.allclose(reference, looped, atol=1e-6):
                 raise RuntimeError(f"{task}: rollout and Python-loop rewards differ by {np.abs(reference - looped).max():.3g}")
             plan = planner.plan.copy()
-            single = SamplingPlanner(env.physics.model.ptr, planner.reward, config, env.env._n_sub_steps, nthread=1)
+            single = SamplingPlanner(env.physics.model.ptr, planner.reward, config, env.n_sub_steps, nthread=1)
             looped_simulate = lambda k, s, w: loop_simulate(planner, physics, k, s, w)  # noqa: E731
             times = {"fast": [], "one": [], "slow": []}
             for _ in range(args.steps):  # interleaved, so a change in the machine's load hits all three

@@ -139,7 +139,7 @@ def test_rollout_rewards_match_env_steps(task):
         env.reset(3)
         model = env.physics.model.ptr
         config = PlannerConfig(num_samples=2, horizon=steps, num_knots=steps)
-        planner = SamplingPlanner(model, TaskReward(task, model), config, env.env._n_sub_steps, nthread=1)
+        planner = SamplingPlanner(model, TaskReward(task, model), config, env.n_sub_steps, nthread=1)
         actions = np.random.default_rng(1).uniform(-1, 1, (steps, env.action_dim))
         planner.reward.planning_bonus = lambda qpos, qvel, sensors: 0.0  # compare the reward alone
         rewards, controls = planner.simulate(

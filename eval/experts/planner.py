@@ -249,7 +249,7 @@ class PlanningExpert(Expert):
             self.planner.close()
         model = self.env.physics.model.ptr
         self.planner = SamplingPlanner(
-            model, TaskReward(self.env.task, model), self.config, self.env.env._n_sub_steps, self.nthread, seed
+            model, TaskReward(self.env.task, model), self.config, self.env.n_sub_steps, self.nthread, seed
         )
         self.rng = np.random.default_rng(seed + 1_000_003)
 

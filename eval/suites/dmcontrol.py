@@ -90,6 +90,7 @@ class DMControlEnv(TaskEnv):
         self.image_size = int(image_size)
         self.render_config = render
         self.horizon = int(round(self.env._step_limit)) if np.isfinite(self.env._step_limit) else 1000
+        self.n_sub_steps = int(self.env._n_sub_steps)  # physics steps per env step
         self.fps = int(round(1.0 / self.env.control_timestep()))  # walker 40, cheetah 100, finger / reacher 50
         self.success_return = DEMO_MIN_RETURN[task]
         self.episode_return = 0.0
