@@ -124,3 +124,16 @@ def test_first_episodes_and_missing_camera(demos, tmp_path):
         load_demos(encoder, demos, ["corner"], tmp_path, progress=False)
     with pytest.raises(KeyError, match="no demos of task 'hammer'.*drawer-open"):
         load_demos(encoder, demos, [CAMERA], tmp_path, progress=False, task="hammer")
+
+
+@pytest.mark.slow
+def test_video_stored_demos_embed_like_image_ones(tmp_path):
+    """Above 128 px demos are stored as video (AV1); frames decode to uint8 and go through the same cache."""
+    root = tmp_path / "drawer-open"
+    collect_demos("metaworld", ["drawer-open"], root, num_episodes=1, image_size=144, horizon=8, keep_failed=True, progress=False)
+    dataset = open_dataset(root)
+    assert dataset.meta.features[f"observation.images.{CAMERA}"]["dtype"] == "video"
+    frames = np.concatenate(list(iter_frames(dataset, CAMERA)))
+    assert frames.shape == (8, 144, 144, 3) and frames.dtype == np.uint8 and 0 < frames.mean() < 255
+    data = load_demos(random_encoder("vit_tiny_patch16", 64), root, [CAMERA], tmp_path / "cache", progress=False)
+    assert data.embeddings[CAMERA].shape == (8, 192) and torch.isfinite(data.embeddings[CAMERA]).all()
