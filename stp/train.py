@@ -99,6 +99,7 @@ class TrainConfig:
                 raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
         if self.max_steps is None and self.epochs <= 0:
             raise ValueError("give epochs > 0 or max_steps")
+        self.data.validate(require_sources=False)  # sources may come from the command line or the default corpus
 
 
 # --------------------------------------------------------------------------------------------
@@ -399,6 +400,8 @@ def train(
                 scaler.scale(loss / accum).backward()
             for key, value in out.items():
                 running[key] = running.get(key, 0.0) + float(value.detach()) / accum
+            if "replaced" in batch:  # samples whose files broke at read time (counted, replaced deterministically)
+                running["replaced_samples"] = running.get("replaced_samples", 0.0) + float((batch["replaced"] > 0).sum())
             batch_in_epoch += 1
             samples_since += batch["frames"].shape[0] * dist_info.world_size
             if micro < accum:
@@ -419,9 +422,11 @@ def train(
                 if dist_info.world_size > 1:  # log the global-batch means
                     values = torch.tensor(list(running.values()), dtype=torch.float64)
                     dist.all_reduce(values)
-                    running = dict(zip(running, (values / dist_info.world_size).tolist()))
+                    running = {k: v if k == "replaced_samples" else v / dist_info.world_size
+                               for k, v in zip(running, values.tolist())}
                 elapsed = time.perf_counter() - tick
-                record = {"step": step, "epoch": epoch, "lr": lr, **{k: v / steps_since for k, v in running.items()},
+                record = {"step": step, "epoch": epoch, "lr": lr,
+                          **{k: v if k == "replaced_samples" else v / steps_since for k, v in running.items()},
                           "samples_per_s": samples_since / max(elapsed, 1e-9), "time": time.time()}
                 if dist_info.is_main:
                     with metrics_path.open("a") as handle:
