@@ -20,11 +20,6 @@ controller is closed-loop, so it corrects the noise on the next step.
 
 from __future__ import annotations
 
-import argparse
-import os
-import json
-import sys
-import time
 from dataclasses import dataclass
 
 import mujoco
@@ -403,55 +398,3 @@ class KitchenExpert(Expert):
         # the knob turns negatively about its axis, which points at the robot (-y).
         rot = grasp_rot @ rot_z(-min(angle - 0.3, 0.0))
         return Target(knob, rot, CLOSE, max_step=0.02)
-
-
-def run_episode(env, expert: KitchenExpert, seed: int, horizon: int | None = None) -> dict:
-    """One expert episode without images; returns success, steps and seconds."""
-    start = time.perf_counter()
-    obs = env.reset(seed)
-    expert.reset(seed)
-    horizon = horizon or env.horizon
-    success, steps = False, 0
-    for steps in range(1, horizon + 1):
-        obs, _, done, _ = env.step(expert.act(obs))
-        success = obs.success
-        if done:
-            break
-    return {"seed": seed, "success": bool(success), "steps": steps, "seconds": time.perf_counter() - start}
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Expert success rate per task over seeds (no rendering): python -m eval.experts.kitchen."""
-    from eval.suites.kitchen import TASKS, KitchenTaskEnv
-
-    parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
-    parser.add_argument("--seeds", type=int, default=50, help="seeds 0..N-1")
-    parser.add_argument("--first-seed", type=int, default=0)
-    parser.add_argument("--action-noise", type=float, default=0.0)
-    parser.add_argument("--out", default=None, help="append one JSON line per task here")
-    args = parser.parse_args(argv)
-    for task in args.tasks:
-        env = KitchenTaskEnv(task, cameras=())
-        expert = KitchenExpert(env, action_noise=args.action_noise)
-        episodes = [run_episode(env, expert, s) for s in range(args.first_seed, args.first_seed + args.seeds)]
-        env.close()
-        record = {
-            "task": task,
-            "episodes": len(episodes),
-            "action_noise": args.action_noise,
-            "success": float(np.mean([e["success"] for e in episodes])),
-            "mean_steps": float(np.mean([e["steps"] for e in episodes if e["success"]] or [0])),
-            "max_steps": int(max([e["steps"] for e in episodes if e["success"]] or [0])),
-            "seconds_per_episode": float(np.mean([e["seconds"] for e in episodes])),
-            "failed_seeds": [e["seed"] for e in episodes if not e["success"]],
-        }
-        print(json.dumps(record), flush=True)
-        if args.out:
-            with open(args.out, "a") as f:
-                f.write(json.dumps(record) + "\n")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
