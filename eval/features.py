@@ -188,9 +188,7 @@ def iter_frames(dataset: Any, camera: str, chunk: int = 256):
         raise KeyError(f"{dataset.root}: no camera {camera!r} (feature {key!r}); the dataset has {cameras}")
     n = dataset.num_frames
     if feature["dtype"] == "video":
-        for start in range(0, n, chunk):
-            frames = [dataset[i][key] for i in range(start, min(n, start + chunk))]  # (3, H, W) float in [0, 1]
-            yield (torch.stack(frames).permute(0, 2, 3, 1) * 255).round().clamp(0, 255).to(torch.uint8).numpy()
+        yield from _iter_video_frames(dataset, key)
         return
     images = dataset.hf_dataset.with_format("numpy").select_columns([key])
     for start in range(0, n, chunk):
@@ -198,6 +196,20 @@ def iter_frames(dataset: Any, camera: str, chunk: int = 256):
         if batch.dtype != np.uint8:  # images stored as float are in [0, 1]
             batch = (batch * 255).round().clip(0, 255).astype(np.uint8)
         yield batch
+
+
+def _iter_video_frames(dataset: Any, key: str):
+    """A video feature's frames, one decode call per episode (not one seek per frame), as uint8 (T, H, W, 3)."""
+    from lerobot.datasets.video_utils import decode_video_frames
+
+    columns = read_columns(dataset, ["episode_index", "timestamp"])
+    episodes, timestamps = columns["episode_index"].reshape(-1), columns["timestamp"].reshape(-1)
+    for episode in dict.fromkeys(episodes.tolist()):  # episodes in row order
+        rows = np.flatnonzero(episodes == episode)
+        start = dataset.meta.episodes[episode][f"videos/{key}/from_timestamp"]
+        path = Path(dataset.root) / dataset.meta.get_video_file_path(episode, key)
+        frames = decode_video_frames(path, [start + float(t) for t in timestamps[rows]], dataset.tolerance_s, "pyav", return_uint8=True)
+        yield frames.permute(0, 2, 3, 1).contiguous().numpy()
 
 
 @dataclass

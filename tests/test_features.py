@@ -130,10 +130,13 @@ def test_first_episodes_and_missing_camera(demos, tmp_path):
 def test_video_stored_demos_embed_like_image_ones(tmp_path):
     """Above 128 px demos are stored as video (AV1); frames decode to uint8 and go through the same cache."""
     root = tmp_path / "drawer-open"
-    collect_demos("metaworld", ["drawer-open"], root, num_episodes=1, image_size=144, horizon=8, keep_failed=True, progress=False)
+    collect_demos("metaworld", ["drawer-open"], root, num_episodes=2, image_size=144, horizon=6, keep_failed=True, progress=False)
     dataset = open_dataset(root)
     assert dataset.meta.features[f"observation.images.{CAMERA}"]["dtype"] == "video"
     frames = np.concatenate(list(iter_frames(dataset, CAMERA)))
-    assert frames.shape == (8, 144, 144, 3) and frames.dtype == np.uint8 and 0 < frames.mean() < 255
+    assert frames.shape == (12, 144, 144, 3) and frames.dtype == np.uint8 and 0 < frames.mean() < 255
+    # One decode per episode gives LeRobot's own per-frame decoding (float in [0, 1]).
+    one_by_one = torch.stack([dataset[i][f"observation.images.{CAMERA}"] for i in range(12)])
+    torch.testing.assert_close(torch.from_numpy(frames).permute(0, 3, 1, 2).float() / 255, one_by_one, atol=1 / 255, rtol=0)
     data = load_demos(random_encoder("vit_tiny_patch16", 64), root, [CAMERA], tmp_path / "cache", progress=False)
-    assert data.embeddings[CAMERA].shape == (8, 192) and torch.isfinite(data.embeddings[CAMERA]).all()
+    assert data.embeddings[CAMERA].shape == (12, 192) and torch.isfinite(data.embeddings[CAMERA]).all()
