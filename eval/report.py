@@ -185,26 +185,31 @@ def markdown(table: Table) -> str:
 
 
 def plot(table: Table, path: str | Path) -> Path:
-    """Grouped bars per task (+ suite average) per encoder, 95% intervals as error bars; one panel per suite."""
+    """Grouped bars per encoder with 95% intervals as error bars: one panel per suite (its tasks and
+    average) and, with several suites, a summary panel (suite averages and WA)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    suites = list(table.suites)
-    fig, axes = plt.subplots(1, len(suites), figsize=(max(4.0, 2.2 + 1.1 * sum(len(t) + 1 for t in table.suites.values())), 3.6), squeeze=False)
+    panels = []  # (title, group labels, encoder -> cells)
+    for suite, tasks in table.suites.items():
+        panels.append((suite, [*tasks, "average"], {e: [*(table.task_cells.get((e, suite, t)) for t in tasks),
+                                                         table.suite_cells.get((e, suite))] for e in table.encoders}))
+    if len(table.suites) > 1:
+        panels.append(("all suites", [*table.suites, "WA"], {e: [*(table.suite_cells.get((e, s)) for s in table.suites),
+                                                                 table.weighted.get(e)] for e in table.encoders}))
+    fig, axes = plt.subplots(1, len(panels), figsize=(max(4.0, 2.2 + 1.1 * sum(len(g) for _, g, _ in panels)), 3.6), squeeze=False)
     width = 0.8 / max(1, len(table.encoders))
-    for ax, suite in zip(axes[0], suites):
-        groups = [*table.suites[suite], "average"]
+    for ax, (title, groups, cells_of) in zip(axes[0], panels):
         for j, encoder in enumerate(table.encoders):
-            cells = [table.task_cells.get((encoder, suite, t)) for t in table.suites[suite]]
-            cells.append(table.suite_cells.get((encoder, suite)))
+            cells = cells_of[encoder]
             means = [c.mean if c else np.nan for c in cells]
             errors = [[c.mean - c.low if c else 0 for c in cells], [c.high - c.mean if c else 0 for c in cells]]
             x = np.arange(len(groups)) + (j - (len(table.encoders) - 1) / 2) * width
             ax.bar(x, means, width, yerr=errors, capsize=2, label=encoder)
         ax.set_xticks(np.arange(len(groups)), groups, rotation=30, ha="right", fontsize=8)
-        ax.set_title(suite)
+        ax.set_title(title)
         ax.set_ylabel("success / score (%)")
         ax.set_ylim(0, 105)
     axes[0][-1].legend(fontsize=7, loc="upper right")
