@@ -4,9 +4,14 @@ Each step the expert reads the simulator state (site, joint-anchor and joint pos
 end-effector target (position, orientation, gripper) from a small per-task phase machine, and
 turns it into the env's action:
 
-* damped least-squares IK on `mj_jacSite` of the `end_effector` site (position + orientation),
-  with a nullspace pull to the nominal posture (the env's initial arm joints) and the joint
-  targets kept inside the joint ranges;
+* at reset, a kinematic IK solve (a scratch `MjData`, a few start postures, joints kept inside
+  their ranges, either roll of the symmetric hand) gives the pre-grasp posture; the arm goes
+  there in joint space first (the env's folded start posture cannot reach the left of the
+  kitchen within its joint limits), and it is the nullspace posture of the episode;
+* then a reference point moves in a straight line to each target and damped least-squares IK
+  on `mj_jacSite` of the `end_effector` site (position + orientation, nullspace pull, joints
+  projected into their ranges) gives the joint targets; the motion part of the action is
+  scaled as a whole into [-1, 1], so the hand keeps its direction;
 * gravity feed-forward: the env's position actuators (`ctrl = q_obs + 0.16 a`) sag under
   gravity, so the target is offset by `qfrc_bias / kp`;
 * doors and knobs are moved along their joint arc: the next handle target is the current handle

@@ -19,9 +19,12 @@ not run here; `FrankaKitchen-v1` ships the same kitchen model. Differences that 
   "success at the last step" (the suite-wide metric) equals R3M's rule whenever the episode
   ends early, and is the plain last-step success at the horizon.
 * Horizon: the modern env moves joints at most 0.16 rad per 80 ms step (actions are joint
-  velocities clipped to [-1, 1] and scaled by 2), so the reference's 50 steps are too few for
-  the hinge door; `HORIZON` = 120 steps (9.6 s) covers the scripted experts (< 100 steps on
-  the randomised suite, see docs/kitchen.md) with margin.
+  velocities clipped to [-1, 1] and scaled by 2), so the reference's 50 steps do not open the
+  hinge door; `HORIZON` = 150 steps (12 s) covers the scripted experts (latest first success
+  over 50 seeds: step 122, or 142 with action noise 0.1; docs/kitchen.md).
+* Cameras: the env's `left_cap` / `right_cap` sit at counter height and miss the arm and the
+  objects; they are re-posed (`CAMERA_POSES`) to view the workspace from the front left and
+  front right, like R3M's `left_cap2` / `right_cap2`.
 
 Observations: images of `left_cap` / `right_cap` rendered by one `mujoco.Renderer` per env
 (shadows and reflections off unless `RenderConfig` turns them on); proprio = the 9 robot joint
