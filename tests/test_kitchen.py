@@ -105,9 +105,8 @@ def test_expert_with_action_noise_is_seeded_and_still_succeeds(suite):
         expert = suite.make_expert(env, action_noise=0.1)
         runs = []
         for _ in range(2):
-            env.reset(7)
-            expert.reset(7)
             obs, actions = env.reset(7), []
+            expert.reset(7)
             for _ in range(10):
                 actions.append(expert.act(obs))
                 obs, *_ = env.step(actions[-1])

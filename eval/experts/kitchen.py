@@ -385,8 +385,16 @@ class KitchenExpert(Expert):
         if angle < -0.85:
             return self.hold(OPEN)
         _, axis = self.joint_frame(f"knob_Joint_{name}")
-        grasp_rot = rot_axis(np.array([1.0, 0.0, 0.0]), KNOB_PITCH) @ R_FORWARD
+        # Fingers across the bar as it stands now (a re-grasp finds it partly turned).
+        tilt = rot_axis(np.array([1.0, 0.0, 0.0]), KNOB_PITCH) @ R_FORWARD
+        grasp_rot = tilt @ rot_z(-min(angle, 0.0))
         pre = knob - 0.12 * grasp_rot[:, 2]
+        if self.phase == "twist" and (self.timer > 20 or not self.near(knob, 0.03)):
+            self.goto("release")  # the bar slipped out of the fingers, or the twist stalled
+        if self.phase == "release":
+            if self.timer > 3:
+                self.goto("approach")
+            return Target(knob - 0.08 * grasp_rot[:, 2], grasp_rot, OPEN)
         if self.phase == "approach":
             if self.near(pre, 0.015) and self.settled():
                 self.goto("insert")
@@ -401,5 +409,5 @@ class KitchenExpert(Expert):
             return Target(knob, grasp_rot, CLOSE)
         # Twist about the fingers' own axis (the last joint; the knob axis up to the pitch):
         # the knob turns negatively about its axis, which points at the robot (-y).
-        rot = grasp_rot @ rot_z(-min(angle - 0.3, 0.0))
+        rot = tilt @ rot_z(-min(angle - 0.3, 0.0))
         return Target(knob, rot, CLOSE, max_step=0.02)
