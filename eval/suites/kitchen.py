@@ -21,7 +21,7 @@ not run here; `FrankaKitchen-v1` ships the same kitchen model. Differences that 
 * Horizon: the modern env moves joints at most 0.16 rad per 80 ms step (actions are joint
   velocities clipped to [-1, 1] and scaled by 2), so the reference's 50 steps do not open the
   hinge door; `HORIZON` = 150 steps (12 s) covers the scripted experts (latest first success
-  over 50 seeds: step 122, or 142 with action noise 0.1; docs/kitchen.md).
+  over 50 seeds: step 122, or 139 with action noise 0.1; docs/kitchen.md).
 * Cameras: the env's `left_cap` / `right_cap` sit at counter height and miss the arm and the
   objects; they are re-posed (`CAMERA_POSES`) to view the workspace from the front left and
   front right, like R3M's `left_cap2` / `right_cap2`.
