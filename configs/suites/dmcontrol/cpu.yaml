@@ -1,6 +1,7 @@
 # DMControl on a 2-core CPU: the paper's protocol shrunk (fewer demos, one seed, 5 episodes,
 # 112 px without shadows). Episodes keep their 1000 steps so the score keeps its meaning
-# (return / 10, max 100); a planner demo costs 1-40 s per episode on 2 cores (docs/dmcontrol.md).
+# (return / 10, max 100); a planner demo costs 4-160 s per episode on the shared 2-core sandbox
+# (docs/dmcontrol.md).
 _base_: gpu.yaml
 image_size: 112
 seeds: [100]
