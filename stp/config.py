@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
+import types
 import typing
 from pathlib import Path
 from typing import Any, Sequence, TypeVar
@@ -28,6 +30,22 @@ class ConfigError(ValueError):
     """A config file or override that does not match its dataclass."""
 
 
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that also reads `1e-3` and `3E+4` as floats (YAML 1.1 wants a dot: `1.0e-3`)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?|[0-9][0-9_]*[eE][-+]?[0-9]+|\.[0-9_]+(?:[eE][-+]?[0-9]+)?"
+               r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"),
+    list("-+0123456789."),
+)
+
+
+def parse_yaml(text: str) -> Any:
+    return yaml.load(text, Loader=_Loader)
+
+
 def resolve_config_path(name: str | Path) -> Path:
     """Turn `pretrain/cpu_stp` or a file path into an existing YAML path."""
     path = Path(name)
@@ -41,7 +59,7 @@ def resolve_config_path(name: str | Path) -> Path:
 def read_yaml(path: Path) -> dict[str, Any]:
     """Read one YAML mapping, following `_base_` inheritance."""
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = parse_yaml(path.read_text()) or {}
     except yaml.YAMLError as error:
         raise ConfigError(f"{path}: not valid YAML: {error}") from None
     if not isinstance(data, dict):
@@ -70,7 +88,7 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
         if not sep or not key:
             raise ConfigError(f"override {override!r} is not of the form key.path=value")
         try:
-            value = yaml.safe_load(raw) if raw != "" else ""
+            value = parse_yaml(raw) if raw != "" else ""
         except yaml.YAMLError:
             value = raw
         node = data
@@ -84,8 +102,16 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
     return data
 
 
+def _alternatives(hint: Any) -> list[Any]:
+    """The members of a union (`X | None` -> [X, NoneType]), else the hint itself."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return [member for arg in typing.get_args(hint) for member in _alternatives(arg)]
+    return [hint]
+
+
 def unknown_keys(cls: type, data: Any, prefix: str = "") -> list[str]:
-    """Dotted paths of keys in `data` that are not fields of dataclass `cls` (recursing into nested ones)."""
+    """Dotted paths of keys in `data` that are not fields of dataclass `cls` (recursing into nested
+    dataclasses, lists/tuples of them and dicts whose values are dataclasses)."""
     if not (dataclasses.is_dataclass(cls) and isinstance(data, dict)):
         return []
     hints = typing.get_type_hints(cls)
@@ -94,16 +120,16 @@ def unknown_keys(cls: type, data: Any, prefix: str = "") -> list[str]:
     for key, value in data.items():
         if key not in fields:
             continue
-        hint = hints[key]
-        candidates = [hint, *typing.get_args(hint)]
-        for candidate in candidates:
-            if dataclasses.is_dataclass(candidate):
-                found += unknown_keys(candidate, value, f"{prefix}{key}.")
-            elif typing.get_origin(candidate) is list and isinstance(value, list):
-                inner = typing.get_args(candidate)[0] if typing.get_args(candidate) else None
-                if dataclasses.is_dataclass(inner):
-                    for index, item in enumerate(value):
-                        found += unknown_keys(inner, item, f"{prefix}{key}[{index}].")
+        for hint in _alternatives(hints[key]):
+            origin, args = typing.get_origin(hint), typing.get_args(hint)
+            if dataclasses.is_dataclass(hint):
+                found += unknown_keys(hint, value, f"{prefix}{key}.")
+            elif origin in (list, tuple) and isinstance(value, (list, tuple)) and args and dataclasses.is_dataclass(args[0]):
+                for index, item in enumerate(value):
+                    found += unknown_keys(args[0], item, f"{prefix}{key}[{index}].")
+            elif origin is dict and isinstance(value, dict) and len(args) == 2 and dataclasses.is_dataclass(args[1]):
+                for name, item in value.items():
+                    found += unknown_keys(args[1], item, f"{prefix}{key}.{name}.")
     return found
 
 
