@@ -226,11 +226,14 @@ def write_media(out_dir: Path, index: int, context: np.ndarray, truth: np.ndarra
     imageio.mimsave(out_dir / f"video_{index:03d}.gif", frames, duration=0.25, loop=0)
 
 
-def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, lpips_weights: str | None = None, fvd_weights: str | None = None) -> dict:
+def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, lpips_weights: str | None = None,
+                 fvd_weights: str | None = None, out: str = "predict", shuffle_actions: bool = False) -> dict:
     model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
     clips, tokens, actions = tokens_of(cfg, tokenizer, "heldout")
+    if shuffle_actions and actions is not None:  # control: each video gets the next video's actions
+        actions = torch.roll(actions, 1, dims=0)
     ctx = model.context_mask(tokens.shape[1])
-    out_dir = run_path(cfg, "predict")
+    out_dir = run_path(cfg, out)
     out_dir.mkdir(parents=True, exist_ok=True)
     gen = torch.Generator().manual_seed(0)
     d = cfg.decode
@@ -254,6 +257,7 @@ def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, 
         "decode": asdict(d),
         "forward_passes_per_video_batch": info["forward_passes"],
         "seconds": seconds,
+        "shuffled_actions": shuffle_actions,
     }
     predictions = {"maskvit": pred_u8[:, future], "copy_last_frame": copy_u8, "tokenizer_reconstruction": recon_u8[:, future]}
     for name, frames in predictions.items():
@@ -303,7 +307,8 @@ def _run(args: argparse.Namespace) -> int:
     elif args.step == "train":
         print(f"checkpoint: {step_train(cfg, force=args.force)}")
     elif args.step == "predict":
-        results = step_predict(cfg, args.checkpoint, lpips_weights=args.lpips_weights, fvd_weights=args.fvd_weights)
+        results = step_predict(cfg, args.checkpoint, lpips_weights=args.lpips_weights, fvd_weights=args.fvd_weights,
+                               out=args.out, shuffle_actions=args.shuffle_actions)
         print(json.dumps({k: results[k] for k in ("maskvit", "copy_last_frame", "tokenizer_reconstruction", "lpips", "fvd")}, indent=2))
     elif args.step == "plan":
         records = step_plan(cfg, args.checkpoint)
@@ -332,5 +337,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         if name == "predict":
             p.add_argument("--lpips-weights", default=None, help="LPIPS weight file (LPIPS is reported only from real weights)")
             p.add_argument("--fvd-weights", default=None, help="I3D weight file for FVD")
+            p.add_argument("--out", default="predict", help="output folder under run_dir (default predict)")
+            p.add_argument("--shuffle-actions", action="store_true", help="control run: give each video another video's actions")
         p.set_defaults(func=_run)
 
