@@ -132,8 +132,7 @@ def clip_tensors(cfg: MaskViTRunConfig, split: str) -> tuple[torch.Tensor, torch
 
 
 class TokenClipDataset(torch.utils.data.Dataset):
-    """Cached token clips for the one training loop. `frames` is an empty placeholder: the loop
-    counts samples by `batch["frames"].shape[0]`."""
+    """Cached token clips (B, T, h, w) for the one training loop."""
 
     def __init__(self, tokens: torch.Tensor, actions: torch.Tensor | None):
         self.tokens, self.actions = tokens, actions
@@ -142,7 +141,7 @@ class TokenClipDataset(torch.utils.data.Dataset):
         return len(self.tokens)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        sample = {"tokens": self.tokens[i], "frames": torch.empty(0)}
+        sample = {"tokens": self.tokens[i]}
         if self.actions is not None:
             sample["actions"] = self.actions[i].float()
         return sample

@@ -403,7 +403,7 @@ def train(
             if "replaced" in batch:  # samples whose files broke at read time (counted, replaced deterministically)
                 running["replaced_samples"] = running.get("replaced_samples", 0.0) + float((batch["replaced"] > 0).sum())
             batch_in_epoch += 1
-            samples_since += batch["frames"].shape[0] * dist_info.world_size
+            samples_since += next(iter(batch.values())).shape[0] * dist_info.world_size
             if micro < accum:
                 continue
             micro = 0
