@@ -1,4 +1,7 @@
-"""Test-wide settings: headless rendering, offline hubs, two CPU threads."""
+"""Test-wide settings: headless rendering, offline hubs, one torch thread.
+
+One intra-op thread: the tests run env worker processes and loader workers beside the main process
+on 2 cores, where more OpenMP threads spin for the cores and make small calls many times slower."""
 
 import os
 
@@ -9,4 +12,4 @@ os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 
 import torch  # noqa: E402
 
-torch.set_num_threads(min(2, os.cpu_count() or 1))
+torch.set_num_threads(1)

@@ -16,14 +16,6 @@ from test_features import shared_demos
 CAMERA = "top_cap2"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     """demos/drawer-open: two real expert episodes (64 px, 30 steps), shared with tests/test_features.py."""

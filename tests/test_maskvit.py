@@ -22,15 +22,6 @@ from maskvit.tokenizer import TokenizerConfig, VQTokenizer, tokenize_clips
 from stp.checkpoint import load_encoder
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One intra-op thread: on the shared 2-core machine, 2 threads under load run ~10x slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def tiny_cfg(**kw) -> MaskViTConfig:
     base = dict(
         codebook_size=32, frames=4, grid=8, embed_dim=32, depth=1, num_heads=2,

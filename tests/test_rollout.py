@@ -11,15 +11,6 @@ from stp.checkpoint import random_encoder
 SPEC = EnvSpec("metaworld", "drawer-open", ("top_cap2",), 64)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a busy 2-core machine more threads make the tiny encoder calls far slower."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 def agent(seed=0):
     """A random-init encoder and policy; the policy's outputs are made large so the arm really moves."""
     torch.manual_seed(seed)

@@ -268,6 +268,29 @@ class KitchenExpert(Expert):
             self._hold = (self.ee_pos, self.ee_rot @ self.roll.T)
         return Target(self._hold[0], self._hold[1], grip)
 
+    def grasp_phases(self, pre: np.ndarray, handle: np.ndarray, rot: np.ndarray, retreat: np.ndarray) -> Target | None:
+        """Door handles: approach the pre-grasp point, insert, close the fingers; when the handle
+        slips out during the pull, release (back off to `retreat`) and start again. None while pulling."""
+        if self.phase == "approach":
+            if self.near(pre, 0.015) and self.settled():
+                self.goto("insert")
+            return Target(pre, rot, OPEN)
+        if self.phase == "insert":
+            if self.near(handle, 0.015) or self.timer > 12:
+                self.goto("grasp")
+            return Target(handle, rot, OPEN, max_step=0.03)
+        if self.phase == "grasp":
+            if self.timer > 4:
+                self.goto("pull")
+            return Target(handle, rot, CLOSE)
+        if self.phase == "pull" and not self.near(handle, 0.05):
+            self.goto("release")  # the handle slipped out of the fingers
+        if self.phase == "release":
+            if self.timer > 3:
+                self.goto("approach")
+            return Target(retreat, rot, OPEN)
+        return None
+
     # --- tasks ------------------------------------------------------------------------------
     def _slide_cabinet(self) -> Target:
         """Put the open fingers around the handle, then pull it along +x (the door's slide axis)."""
@@ -301,25 +324,10 @@ class KitchenExpert(Expert):
         rot = rot_z(0.3 + 0.5 * angle) @ R_FORWARD
         approach = rot[:, 2]
         pre = handle - 0.12 * approach
-        if self.phase == "approach":
-            if self.near(pre, 0.015) and self.settled():
-                self.goto("insert")
-            return Target(pre, rot, OPEN)
-        if self.phase == "insert":
-            if self.near(handle, 0.015) or self.timer > 12:
-                self.goto("grasp")
-            return Target(handle, rot, OPEN, max_step=0.03)
-        if self.phase == "grasp":
-            if self.timer > 4:
-                self.goto("pull")
-            return Target(handle, rot, CLOSE)
+        grasping = self.grasp_phases(pre, handle, rot, retreat=self.ee_pos - 0.05 * approach)
+        if grasping is not None:
+            return grasping
         # pull along the arc: the handle rotated further open about the hinge axis
-        if self.phase == "pull" and not self.near(handle, 0.05):
-            self.goto("release")  # the handle slipped out of the fingers
-        if self.phase == "release":
-            if self.timer > 3:
-                self.goto("approach")
-            return Target(self.ee_pos - 0.05 * approach, rot, OPEN)
         nxt = anchor + rot_axis(axis, -0.15) @ (handle - anchor)
         return Target(nxt, rot, CLOSE, max_step=0.04)
 
@@ -335,24 +343,9 @@ class KitchenExpert(Expert):
             self.memory["yaw"] = reach_yaw(handle, HINGE_YAW)
         rot = rot_z(self.memory["yaw"]) @ R_FORWARD
         pre = handle - 0.12 * rot[:, 2]  # in line with the fingers
-        if self.phase == "approach":
-            if self.near(pre, 0.015) and self.settled():
-                self.goto("insert")
-            return Target(pre, rot, OPEN)
-        if self.phase == "insert":
-            if self.near(handle, 0.015) or self.timer > 12:
-                self.goto("grasp")
-            return Target(handle, rot, OPEN, max_step=0.03)
-        if self.phase == "grasp":
-            if self.timer > 4:
-                self.goto("pull")
-            return Target(handle, rot, CLOSE)
-        if self.phase == "pull" and not self.near(handle, 0.05):
-            self.goto("release")  # the handle slipped out of the fingers
-        if self.phase == "release":
-            if self.timer > 3:
-                self.goto("approach")
-            return Target(self.ee_pos + np.array([0.0, -0.05, 0.0]), rot, OPEN)
+        grasping = self.grasp_phases(pre, handle, rot, retreat=self.ee_pos + np.array([0.0, -0.05, 0.0]))
+        if grasping is not None:
+            return grasping
         nxt = anchor + rot_axis(axis, 0.2) @ (handle - anchor)
         return Target(nxt, rot, CLOSE, max_step=0.04)
 
