@@ -12,7 +12,7 @@ export TOKENIZERS_PARALLELISM := false
 PYTHON312 := $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'import sys' >/dev/null 2>&1 && echo python3.12 || \
 	ls -d $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 2>/dev/null | tail -n 1)
 
-.PHONY: setup test test-fast demo bench clean-venv system-deps
+.PHONY: setup test test-fast demo bench results-cpu clean-venv system-deps
 
 $(VENV)/.installed: pyproject.toml
 	@if [ -z "$(PYTHON312)" ]; then echo "error: Python 3.12 not found (install it, e.g. 'pyenv install 3.12')" >&2; exit 1; fi
@@ -39,6 +39,21 @@ test-fast: setup
 
 demo: setup
 	$(VENV)/bin/stp demo
+
+# The CPU-profile figures of docs/evaluation.md and docs/attention.md (about 1 h on 2 cores):
+# tiny STP on the default corpus, demos of the five MetaWorld tasks, BC for it and a random init, report, attention maps.
+RESULTS := runs/results_cpu
+results-cpu: setup
+	$(VENV)/bin/stp pretrain --config pretrain/cpu_stp --run-dir $(RESULTS)/pretrain --resume
+	$(VENV)/bin/stp demos --suite metaworld --root $(RESULTS)/demos --base-seed 1000 --workers 2
+	$(VENV)/bin/stp bc --encoder $(RESULTS)/pretrain/checkpoints/step_00000400 --name stp-tiny-corpus \
+		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/stp --no-progress
+	$(VENV)/bin/stp bc --encoder random:vit_tiny_patch16 --name random-init \
+		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/random --no-progress
+	$(VENV)/bin/stp report $(RESULTS)/bc/stp/results.jsonl $(RESULTS)/bc/random/results.jsonl --out $(RESULTS)/report
+	$(VENV)/bin/stp attention --encoder random:vit_tiny_patch16 --encoder $(RESULTS)/pretrain/checkpoints/step_00000400 \
+		--labels random-init stp-tiny-corpus --dataset $(RESULTS)/demos/hammer --frames 0 60 120 180 \
+		--encoder-image-size 112 --out $(RESULTS)/attention
 
 bench: setup
 	for script in benchmarks/*.py; do $(PY) $$script || exit 1; done
