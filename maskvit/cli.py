@@ -225,8 +225,8 @@ def write_media(out_dir: Path, index: int, context: np.ndarray, truth: np.ndarra
     imageio.mimsave(out_dir / f"video_{index:03d}.gif", frames, duration=0.25, loop=0)
 
 
-def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, lpips_weights: str | None = None,
-                 fvd_weights: str | None = None, out: str = "predict", shuffle_actions: bool = False) -> dict:
+def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, out: str = "predict",
+                 shuffle_actions: bool = False) -> dict:
     model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
     clips, tokens, actions = tokens_of(cfg, tokenizer, "heldout")
     if shuffle_actions and actions is not None:  # control: each video gets the next video's actions
@@ -266,8 +266,9 @@ def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, 
         name: [psnr_ssim(predictions[name][:, k], truth_u8[:, t])[0] for k, t in enumerate(future)]
         for name in ("maskvit", "copy_last_frame")
     }
-    results["lpips"] = "not computed: LPIPS needs its AlexNet/VGG weights; none supplied" if lpips_weights is None else "not computed: LPIPS from supplied weights is not implemented yet"
-    results["fvd"] = "not computed: FVD needs I3D weights; none supplied" if fvd_weights is None else "not computed: FVD from supplied weights is not implemented yet"
+    # Never a proxy under their names: both need pretrained backbones that cannot be downloaded here.
+    results["lpips"] = "not computed: LPIPS needs AlexNet/VGG weights (not implemented in this toolkit)"
+    results["fvd"] = "not computed: FVD needs I3D weights (not implemented in this toolkit)"
     for i in range(min(media, len(clips))):
         ctx_frames = truth_u8[i, ctx.numpy()]
         write_media(out_dir, i, ctx_frames, truth_u8[i, future], pred_u8[i, future])
@@ -306,7 +307,7 @@ def _run(args: argparse.Namespace) -> int:
     elif args.step == "train":
         print(f"checkpoint: {step_train(cfg, force=args.force)}")
     elif args.step == "predict":
-        results = step_predict(cfg, args.checkpoint, lpips_weights=args.lpips_weights, fvd_weights=args.fvd_weights,
+        results = step_predict(cfg, args.checkpoint,
                                out=args.out, shuffle_actions=args.shuffle_actions)
         print(json.dumps({k: results[k] for k in ("maskvit", "copy_last_frame", "tokenizer_reconstruction", "lpips", "fvd")}, indent=2))
     elif args.step == "plan":
@@ -334,8 +335,6 @@ def register(parser: argparse.ArgumentParser) -> None:
         if name in ("predict", "plan"):
             p.add_argument("--checkpoint", default=None, help="a MaskViT .safetensors (default: run_dir/maskvit.safetensors)")
         if name == "predict":
-            p.add_argument("--lpips-weights", default=None, help="LPIPS weight file (LPIPS is reported only from real weights)")
-            p.add_argument("--fvd-weights", default=None, help="I3D weight file for FVD")
             p.add_argument("--out", default="predict", help="output folder under run_dir (default predict)")
             p.add_argument("--shuffle-actions", action="store_true", help="control run: give each video another video's actions")
         p.set_defaults(func=_run)
