@@ -245,7 +245,7 @@ def infer_vit_arguments(state: dict[str, torch.Tensor], source: str, num_heads: 
     )
 
 
-def _resample_pos_embed(pos_embed: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
+def resample_pos_embed(pos_embed: torch.Tensor, grid: tuple[int, int]) -> torch.Tensor:
     """New-grid position embedding: regenerated when the old one is the fixed sin-cos, else bicubic."""
     dim = pos_embed.shape[-1]
     old = int(round((pos_embed.shape[1] - 1) ** 0.5))
@@ -292,7 +292,7 @@ def load_encoder(
         if image_size % arguments["patch_size"]:
             raise CheckpointError(f"image_size {image_size} is not divisible by the patch size {arguments['patch_size']}")
         grid = image_size // arguments["patch_size"]
-        encoder_state["pos_embed"] = _resample_pos_embed(encoder_state["pos_embed"], (grid, grid))
+        encoder_state["pos_embed"] = resample_pos_embed(encoder_state["pos_embed"], (grid, grid))
         arguments["img_size"] = image_size
     backbone = VisionTransformer(**arguments)
     missing, unexpected = backbone.load_state_dict(encoder_state, strict=False)

@@ -479,29 +479,39 @@ def init_model_from(path: str, cfg: TrainConfig) -> tuple[nn.Module, list[str]]:
     state, config = read_checkpoint(path)
     objective = cfg.model.name.split("_vit_")[0] if "_vit_" in cfg.model.name else "vit"
     arguments = infer_vit_arguments(state, path)
-    size = next((name for name, (d, depth, _) in VIT_SIZES.items() if d == arguments["embed_dim"] and depth == arguments["depth"]), None)
+    size = next((name for name, (width, _, _) in VIT_SIZES.items() if width == arguments["embed_dim"]), None)
     if size is None:
-        raise CheckpointError(f"{path}: encoder width {arguments['embed_dim']} / depth {arguments['depth']} is not a standard ViT size")
+        raise CheckpointError(f"{path}: encoder width {arguments['embed_dim']} is not a standard ViT width")
     name = f"{objective}_vit_{size}_patch{arguments['patch_size']}"
     kwargs = dict(cfg.model.kwargs)
     if config is not None and config["model_name"] == name:
         kwargs = {**config["model_kwargs"], **kwargs}
-    if "decoder_embed_2.weight" in state or "decoder_embed.weight" in state:
-        decoder = state.get("decoder_embed_2.weight", state.get("decoder_embed.weight"))
-        kwargs.setdefault("decoder_embed_dim", int(decoder.shape[0]))
-        for prefix in ("decoder_blocks_1.", "decoder_blocks."):
-            depths = [int(k.split(".")[1]) for k in state if k.startswith(prefix)]
-            if depths:
-                kwargs.setdefault("decoder_depth", max(depths) + 1)
+    kwargs.update(depth=arguments["depth"], num_heads=arguments["num_heads"], mlp_ratio=arguments["mlp_ratio"])
+    # The checkpoint's decoders win over the config's sizes, so that they load (the released STP: 512 / 8 / 16).
+    decoder_embed = state.get("decoder_embed_2.weight", state.get("decoder_embed.weight"))
+    if decoder_embed is not None and objective != "vit":
+        dim = int(decoder_embed.shape[0])
+        if kwargs.get("decoder_embed_dim") not in (None, dim):
+            log.info("init_from: decoder width %d from the checkpoint (config said %s)", dim, kwargs["decoder_embed_dim"])
+        kwargs["decoder_embed_dim"] = dim
+        if dim % kwargs.get("decoder_num_heads", 16):
+            kwargs["decoder_num_heads"] = 16 if dim % 16 == 0 else 8
+        depth_of = lambda prefix: 1 + max((int(k.split(".")[1]) for k in state if k.startswith(prefix)), default=-1)
+        spatial, temporal, mae = depth_of("decoder_blocks_1."), depth_of("decoder_blocks_2."), depth_of("decoder_blocks.")
+        if objective == "stp" and temporal:
+            kwargs["decoder_depth"] = spatial or temporal
+            if spatial and temporal != spatial:
+                kwargs["temporal_decoder_depth"] = temporal
+        elif objective == "mae" and mae:
+            kwargs["decoder_depth"] = mae
     kwargs["img_size"] = cfg.data.image_size
     model = create_model(name, **kwargs)
     own = model.state_dict()
     if arguments["img_size"] != cfg.data.image_size:
-        from stp.checkpoint import _resample_pos_embed
+        from stp.checkpoint import resample_pos_embed
 
-        grid = model.grid_size
         state = dict(state)
-        state["pos_embed"] = _resample_pos_embed(state["pos_embed"], grid)
+        state["pos_embed"] = resample_pos_embed(state["pos_embed"], model.grid_size)
         state.pop("decoder_pos_embed", None)  # fixed sin-cos: the new model already has it for its grid
     loadable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
     model.load_state_dict(loadable, strict=False)

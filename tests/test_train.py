@@ -166,3 +166,30 @@ def test_two_process_gloo_ddp_matches_one_process(video_folder, tmp_path):
     # The logged losses are the global-batch means in both runs (DDP averages them over ranks).
     loss_one, loss_two = read_metrics(tmp_path / "one")[-1]["loss"], read_metrics(two_dir)[-1]["loss"]
     assert loss_one == pytest.approx(loss_two, rel=1e-4)
+
+
+def test_post_pretrain_starts_from_a_released_style_pth_with_its_decoders(video_folder, tmp_path):
+    """`stp post-pretrain --init X.pth`: encoder AND decoders come from the checkpoint (released STP layout)."""
+    from stp.cli import main
+    from stp.config import load_config
+    from stp.models import create_model
+    from stp.train import init_model_from
+
+    torch.manual_seed(0)
+    released = create_model("stp_vit_tiny_patch16", img_size=32, depth=2, decoder_embed_dim=64, decoder_depth=1,
+                            decoder_num_heads=4)
+    path = tmp_path / "stp_released.pth"
+    torch.save({"model": released.state_dict(), "epoch": 49}, path)
+    overrides = [f"init_from={path}", "data.image_size=32", "data.num_workers=0", "data.frames_per_sample=4",
+                 "max_steps=2", "batch_size=4", "log_every=1", f"run_dir={tmp_path / 'post'}"]
+    cfg = load_config(TrainConfig, "post_pretrain/metaworld_cpu", overrides)
+    assert cfg.data.frame_interval == 4  # STP paper Table 5
+    model, fresh = init_model_from(str(path), cfg)
+    assert fresh == []
+    for name, tensor in released.state_dict().items():
+        assert torch.equal(model.state_dict()[name], tensor), name
+    code = main(["post-pretrain", "--suite", "metaworld", "--init", str(path), "--data", str(video_folder),
+                 *overrides[1:]])
+    assert code == 0
+    assert (tmp_path / "post" / "checkpoints" / "step_00000002" / "model.safetensors").is_file()
+    assert len(read_metrics(tmp_path / "post")) == 2
