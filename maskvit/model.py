@@ -348,6 +348,24 @@ class MaskViTBackbone(nn.Module):
     def train(self, mode: bool = True) -> "MaskViTBackbone":
         return super().train(False)
 
+    # Attention read-out for stp.attention: the spatial-window layers attend over the whole frame.
+    has_cls_token = False
+
+    @property
+    def grid_size(self) -> tuple[int, int]:
+        return (self.model.cfg.grid, self.model.cfg.grid)
+
+    @property
+    def blocks(self) -> list[nn.Module]:
+        """The shared `Block` of each spatial-window (1 x h x w) layer."""
+        return [block.spatial.block for block in self.model.blocks]
+
+    def set_attention_capture(self, enabled: bool, layers: list[int] | None = None) -> None:
+        for index, block in enumerate(self.blocks):
+            block.attn.capture = enabled and (layers is None or index in layers)
+            if not block.attn.capture:
+                block.attn.attention_weights = None
+
     @torch.no_grad()
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         codes = self.tokenizer.encode(images)

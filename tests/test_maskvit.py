@@ -284,6 +284,13 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     codes = tok.eval().encode(x)
     ref = model.eval().features(codes[:, None]).mean(dim=(1, 2, 3))
     assert torch.allclose(features, ref, atol=1e-5)
+    # stp attention works on it: mean over queries of the last spatial-window layer, per head on the token grid
+    from stp.attention import attention_maps
+
+    maps = attention_maps(encoder, x)
+    assert maps.shape == (3, model.cfg.num_heads, model.cfg.grid, model.cfg.grid)
+    assert torch.allclose(maps.sum(dim=(-2, -1)), torch.ones(3, model.cfg.num_heads), atol=1e-5)
+    assert torch.allclose(encoder(x), features, atol=1e-5)  # capture switched off again, same output
 
 
 # ------------------------------------------------------------------ tiny overfit
