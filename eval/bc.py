@@ -37,6 +37,7 @@ from eval.features import DemoData, history_indices, load_demos, load_frames, po
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
 from eval.suites.base import SuiteProtocol
+from stp.io import atomic_write
 
 log = logging.getLogger("stp.bc")
 
@@ -345,11 +346,9 @@ def save_policy(path: Path, policy: torch.nn.Module, meta: dict[str, Any]) -> No
     """The trained policy's state dict (safetensors, written to a temp file and renamed)."""
     from safetensors.torch import save_file
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     tensors = {k: v.detach().cpu().contiguous() for k, v in policy.state_dict().items()}
-    save_file(tensors, tmp, metadata={"stp_bc": json.dumps(meta)})
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        save_file(tensors, tmp, metadata={"stp_bc": json.dumps(meta)})
 
 
 def run_bc(config: BCConfig) -> list[dict[str, Any]]:

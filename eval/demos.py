@@ -43,6 +43,7 @@ import numpy as np
 
 import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.suites.base import RenderConfig, Suite, get_suite
+from stp.io import atomic_write
 
 log = logging.getLogger("stp.demos")
 # LeRobot warns at import that torchcodec cannot load without system FFmpeg; we decode with pyav.
@@ -176,16 +177,13 @@ def _safe(task: str) -> str:
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        tmp.write_text(text)
 
 
 def _atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as file:
+    with atomic_write(path) as tmp, open(tmp, "wb") as file:
         np.savez(file, **arrays)
-    os.replace(tmp, path)
 
 
 def _finished(episodes_dir: Path, task: str) -> dict[int, dict[str, Any]]:

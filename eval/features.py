@@ -21,7 +21,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -29,6 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
+from stp.io import atomic_write
 
 CACHE_VERSION = 1
 
@@ -292,20 +292,11 @@ def embed_camera(
     meta = {"key": key, "encoder": encoder_hash, "dataset": dataset_hash, "dataset_root": str(dataset.root),
             "camera": camera, "image_size": json.dumps(_jsonable(encoder.image_size)), "frames": str(len(embeddings))}
     cache_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, lambda tmp: save_file({"embeddings": embeddings}, tmp, metadata=meta))
-    _atomic_write(path.with_suffix(".json"), lambda tmp: Path(tmp).write_text(json.dumps(meta, indent=1)))
+    with atomic_write(path) as tmp:
+        save_file({"embeddings": embeddings}, str(tmp), metadata=meta)
+    with atomic_write(path.with_suffix(".json")) as tmp:
+        tmp.write_text(json.dumps(meta, indent=1))
     return embeddings, path, False
-
-
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def load_demos(

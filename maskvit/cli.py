@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from maskvit.model import MaskViT, MaskViTConfig, load_maskvit, save_maskvit
-from maskvit.sim import VideoConfig, load_videos, videos_or_collect
+from maskvit.sim import VideoConfig, videos_or_collect
 from maskvit.tokenizer import (
     TokenizerConfig, VQTokenizer, data_fingerprint, load_tokenizer, save_tokenizer, to_model_range, to_uint8, tokenize_clips, train_tokenizer,
 )

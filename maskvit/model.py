@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 from maskvit.decode import autoregressive_decode, iterative_decode
 from stp.models.vit import Block, LayerNorm
+from stp.io import atomic_write
 
 
 @dataclass
@@ -276,8 +277,6 @@ CHECKPOINT_FORMAT = "maskvit"
 
 def save_maskvit(path: str | Path, model: MaskViT, tokenizer) -> None:
     """One safetensors file: `model.*` and `tokenizer.*` tensors, configs as JSON metadata. Atomic."""
-    import os
-
     from safetensors.torch import save_file
 
     path = Path(path)
@@ -289,9 +288,8 @@ def save_maskvit(path: str | Path, model: MaskViT, tokenizer) -> None:
         "model_config": json.dumps(asdict(model.cfg)),
         "tokenizer_config": json.dumps(asdict(tokenizer.cfg)),
     }
-    tmp = path.with_name(path.name + ".tmp")
-    save_file(tensors, str(tmp), metadata=metadata)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        save_file(tensors, str(tmp), metadata=metadata)
 
 
 def is_maskvit_checkpoint(path: str | Path) -> bool:

@@ -10,12 +10,12 @@ step, under a pixel at 64 px). Saved as one .npz (frames uint8 (N, T, H, W, 3), 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+from stp.io import atomic_write
 
 
 @dataclass
@@ -83,10 +83,8 @@ def collect_random_videos(cfg: VideoConfig, path: str | Path | None = None, firs
 
 def save_videos(path: str | Path, data: dict[str, np.ndarray], cfg: VideoConfig) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, config=np.array(json.dumps(asdict(cfg))), **data)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        np.savez_compressed(tmp, config=np.array(json.dumps(asdict(cfg))), **data)
 
 
 def load_videos(path: str | Path) -> dict[str, np.ndarray]:

@@ -16,8 +16,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Iterable
@@ -26,6 +24,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from vector_quantize_pytorch import VectorQuantize
+from stp.io import atomic_write
 
 
 @dataclass
@@ -254,11 +253,8 @@ def tokenize_clips(
     codes = torch.cat([tokenizer.encode(flat[i : i + batch_size]) for i in range(0, len(flat), batch_size)])
     codes = codes.reshape(*clips.shape[:2], *codes.shape[-2:])
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        os.close(fd)
-        torch.save(codes, tmp)
-        os.replace(tmp, path)
+        with atomic_write(path) as tmp:
+            torch.save(codes, tmp)
     return codes
 
 
@@ -318,10 +314,8 @@ def train_tokenizer(
 def save_tokenizer(tokenizer: VQTokenizer, path: str | Path) -> None:
     """One file: {"config": dict, "state_dict": ...}, written atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"kind": "maskvit_tokenizer", "config": asdict(tokenizer.cfg), "state_dict": tokenizer.state_dict()}, tmp)
-    os.replace(tmp, path)
+    with atomic_write(path) as tmp:
+        torch.save({"kind": "maskvit_tokenizer", "config": asdict(tokenizer.cfg), "state_dict": tokenizer.state_dict()}, tmp)
 
 
 def load_tokenizer(path: str | Path) -> VQTokenizer:

@@ -40,11 +40,12 @@ import torch.distributed as dist
 import torch.nn as nn
 from tqdm import tqdm
 
-from stp.checkpoint import CheckpointError, load_model, read_checkpoint, save_checkpoint
+from stp.checkpoint import CheckpointError, read_checkpoint, save_checkpoint
 from stp.config import ConfigError, load_config, save_config, to_dict
 from stp.data import DataConfig, SourceConfig, build_dataset, make_loader
 from stp.models import create_model
 from stp.models.vit import VIT_SIZES
+from stp.io import atomic_write
 
 log = logging.getLogger("stp.train")
 
@@ -258,11 +259,9 @@ def save_preview(rows: list[dict[str, torch.Tensor]], mean: tuple, std: tuple, p
                 if s == 0 and r == 0:
                     ax.set_title(column, fontsize=9)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 # --------------------------------------------------------------------------------------------

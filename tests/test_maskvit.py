@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from maskvit.decode import SCHEDULES, autoregressive_decode, gamma, iterative_decode, top_p_filter
+from maskvit.decode import SCHEDULES, gamma, iterative_decode, top_p_filter
 from maskvit.model import (
     MaskViT,
     MaskViTConfig,

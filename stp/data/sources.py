@@ -19,13 +19,13 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
+from stp.io import atomic_write
 
 log = logging.getLogger(__name__)
 
@@ -220,11 +220,8 @@ class VideoFolderSource(FrameSource):
     def _save_index(self, entries: dict[str, Any]) -> None:
         """Atomic write (temp file + rename): concurrent ranks never see half an index."""
         try:
-            self.index_path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=self.index_path.parent, prefix=".index-", suffix=".json")
-            with os.fdopen(fd, "w") as handle:
+            with atomic_write(self.index_path) as tmp, open(tmp, "w") as handle:
                 json.dump({"version": INDEX_VERSION, "root": self.name, "files": entries}, handle)
-            os.replace(tmp, self.index_path)
         except OSError as error:
             log.warning("could not write the video index %s: %s (it will be rebuilt next time)", self.index_path, error)
 
