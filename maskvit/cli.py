@@ -1,7 +1,7 @@
 """`stp maskvit {videos,tokenizer,train,predict,plan}`: the MaskViT pipeline, one config.
 
     stp maskvit videos    --config maskvit/cpu   # random-action sim videos (train + held-out), .npz
-    stp maskvit tokenizer --config maskvit/cpu   # per-frame VQ tokenizer -> run_dir/tokenizer.pt
+    stp maskvit tokenizer --config maskvit/cpu   # frames -> stp.train loop (run_dir/tokenizer/) -> run_dir/tokenizer.pt
     stp maskvit train     --config maskvit/cpu   # tokens (cached) -> stp.train loop -> run_dir/maskvit.safetensors
     stp maskvit predict   --config maskvit/cpu   # held-out videos: GIF + PNG strips, PSNR/SSIM vs copy-last-frame
     stp maskvit plan      --config maskvit/cpu   # CEM visual MPC vs a random policy, results JSONL
@@ -26,21 +26,14 @@ import torch
 from maskvit.model import MaskViT, MaskViTConfig, load_maskvit, save_maskvit
 from maskvit.sim import VideoConfig, videos_or_collect
 from maskvit.tokenizer import (
-    TokenizerConfig, VQTokenizer, data_fingerprint, load_tokenizer, save_tokenizer, to_model_range, to_uint8, tokenize_clips, train_tokenizer,
+    FrameDataset, TokenizerConfig, TokenizerTraining, VQTokenizer, data_fingerprint, load_tokenizer, save_tokenizer, to_model_range,
+    to_uint8, tokenize_clips,
 )
 from stp.config import load_config, save_config
 from stp.data import DataConfig
 from stp.train import TrainConfig
 
 log = logging.getLogger("maskvit")
-
-
-@dataclass
-class TokenizerTrainConfig:
-    steps: int = 400
-    batch_size: int = 16
-    lr: float = 3e-4
-    steps_per_epoch: int = 50  # code usage is logged over this many batches
 
 
 @dataclass
@@ -78,7 +71,7 @@ class MaskViTRunConfig:
     data: DataConfig | None = None  # frames_from: data -> training clips (e.g. LeRobot demos with with_actions)
     heldout_data: DataConfig | None = None  # frames_from: data -> held-out clips for predict
     tokenizer: TokenizerConfig = field(default_factory=TokenizerConfig)
-    tokenizer_train: TokenizerTrainConfig = field(default_factory=TokenizerTrainConfig)
+    tokenizer_train: TrainConfig = field(default_factory=TrainConfig)  # the tokenizer's loop (settings in gpu.yaml)
     model: MaskViTConfig = field(default_factory=MaskViTConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     decode: DecodeConfig = field(default_factory=DecodeConfig)
@@ -150,12 +143,6 @@ class TokenClipDataset(torch.utils.data.Dataset):
 # --------------------------------------------------------------------------------------------
 # Steps
 # --------------------------------------------------------------------------------------------
-def append_jsonl(path: Path, record: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a") as f:
-        f.write(json.dumps(record) + "\n")
-
-
 def step_videos(cfg: MaskViTRunConfig) -> None:
     for split in ("train", "heldout"):
         clips, _, _ = clip_tensors(cfg, split)
@@ -163,22 +150,20 @@ def step_videos(cfg: MaskViTRunConfig) -> None:
 
 
 def step_tokenizer(cfg: MaskViTRunConfig, force: bool = False) -> VQTokenizer:
+    """Training frames -> `TokenizerTraining` through stp.train.train (run folder run_dir/tokenizer/,
+    resumed if interrupted; code usage over one epoch in its metrics.jsonl) -> run_dir/tokenizer.pt."""
+    from stp.train import train
+
     path = run_path(cfg, "tokenizer.pt")
     if path.is_file() and not force:
         return load_tokenizer(path)
     clips, _, _ = clip_tensors(cfg, "train")
     frames = clips.flatten(0, 1)
-    gen = torch.Generator().manual_seed(cfg.train.seed)
-
-    def batches():
-        while True:
-            yield frames[torch.randint(0, len(frames), (cfg.tokenizer_train.batch_size,), generator=gen)]
-
-    torch.manual_seed(cfg.train.seed)
+    tc = replace(cfg.tokenizer_train, run_dir=str(run_path(cfg, "tokenizer")))
+    torch.manual_seed(tc.seed)
     tokenizer = VQTokenizer(cfg.tokenizer)
-    metrics = run_path(cfg, "tokenizer_metrics.jsonl")
-    tc = cfg.tokenizer_train
-    train_tokenizer(tokenizer, batches(), tc.steps, tc.lr, log=lambda r: append_jsonl(metrics, r), steps_per_epoch=tc.steps_per_epoch)
+    steps_per_epoch = len(frames) // (tc.effective_batch_size or tc.batch_size * tc.accum_iter)
+    train(TokenizerTraining(tokenizer, usage_window=max(1, steps_per_epoch)), FrameDataset(frames), tc, resume=True)
     save_tokenizer(tokenizer, path)
     return tokenizer.eval()
 
@@ -303,7 +288,7 @@ def _run(args: argparse.Namespace) -> int:
         step_videos(cfg)
     elif args.step == "tokenizer":
         step_tokenizer(cfg, force=args.force)
-        print(f"tokenizer: {run_path(cfg, 'tokenizer.pt')} (metrics: {run_path(cfg, 'tokenizer_metrics.jsonl')})")
+        print(f"tokenizer: {run_path(cfg, 'tokenizer.pt')} (metrics: {run_path(cfg, 'tokenizer') / 'metrics.jsonl'})")
     elif args.step == "train":
         print(f"checkpoint: {step_train(cfg, force=args.force)}")
     elif args.step == "predict":

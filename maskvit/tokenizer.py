@@ -6,7 +6,9 @@ Quantisation is `vector_quantize_pytorch.VectorQuantize`: EMA codebook (updated 
 only), k-means initialisation, dead-code replacement, low-dimensional l2-normalised (cosine) codes
 (the collapse remedies listed in docs/maskvit.md). Trained with L1 + L2 reconstruction, the
 commitment loss, and optionally a patch discriminator (hinge loss) switched on late, since the
-paper finds GAN loss helps only after reconstruction has converged.
+paper finds GAN loss helps only after reconstruction has converged. `TokenizerTraining` is that
+objective for the one training loop `stp.train.train`: tokenizer and discriminator in one module,
+one backward and one optimizer step update both (simultaneous GAN updates).
 
 Tokenising a clip set is cached on disk, keyed by the tokenizer's hash and the data's fingerprint.
 """
@@ -18,11 +20,11 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Iterable
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from torch.func import functional_call
 from vector_quantize_pytorch import VectorQuantize
 from stp.io import atomic_write
 
@@ -143,8 +145,6 @@ class VQTokenizer(nn.Module):
             commitment_weight=cfg.commitment_weight,
             accept_image_fmap=True,
         )
-        # Code usage accumulated over an epoch (a per-batch count hides dead codes).
-        self.register_buffer("code_counts", torch.zeros(cfg.codebook_size, dtype=torch.long), persistent=False)
 
     @property
     def codebook_size(self) -> int:
@@ -176,7 +176,8 @@ class VQTokenizer(nn.Module):
         return self.decoder(zq)
 
     def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Reconstruction + commitment loss on `batch["frames"]` ((B, 3, H, W) or (B, T, 3, H, W))."""
+        """Reconstruction + commitment loss on `batch["frames"]` ((B, 3, H, W) or (B, T, 3, H, W)),
+        with the reconstruction and the codes (non-scalar: `TokenizerTraining` is what the loop runs)."""
         frames = batch["frames"]
         if frames.ndim == 5:
             frames = frames.flatten(0, 1)
@@ -185,22 +186,10 @@ class VQTokenizer(nn.Module):
         l1 = (recon - frames).abs().mean()
         l2 = F.mse_loss(recon, frames)
         loss = self.cfg.l1_weight * l1 + self.cfg.l2_weight * l2 + commit
-        if self.training:
-            self.code_counts += torch.bincount(indices.flatten(), minlength=self.cfg.codebook_size)
         with torch.no_grad():
             psnr = 10 * math.log10(4.0) - 10 * torch.log10(F.mse_loss(recon.clamp(-1, 1), frames))
-        return {"loss": loss, "l1": l1.detach(), "l2": l2.detach(), "commit": commit.detach(), "psnr": psnr, "recon": recon}
-
-    def epoch_code_usage(self, reset: bool = True) -> dict[str, float]:
-        """Fraction of codes used and codebook perplexity since the last reset."""
-        counts = self.code_counts.float()
-        total = counts.sum().clamp(min=1)
-        p = counts / total
-        perplexity = torch.exp(-(p[p > 0] * p[p > 0].log()).sum()).item() if counts.sum() > 0 else 0.0
-        usage = {"code_usage": (counts > 0).float().mean().item(), "perplexity": perplexity, "tokens": int(counts.sum())}
-        if reset:
-            self.code_counts.zero_()
-        return usage
+        return {"loss": loss, "l1": l1.detach(), "l2": l2.detach(), "commit": commit.detach(), "psnr": psnr,
+                "recon": recon, "indices": indices}
 
     def fingerprint(self) -> str:
         """Hash of config and weights: the cache key of tokenised data."""
@@ -262,53 +251,82 @@ def hinge_d_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.
     return 0.5 * (F.relu(1 - real_logits).mean() + F.relu(1 + fake_logits).mean())
 
 
-def train_tokenizer(
-    tokenizer: VQTokenizer,
-    frame_batches: Iterable[torch.Tensor],
-    steps: int,
-    lr: float = 3e-4,
-    log=None,
-    steps_per_epoch: int | None = None,
-) -> list[dict[str, float]]:
-    """Train with Adam on an endless iterable of (B, 3, H, W) batches in [-1, 1].
+class FrameDataset(torch.utils.data.Dataset):
+    """Single frames (N, 3, H, W) in [-1, 1] as `{"frames": (3, H, W)}` samples for the training loop."""
 
-    Its own loop (not stp/train.py) because the optional discriminator needs a second optimiser
-    and alternating updates. Logs code usage over each epoch (steps_per_epoch batches).
+    def __init__(self, frames: torch.Tensor):
+        self.frames = frames
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return {"frames": self.frames[i]}
+
+
+class TokenizerTraining(nn.Module):
+    """The tokenizer's objective for `stp.train.train`: one graph, one backward, one optimizer step.
+
+    loss = reconstruction + commitment
+           + w * (-D(recon).mean()), D's parameters detached: reaches the tokenizer only
+           + [w > 0] * hinge(D(frames), D(recon.detach())): reaches the discriminator only
+    with w = disc_weight from `disc_start_step` on (the loop's `set_step`) and 0 before, when the
+    discriminator is not trained either. Both terms are computed at every step (weight 0 before the
+    start), so the graph and the logged keys never change. `code_usage` / `perplexity` are over the
+    codes of the last `usage_window` training steps (step_tokenizer: one epoch), kept in a buffer
+    so that a resumed run logs what the uninterrupted one does.
     """
-    from tqdm import tqdm
 
-    cfg = tokenizer.cfg
-    opt = torch.optim.Adam(list(tokenizer.parameters()), lr=lr, betas=(0.5, 0.9))
-    disc = PatchDiscriminator() if cfg.disc_start_step >= 0 else None
-    opt_d = torch.optim.Adam(disc.parameters(), lr=lr, betas=(0.5, 0.9)) if disc is not None else None
-    steps_per_epoch = steps_per_epoch or max(1, steps // 10)
-    history: list[dict[str, float]] = []
-    tokenizer.train()
-    it = iter(frame_batches)
-    for step in tqdm(range(steps), desc="tokenizer", leave=False):
-        frames = next(it)
-        out = tokenizer({"frames": frames})
-        loss = out["loss"]
-        use_gan = disc is not None and step >= cfg.disc_start_step
-        if use_gan:
-            g_loss = -disc(out["recon"]).mean()
-            loss = loss + cfg.disc_weight * g_loss
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        record = {"step": step + 1, "loss": loss.item(), "l1": out["l1"].item(), "psnr": out["psnr"].item()}
-        if use_gan:
-            d_loss = hinge_d_loss(disc(frames), disc(out["recon"].detach()))
-            opt_d.zero_grad(set_to_none=True)
-            d_loss.backward()
-            opt_d.step()
-            record["d_loss"] = d_loss.item()
-        if (step + 1) % steps_per_epoch == 0 or step + 1 == steps:
-            record.update(tokenizer.epoch_code_usage())
-            history.append(record)
-            if log is not None:
-                log(record)
-    return history
+    objective = "maskvit_tokenizer"
+    model_name = "maskvit_tokenizer"  # what stp.checkpoint.save_checkpoint records (the loop's checkpoints)
+
+    def __init__(self, tokenizer: VQTokenizer, usage_window: int = 1):
+        super().__init__()
+        self.tokenizer = tokenizer
+        cfg = tokenizer.cfg
+        self.discriminator = PatchDiscriminator() if cfg.disc_start_step >= 0 else None
+        self.register_buffer("window_counts", torch.zeros(usage_window, cfg.codebook_size, dtype=torch.long))
+        self.step = 0
+
+    @property
+    def model_kwargs(self) -> dict:
+        return {"tokenizer": asdict(self.tokenizer.cfg), "usage_window": len(self.window_counts)}
+
+    def set_step(self, step: int) -> None:
+        """The optimizer step of the next batches; a new step starts a fresh usage-window slot."""
+        if step != self.step:
+            self.window_counts[step % len(self.window_counts)] = 0
+        self.step = step
+
+    def adversarial_weight(self) -> float:
+        cfg = self.tokenizer.cfg
+        return cfg.disc_weight if self.discriminator is not None and self.step >= cfg.disc_start_step else 0.0
+
+    def code_usage(self) -> dict[str, torch.Tensor]:
+        """Fraction of codes used and codebook perplexity over the usage window."""
+        counts = self.window_counts.sum(0).float()
+        p = counts / counts.sum().clamp(min=1)
+        entropy = -(p * p.clamp(min=1e-12).log()).sum()
+        return {"code_usage": (counts > 0).float().mean(), "perplexity": entropy.exp()}
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        frames = batch["frames"]
+        if frames.ndim == 5:
+            frames = frames.flatten(0, 1)
+        out = self.tokenizer({"frames": frames})
+        recon, indices = out.pop("recon"), out.pop("indices")
+        if self.training:
+            slot = self.step % len(self.window_counts)
+            self.window_counts[slot] += torch.bincount(indices.flatten(), minlength=self.tokenizer.codebook_size)
+        out.update(self.code_usage())
+        if self.discriminator is not None:
+            weight = self.adversarial_weight()
+            frozen = {name: p.detach() for name, p in self.discriminator.named_parameters()}
+            g_loss = -functional_call(self.discriminator, frozen, (recon,)).mean()
+            d_loss = hinge_d_loss(self.discriminator(frames), self.discriminator(recon.detach()))
+            out["loss"] = out["loss"] + weight * g_loss + float(weight > 0) * d_loss
+            out.update(g_loss=g_loss.detach(), d_loss=d_loss.detach(), adv_weight=torch.tensor(weight))
+        return out
 
 
 def save_tokenizer(tokenizer: VQTokenizer, path: str | Path) -> None:
@@ -333,8 +351,9 @@ __all__ = [
     "TokenizerConfig",
     "VQTokenizer",
     "PatchDiscriminator",
+    "TokenizerTraining",
+    "FrameDataset",
     "tokenize_clips",
-    "train_tokenizer",
     "save_tokenizer",
     "load_tokenizer",
     "to_model_range",

@@ -4,7 +4,9 @@ A model is an `nn.Module` whose `forward(batch)` returns a dict with a scalar "l
 scalar metrics). The loop gives it `batch["frames"]` (B, T, 3, H, W) from a `ClipDataset` and, for
 models with a `num_patches` attribute, `batch["mask_noise"]` (B, T, L): uniform noise drawn from
 (seed, step, micro-step) for the whole global batch and sliced per rank, so that masks do not depend
-on the number of processes or on where a run was resumed.
+on the number of processes or on where a run was resumed. A model with a `set_step(step)` method
+is told the optimizer step (0-based, the one the batch contributes to) before every forward, e.g.
+to switch a loss term on at a given step; resumed runs tell it the resumed step.
 
 Recipe (MAE / STP): AdamW betas (0.9, 0.95), weight decay 0.05 except biases, norms, position
 embeddings and tokens; lr = base_lr x effective_batch / 256; per-iteration linear warm-up then
@@ -385,6 +387,8 @@ def train(
             if hasattr(model, "num_patches"):
                 shape = (cfg.batch_size * dist_info.world_size, batch["frames"].shape[1], model.num_patches)
                 batch["mask_noise"] = mask_noise(cfg.seed, step, micro, shape, dist_info.rank, cfg.batch_size).to(device)
+            if hasattr(model, "set_step"):
+                model.set_step(step)
             lr = learning_rate(step, peak_lr, cfg.optim.min_lr, warmup, total_steps)
             for group in optimizer.param_groups:
                 group["lr"] = lr

@@ -18,7 +18,7 @@ from maskvit.model import (
     window_partition,
     window_reverse,
 )
-from maskvit.tokenizer import TokenizerConfig, VQTokenizer, tokenize_clips
+from maskvit.tokenizer import FrameDataset, TokenizerConfig, TokenizerTraining, VQTokenizer, tokenize_clips
 from stp.checkpoint import load_encoder
 
 
@@ -242,16 +242,20 @@ def test_tokenizer_codes_usage_and_cache(tmp_path):
     with pytest.raises(RuntimeError, match="not initialised"):
         tok.encode(frames)
     tok({"frames": frames})  # the first training-mode batch runs the k-means initialisation
-    tok.code_counts.zero_()
     codes = tok.encode(frames)
     assert codes.shape == (6, 16, 16) and codes.dtype == torch.long  # 16 x 16 codes per 64 px frame
     assert tok.decode(codes).shape == (6, 3, 64, 64)
     tok.train()
-    out = tok({"frames": frames.reshape(2, 3, 3, 64, 64)})
+    training = TokenizerTraining(tok, usage_window=2)
+    out = training({"frames": frames.reshape(2, 3, 3, 64, 64)})
     out["loss"].backward()
-    usage = tok.epoch_code_usage()
-    assert usage["tokens"] == 6 * 256 and 0 < usage["code_usage"] <= 1
-    assert tok.epoch_code_usage()["tokens"] == 0  # reset after reading
+    assert all(v.ndim == 0 for v in out.values())  # scalars only: what stp.train.train logs
+    assert training.window_counts.sum() == 6 * 256 and 0 < out["code_usage"] <= 1 and 1 <= out["perplexity"] <= 64
+    training.set_step(1)
+    training({"frames": frames[:1]})
+    training.set_step(2)  # slot 0 (step 0's codes) is dropped: the window holds steps 1 and 2
+    training({"frames": frames[:1]})
+    assert training.window_counts.sum() == 2 * 256
     clips = frames.reshape(2, 3, 3, 64, 64)
     first = tokenize_clips(tok.eval(), clips, cache_dir=tmp_path)
     files = list(tmp_path.glob("tokens-*.pt"))
@@ -261,6 +265,114 @@ def test_tokenizer_codes_usage_and_cache(tmp_path):
         tok.decoder.net[0].weight.add_(1.0)  # a different tokenizer -> a different cache key
     tokenize_clips(tok, clips, cache_dir=tmp_path)
     assert len(list(tmp_path.glob("tokens-*.pt"))) == 2
+
+
+def gan_training(disc_start_step: int, usage_window: int = 1) -> TokenizerTraining:
+    torch.manual_seed(0)
+    cfg = TokenizerConfig(image_size=16, channels=(8, 16), latent_dim=16, codebook_size=32, codebook_dim=8,
+                          disc_start_step=disc_start_step, disc_weight=0.5)
+    return TokenizerTraining(VQTokenizer(cfg), usage_window)
+
+
+def test_generator_and_discriminator_gradients_are_separated():
+    """One backward of the summed loss: the adversarial term reaches only the tokenizer, the hinge
+    loss only the discriminator, and together they are the two losses' separate gradients."""
+    model = gan_training(disc_start_step=0)
+    frames = torch.rand(4, 3, 16, 16) * 2 - 1
+    model({"frames": frames})  # k-means initialisation (the EMA codebook changes on every training batch)
+    model.eval()  # no codebook update: every forward below sees the same tokenizer
+
+    def grads(loss: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        model.zero_grad(set_to_none=True)
+        loss.backward()
+        as_list = lambda module: [p.grad.clone() if p.grad is not None else torch.zeros_like(p) for p in module.parameters()]  # noqa: E731
+        return as_list(model.tokenizer), as_list(model.discriminator)
+
+    from torch.func import functional_call
+
+    out = model({"frames": frames})
+    tok_total, disc_total = grads(out["loss"])
+    recon = model.tokenizer({"frames": frames})["recon"]
+    frozen = {n: p.detach() for n, p in model.discriminator.named_parameters()}
+    g_tok, g_disc = grads(-functional_call(model.discriminator, frozen, (recon,)).mean())
+    assert all(torch.all(g == 0) for g in g_disc) and any(torch.any(g != 0) for g in g_tok)
+    from maskvit.tokenizer import hinge_d_loss
+
+    recon = model.tokenizer({"frames": frames})["recon"]
+    d_tok, d_disc = grads(hinge_d_loss(model.discriminator(frames), model.discriminator(recon.detach())))
+    assert all(torch.all(g == 0) for g in d_tok) and any(torch.any(g != 0) for g in d_disc)
+    rec_tok, _ = grads(model.tokenizer({"frames": frames})["loss"])
+    for total, rec, g in zip(tok_total, rec_tok, g_tok):
+        assert torch.allclose(total, rec + 0.5 * g, atol=1e-6)
+    for total, d in zip(disc_total, d_disc):
+        assert torch.allclose(total, d, atol=1e-6)
+
+
+def test_adversarial_weight_switches_on_at_disc_start_step():
+    model = gan_training(disc_start_step=3)
+    frames = torch.rand(4, 3, 16, 16) * 2 - 1
+    model({"frames": frames})
+    model.eval()
+    for step, weight in ((0, 0.0), (2, 0.0), (3, 0.5), (10, 0.5)):
+        model.set_step(step)
+        out = model({"frames": frames})
+        reconstruction = model.tokenizer({"frames": frames})["loss"]
+        assert model.adversarial_weight() == weight and out["adv_weight"] == weight
+        expected = reconstruction + weight * out["g_loss"] + (out["d_loss"] if weight else 0.0)
+        assert torch.allclose(out["loss"], expected, atol=1e-6)
+    model.zero_grad(set_to_none=True)
+    model.set_step(2)
+    model({"frames": frames})["loss"].backward()  # before the start the discriminator does not learn
+    assert all(torch.all(p.grad == 0) for p in model.discriminator.parameters())
+    assert gan_training(disc_start_step=-1).discriminator is None  # < 0: no discriminator at all
+
+
+def tokenizer_train_config(run_dir, **kw):
+    from stp.config import from_dict
+    from stp.train import TrainConfig
+
+    config = {"batch_size": 8, "max_steps": 40, "run_dir": str(run_dir), "amp": "none", "seed": 1, "log_every": 10, "deterministic": True,
+              "checkpoint_every": 1000, "data": {"num_workers": 0},
+              "optim": {"lr": 2e-3, "min_lr": 2e-3, "weight_decay": 0.0, "betas": [0.5, 0.9], "warmup_steps": 0}}
+    config.update(kw)
+    return from_dict(TrainConfig, config)
+
+
+def test_tokenizer_trains_through_the_one_loop(tmp_path):
+    """stp.train.train on moving-square frames: reconstruction falls, usage and the GAN terms are in metrics.jsonl."""
+    import json as _json
+
+    from stp.train import train
+
+    frames = moving_square_videos(8, 4, 16).flatten(0, 1)  # 32 frames, 4 steps per epoch
+    model = gan_training(disc_start_step=20, usage_window=4)  # usage over one epoch
+    checkpoint = train(model, FrameDataset(frames), tokenizer_train_config(tmp_path))
+    records = [_json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records] == [10, 20, 30, 40]
+    assert records[-1]["l1"] + records[-1]["l2"] < 0.5 * (records[0]["l1"] + records[0]["l2"]), records
+    assert [r["adv_weight"] for r in records] == [0.0, 0.0, 0.5, 0.5]
+    assert all(0 < r["code_usage"] <= 1 and r["perplexity"] >= 1 for r in records)
+    assert checkpoint.name == "step_00000040" and _json.loads((checkpoint / "config.json").read_text())["objective"] == "maskvit_tokenizer"
+
+
+def test_tokenizer_resume_through_the_loop_is_exact(tmp_path):
+    """Killed after the step-6 checkpoint (the discriminator starts at 4): resuming ends with the same weights."""
+    import shutil
+
+    from stp.checkpoint import read_checkpoint
+    from stp.train import train
+
+    frames = moving_square_videos(8, 3, 16).flatten(0, 1)  # 24 frames, batch 8: 3 steps per epoch, resume mid-epoch
+    full = train(gan_training(4), FrameDataset(frames), tokenizer_train_config(tmp_path / "full", max_steps=10, checkpoint_every=6, keep_last=5))
+    interrupted = tmp_path / "interrupted"
+    shutil.copytree(tmp_path / "full", interrupted)
+    shutil.rmtree(interrupted / "checkpoints" / "step_00000010")
+    resumed = train(gan_training(4), FrameDataset(frames), tokenizer_train_config(interrupted, max_steps=10, checkpoint_every=6, keep_last=5),
+                    resume=True)
+    a, b = read_checkpoint(full)[0], read_checkpoint(resumed)[0]
+    assert a.keys() == b.keys() and any(k.startswith("discriminator.") for k in a) and "window_counts" in a
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
 
 
 def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
@@ -380,7 +492,7 @@ def test_cli_pipeline_end_to_end(tmp_path):
     overrides = [
         f"run_dir={tmp_path}", "videos.episodes=4", "videos.frames=3", "videos.image_size=16", "held_out_episodes=2",
         "tokenizer.image_size=16", "tokenizer.channels=[8,16]", "tokenizer.latent_dim=16", "tokenizer.codebook_size=32",
-        "tokenizer.codebook_dim=8", "tokenizer_train.steps=10", "tokenizer_train.batch_size=6", "tokenizer_train.steps_per_epoch=5",
+        "tokenizer.codebook_dim=8", "tokenizer_train.max_steps=10", "tokenizer_train.batch_size=6", "tokenizer_train.log_every=5",
         "model.codebook_size=32", "model.frames=3", "model.grid=8", "model.embed_dim=16", "model.depth=1", "model.num_heads=2",
         "model.spatial_window=[1,8,8]", "model.spatiotemporal_window=[3,4,4]", "train.batch_size=2", "train.max_steps=4",
         "train.checkpoint_every=2", "decode.steps=3", "plan.horizon=2", "plan.samples=4", "plan.iterations=1",
@@ -388,8 +500,9 @@ def test_cli_pipeline_end_to_end(tmp_path):
     ]
     for step in ("tokenizer", "train", "predict", "plan"):
         assert main(["maskvit", step, *overrides]) == 0
-    usage = [_json.loads(line) for line in (tmp_path / "tokenizer_metrics.jsonl").read_text().splitlines()]
-    assert len(usage) == 2 and all(0 < r["code_usage"] <= 1 for r in usage)
+    usage = [_json.loads(line) for line in (tmp_path / "tokenizer" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in usage] == [5, 10] and all(0 < r["code_usage"] <= 1 and r["perplexity"] >= 1 for r in usage)
+    assert (tmp_path / "tokenizer.pt").is_file() and (tmp_path / "tokenizer" / "checkpoints" / "step_00000010").is_dir()
     assert (tmp_path / "transformer" / "metrics.jsonl").is_file()
     assert list((tmp_path / "token_cache").glob("tokens-*.pt"))
     metrics = _json.loads((tmp_path / "predict" / "metrics.json").read_text())
@@ -433,7 +546,7 @@ def test_cli_trains_on_stp_data_video_folders(tmp_path):
     overrides = [
         f"run_dir={tmp_path / 'run'}", "frames_from=data", *data("data"), *data("heldout_data"),
         "tokenizer.image_size=16", "tokenizer.channels=[8,16]", "tokenizer.latent_dim=16", "tokenizer.codebook_size=32",
-        "tokenizer.codebook_dim=8", "tokenizer_train.steps=5", "tokenizer_train.batch_size=6", "tokenizer_train.steps_per_epoch=5",
+        "tokenizer.codebook_dim=8", "tokenizer_train.max_steps=5", "tokenizer_train.batch_size=6",
         "model.codebook_size=32", "model.frames=3", "model.grid=8", "model.embed_dim=16", "model.depth=1", "model.num_heads=2",
         "model.spatial_window=[1,8,8]", "model.spatiotemporal_window=[3,4,4]", "model.action_dim=0",
         "train.batch_size=2", "train.max_steps=2", "decode.steps=2",

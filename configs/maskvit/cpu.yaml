@@ -18,10 +18,13 @@ tokenizer:
   codebook_dim: 16
   disc_start_step: -1
 tokenizer_train:
-  steps: 300
   batch_size: 16
-  lr: 1.0e-3
-  steps_per_epoch: 50
+  max_steps: 300
+  optim:
+    lr: 1.0e-3
+    min_lr: 1.0e-3
+  checkpoint_every: 100
+  log_every: 10
 model:
   codebook_size: 256
   frames: 6

@@ -20,11 +20,23 @@ tokenizer:
   codebook_size: 1024
   codebook_dim: 32
   disc_start_step: 20000
+# The tokenizer's stp.train loop (a TrainConfig; run folder run_dir/tokenizer/): Adam betas (0.5, 0.9),
+# constant lr (min_lr = lr, no warm-up), no weight decay, fp32; discriminator in the same optimizer.
 tokenizer_train:
-  steps: 40000
   batch_size: 64
-  lr: 3.0e-4
-  steps_per_epoch: 1000
+  max_steps: 40000
+  amp: none
+  optim:
+    lr: 3.0e-4
+    min_lr: 3.0e-4
+    weight_decay: 0.0
+    betas: [0.5, 0.9]
+    warmup_steps: 0
+  data:
+    sources: []
+    num_workers: 0
+  checkpoint_every: 2000
+  log_every: 100
 model:
   codebook_size: 1024
   frames: 16
