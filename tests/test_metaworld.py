@@ -75,6 +75,26 @@ def test_observation_layout(suite):
         assert env.action_dim == 4 and env.horizon == 500 and env.fps == 80
 
 
+def test_snapshot_restore_replays_exactly(suite):
+    env = suite.make_env("reach", cameras=("corner",), image_size=32)
+    try:
+        env.reset(3)
+        rng = np.random.default_rng(0)
+        for _ in range(5):
+            env.step(rng.uniform(-1, 1, 4))
+        snapshot = env.snapshot()
+        actions = rng.uniform(-1, 1, (10, 4))
+        first = [env.step(a) for a in actions]
+        restored = env.restore(snapshot)
+        assert np.array_equal(restored.state, env.restore(snapshot).state)
+        second = [env.step(a) for a in actions]
+        for (o1, r1, _, _), (o2, r2, _, _) in zip(first, second):
+            assert np.array_equal(o1.state, o2.state) and r1 == r2
+            assert np.array_equal(o1.images["corner"], o2.images["corner"])
+    finally:
+        env.close()
+
+
 def test_no_cameras_no_renderer(suite):
     with suite.make_env("drawer-open", cameras=()) as env:
         obs = env.reset(0)

@@ -110,6 +110,14 @@ class TaskEnv(abc.ABC):
     def close(self) -> None:
         """Release the renderer(s) explicitly (no EGL tracebacks at interpreter exit)."""
 
+    def snapshot(self) -> Any:
+        """The full simulator state, for planners that look ahead in the true simulator (`restore`)."""
+        raise NotImplementedError(f"{type(self).__name__} has no snapshot/restore (needed by simulator-oracle planning)")
+
+    def restore(self, snapshot: Any) -> Observation:
+        """Return to a `snapshot()`; the next `step` continues exactly as from the saved state."""
+        raise NotImplementedError(f"{type(self).__name__} has no snapshot/restore (needed by simulator-oracle planning)")
+
     def __enter__(self) -> "TaskEnv":
         return self
 

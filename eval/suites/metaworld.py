@@ -92,6 +92,7 @@ class MetaWorldEnv(TaskEnv):
         self.action_high = self.env.action_space.high.astype(np.float32)
         self.fps = int(round(1.0 / self.env.dt))  # control rate: 80 Hz (frame_skip 5 x 2.5 ms)
         self._obs: np.ndarray | None = None
+        self._success = False
 
         self._renderer = None
         self._views: dict[str, Any] = {}
@@ -128,7 +129,7 @@ class MetaWorldEnv(TaskEnv):
         return images
 
     def _observation(self, obs: np.ndarray, success: bool) -> Observation:
-        self._obs = obs
+        self._obs, self._success = obs, success
         state = obs.astype(np.float32)
         return Observation(images=self.render(), proprio=state[:4].copy(), state=state, success=success)
 
@@ -145,6 +146,27 @@ class MetaWorldEnv(TaskEnv):
         obs, reward, terminated, truncated, info = self.env.step(action)
         success = bool(info.get("success", 0.0))
         return self._observation(obs, success), float(reward), bool(terminated or truncated), dict(info)
+
+    def snapshot(self) -> dict[str, Any]:
+        """Physics (qpos, qvel, mocap, warm start), the env's step counter and its previous-frame observation."""
+        import mujoco
+
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(self.env.model, spec))
+        mujoco.mj_getState(self.env.model, self.env.data, physics, spec)
+        return {"physics": physics, "path_length": self.env.curr_path_length, "prev_obs": self.env._prev_obs.copy(),
+                "last_stable_obs": None if self.env._last_stable_obs is None else self.env._last_stable_obs.copy(),
+                "obs": self._obs.copy(), "success": self._success}
+
+    def restore(self, snapshot: dict[str, Any]) -> Observation:
+        import mujoco
+
+        mujoco.mj_setState(self.env.model, self.env.data, snapshot["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(self.env.model, self.env.data)
+        self.env.curr_path_length = snapshot["path_length"]
+        self.env._prev_obs = snapshot["prev_obs"].copy()
+        self.env._last_stable_obs = None if snapshot["last_stable_obs"] is None else snapshot["last_stable_obs"].copy()
+        return self._observation(snapshot["obs"].copy(), snapshot["success"])
 
     @property
     def raw_observation(self) -> np.ndarray:
