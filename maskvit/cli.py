@@ -3,7 +3,7 @@
     stp maskvit videos    --config maskvit/cpu   # random-action sim videos (train + held-out), .npz
     stp maskvit tokenizer --config maskvit/cpu   # frames -> stp.train loop (run_dir/tokenizer/) -> run_dir/tokenizer.pt
     stp maskvit train     --config maskvit/cpu   # tokens (cached) -> stp.train loop -> run_dir/maskvit.safetensors
-    stp maskvit predict   --config maskvit/cpu   # held-out videos: GIF + PNG strips, PSNR/SSIM vs copy-last-frame
+    stp maskvit predict   --config maskvit/cpu   # held-out videos: GIF + PNG strips, PSNR/SSIM (+ LPIPS/FVD from your weight files) vs copy-last-frame
     stp maskvit plan      --config maskvit/cpu   # CEM visual MPC vs a random policy, results JSONL
 
 Every step reads its inputs from run_dir and skips work whose output exists (rerun = resume).
@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from maskvit.model import MaskViT, MaskViTConfig, load_maskvit, save_maskvit
+from maskvit.metrics import LPIPS_NETS, fvd, i3d_features, i3d_frames, load_i3d, load_lpips, lpips_distance, psnr_ssim
 from maskvit.sim import VideoConfig, videos_or_collect
 from maskvit.tokenizer import (
     FrameDataset, TokenizerConfig, TokenizerTraining, VQTokenizer, data_fingerprint, load_tokenizer, save_tokenizer, to_model_range,
@@ -63,6 +64,19 @@ class PlanConfig:
 
 
 @dataclass
+class MetricsConfig:
+    """Weight files for LPIPS / FVD in `predict` (nothing is downloaded); unset -> "not computed"."""
+
+    lpips_weights: str | None = None  # torchvision backbone state dict, e.g. alexnet-owt-7be5be79.pth
+    lpips_net: str = "alex"  # alex | vgg | squeeze (the lpips package's bundled linear layers)
+    i3d_weights: str | None = None  # the I3D TorchScript file i3d_torchscript.pt
+
+    def validate(self) -> None:
+        if self.lpips_net not in LPIPS_NETS:
+            raise ValueError(f"metrics.lpips_net must be one of {sorted(LPIPS_NETS)}, got {self.lpips_net!r}")
+
+
+@dataclass
 class MaskViTRunConfig:
     run_dir: str = "runs/maskvit_cpu"
     frames_from: str = "videos"  # "videos" (random-action sim videos) or "data" (stp.data sources)
@@ -76,6 +90,7 @@ class MaskViTRunConfig:
     train: TrainConfig = field(default_factory=TrainConfig)
     decode: DecodeConfig = field(default_factory=DecodeConfig)
     plan: PlanConfig = field(default_factory=PlanConfig)
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
     threads: int = 1  # intra-op threads (on a shared 2-core machine one thread is fastest)
 
     def validate(self) -> None:
@@ -93,6 +108,7 @@ class MaskViTRunConfig:
             raise ValueError(f"model.frames {self.model.frames} > videos.frames {self.videos.frames}")
         self.tokenizer.validate()
         self.model.validate()
+        self.metrics.validate()
 
 
 # --------------------------------------------------------------------------------------------
@@ -190,15 +206,6 @@ def step_train(cfg: MaskViTRunConfig, force: bool = False) -> Path:
     return out
 
 
-def psnr_ssim(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """Mean PSNR / SSIM (scikit-image, data_range 255) over uint8 (N, H, W, 3) frames."""
-    from skimage.metrics import peak_signal_noise_ratio, structural_similarity
-
-    p = [peak_signal_noise_ratio(t, q, data_range=255) for q, t in zip(pred, truth)]
-    s = [structural_similarity(t, q, data_range=255, channel_axis=-1) for q, t in zip(pred, truth)]
-    return float(np.mean(p)), float(np.mean(s))
-
-
 def write_media(out_dir: Path, index: int, context: np.ndarray, truth: np.ndarray, pred: np.ndarray) -> None:
     """A PNG strip (rows: ground truth, prediction; context frames shown in both) and a GIF (truth | prediction)."""
     import imageio.v2 as imageio
@@ -212,6 +219,11 @@ def write_media(out_dir: Path, index: int, context: np.ndarray, truth: np.ndarra
 
 def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, out: str = "predict",
                  shuffle_actions: bool = False) -> dict:
+    m = cfg.metrics
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    # weight files are checked before the (long) prediction
+    lpips_model = load_lpips(m.lpips_weights, m.lpips_net, device) if m.lpips_weights else None
+    i3d = load_i3d(m.i3d_weights, device) if m.i3d_weights else None
     model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
     clips, tokens, actions = tokens_of(cfg, tokenizer, "heldout")
     if shuffle_actions and actions is not None:  # control: each video gets the next video's actions
@@ -244,16 +256,30 @@ def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, 
         "shuffled_actions": shuffle_actions,
     }
     predictions = {"maskvit": pred_u8[:, future], "copy_last_frame": copy_u8, "tokenizer_reconstruction": recon_u8[:, future]}
+    if i3d is not None:
+        truth_features = i3d_features(truth_u8, i3d, device=device)
     for name, frames in predictions.items():
         p, s = psnr_ssim(f(frames), truth_f)
         results[name] = {"psnr": p, "ssim": s}
+        if lpips_model is not None:
+            results[name]["lpips"] = lpips_distance(f(frames), truth_f, lpips_model)
+        if i3d is not None:  # over whole clips: the true context frames + this row's predicted frames (BAIR protocol)
+            clip = truth_u8.copy()
+            clip[:, future] = frames
+            fvd_record = fvd(i3d_features(clip, i3d, device=device), truth_features)
+            results[name]["fvd"] = fvd_record.pop("value")  # the rest (num_videos, warning) is the same for every row
     results["per_step_psnr"] = {
         name: [psnr_ssim(predictions[name][:, k], truth_u8[:, t])[0] for k, t in enumerate(future)]
         for name in ("maskvit", "copy_last_frame")
     }
-    # Never a proxy under their names: both need pretrained backbones that cannot be downloaded here.
-    results["lpips"] = "not computed: LPIPS needs AlexNet/VGG weights (not implemented in this toolkit)"
-    results["fvd"] = "not computed: FVD needs I3D weights (not implemented in this toolkit)"
+    # Never a proxy under their names: without the user's weight files they are not computed.
+    arch, file_name, _ = LPIPS_NETS[m.lpips_net]
+    results["lpips"] = ({"net": m.lpips_net, "version": "0.1", "weights": m.lpips_weights, "over": "predicted frames, mean"}
+                        if lpips_model is not None else
+                        f"not computed: set metrics.lpips_weights=<torchvision {arch} state dict, e.g. {file_name}> (net: metrics.lpips_net)")
+    results["fvd"] = ({"weights": m.i3d_weights, "frames": int(tokens.shape[1]), "i3d_frames": i3d_frames(int(tokens.shape[1])),
+                       "over": "whole clips: true context + predicted frames", **fvd_record}
+                      if i3d is not None else "not computed: set metrics.i3d_weights=<the I3D TorchScript file i3d_torchscript.pt>")
     for i in range(min(media, len(clips))):
         ctx_frames = truth_u8[i, ctx.numpy()]
         write_media(out_dir, i, ctx_frames, truth_u8[i, future], pred_u8[i, future])
@@ -309,7 +335,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         "videos": "collect random-action sim videos (train and held-out)",
         "tokenizer": "train the per-frame VQ tokenizer",
         "train": "train MaskViT on cached tokens through the stp training loop",
-        "predict": "predict held-out videos: GIF/PNG and PSNR/SSIM vs copy-last-frame",
+        "predict": "predict held-out videos: GIF/PNG and PSNR/SSIM (LPIPS/FVD with metrics.lpips_weights/i3d_weights) vs copy-last-frame",
         "plan": "CEM visual MPC with the trained model vs a random policy",
     }
     for name, text in texts.items():
