@@ -61,6 +61,7 @@ class PlanConfig:
     episodes: int = 5
     seed: int = 1000  # episode seeds seed, seed + 1, ...
     init_std: float = 1.0  # initial action std (actions are in [-1, 1])
+    policies: list[str] = field(default_factory=lambda: ["maskvit_cem", "oracle_cem", "random"])  # see maskvit.plan.POLICIES
 
 
 @dataclass
@@ -290,7 +291,9 @@ def step_predict(cfg: MaskViTRunConfig, checkpoint: str | None, media: int = 4, 
 def step_plan(cfg: MaskViTRunConfig, checkpoint: str | None) -> list[dict]:
     from maskvit.plan import evaluate_planning
 
-    model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
+    model = tokenizer = None
+    if "maskvit_cem" in cfg.plan.policies:
+        model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
     return evaluate_planning(model, tokenizer, cfg.videos, cfg.plan, run_path(cfg, "plan_results.jsonl"),
                              cfg.decode.schedule, cfg.decode.temperature)
 

@@ -66,6 +66,14 @@ def cem_optimize(
     return mu, best
 
 
+def pixel_cost(frames: torch.Tensor, goal: torch.Tensor, last_step_weight: float) -> torch.Tensor:
+    """(M, H) costs: mean squared pixel error to the goal per frame (both in [-1, 1]), the last weighted more; summed."""
+    per_step = ((frames.clamp(-1, 1) - goal) ** 2).mean(dim=(2, 3, 4))
+    weights = torch.ones(per_step.shape[1])
+    weights[-1] = last_step_weight
+    return (per_step * weights).sum(-1)
+
+
 class VisualCost:
     """Predict H frames for (M, H, A) action sequences from the current frame; pixel L2 to the goal."""
 
@@ -94,10 +102,37 @@ class VisualCost:
         pred, _ = self.model.predict(tokens, acts, steps=self.decode_steps, schedule=self.schedule,
                                     temperature=self.temperature, generator=self.generator)
         frames = self.tokenizer.decode(pred[:, 1:].flatten(0, 1)).reshape(M, H, 3, *self.goal.shape[-2:])
-        per_step = ((frames.clamp(-1, 1) - self.goal) ** 2).mean(dim=(2, 3, 4))  # (M, H)
-        weights = torch.ones(H)
-        weights[-1] = self.last_step_weight
-        return (per_step * weights).sum(-1)
+        return pixel_cost(frames, self.goal, self.last_step_weight)
+
+
+class SimulatorCost:
+    """The same pixel cost with the true simulator in place of MaskViT (an oracle predictor).
+
+    CEM with this cost shows what the planner, the cost and the budget can reach with perfect
+    predictions, which separates planner errors from model errors.
+    """
+
+    def __init__(self, env, action_repeat: int, last_step_weight: float):
+        self.env, self.action_repeat, self.last_step_weight = env, action_repeat, last_step_weight
+        self.start = None
+        self.goal: torch.Tensor | None = None
+
+    def set_state(self, frame: np.ndarray, goal: np.ndarray) -> None:
+        self.start = self.env.snapshot()
+        self.goal = to_model_range(torch.from_numpy(np.ascontiguousarray(goal)))
+
+    @torch.no_grad()
+    def __call__(self, actions: torch.Tensor) -> torch.Tensor:
+        rollouts = []
+        try:
+            for sequence in actions.numpy():
+                self.env.restore(self.start)
+                frames = [frame_of(step_env(self.env, a.astype(np.float32), self.action_repeat)[0]) for a in sequence]
+                rollouts.append(np.stack(frames))
+        finally:
+            self.env.restore(self.start)
+        frames = to_model_range(torch.from_numpy(np.stack(rollouts)).flatten(0, 1)).reshape(*actions.shape[:2], *self.goal.shape)
+        return pixel_cost(frames, self.goal, self.last_step_weight)
 
 
 def goal_image(env, suite_name: str, seed: int, repeat: int, max_steps: int = 300) -> tuple[np.ndarray, bool]:
@@ -120,7 +155,9 @@ def hand_goal_distance(env) -> float:
     return float(np.linalg.norm(obs[:3] - obs[-3:]))
 
 
-def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_cfg: VideoConfig, cost: VisualCost | None, rng: np.random.Generator, generator) -> dict:
+def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_cfg: VideoConfig,
+                cost: VisualCost | SimulatorCost | None, rng: np.random.Generator, generator) -> dict:
+    """One episode of `policy` ("random", or CEM with `cost`) from reset seed `seed`."""
     obs = env.reset(seed)
     success_any = False
     plan: torch.Tensor | None = None
@@ -145,23 +182,37 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
     }
 
 
+POLICIES = ("maskvit_cem", "oracle_cem", "random")
+
+
 def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, results_path: str | Path,
                       schedule: str = "cosine", temperature: float = 4.5) -> list[dict]:
-    """MaskViT-CEM and a random Gaussian policy on `plan_cfg.episodes` seeds; results appended to JSONL (resumable)."""
+    """Each of `plan_cfg.policies` on `plan_cfg.episodes` seeds; results appended to JSONL (resumable).
+
+    maskvit_cem: CEM over MaskViT predictions; oracle_cem: the same CEM and cost over simulated
+    rollouts; random: Gaussian actions.
+    """
+    unknown = set(plan_cfg.policies) - set(POLICIES)
+    if unknown:
+        raise ValueError(f"plan.policies: unknown {sorted(unknown)}; expected a subset of {list(POLICIES)}")
     results_path = Path(results_path)
     done = []
     if results_path.is_file():
         done = [json.loads(line) for line in results_path.read_text().splitlines() if line.strip()]
     seen = {(r["policy"], r["seed"]) for r in done}
     env = make_env(video_cfg)
-    generator = torch.Generator().manual_seed(plan_cfg.seed)
-    cost = VisualCost(model, tokenizer, plan_cfg.decode_steps, plan_cfg.last_step_weight, generator, schedule, temperature)
+    costs = {"random": None, "oracle_cem": SimulatorCost(env, video_cfg.action_repeat, plan_cfg.last_step_weight)}
+    if "maskvit_cem" in plan_cfg.policies:
+        costs["maskvit_cem"] = VisualCost(model, tokenizer, plan_cfg.decode_steps, plan_cfg.last_step_weight, None, schedule, temperature)
     records = list(done)
     try:
-        jobs = [(p, plan_cfg.seed + i) for i in range(plan_cfg.episodes) for p in ("maskvit_cem", "random")]
+        jobs = [(p, plan_cfg.seed + i) for i in range(plan_cfg.episodes) for p in plan_cfg.policies]
         for policy, seed in tqdm([j for j in jobs if j not in seen], desc="visual MPC"):
             goal, reached = goal_image(env, video_cfg.suite, seed, video_cfg.action_repeat)
-            record = run_episode(env, policy, seed, goal, plan_cfg, video_cfg, cost, np.random.default_rng(seed), generator)
+            generator = torch.Generator().manual_seed(seed)  # each episode reproducible on its own (resume, policy subsets)
+            if policy == "maskvit_cem":
+                costs[policy].generator = generator
+            record = run_episode(env, policy, seed, goal, plan_cfg, video_cfg, costs[policy], np.random.default_rng(seed), generator)
             record.update({"goal_reached_by_expert": reached, "task": f"{video_cfg.suite}/{video_cfg.task}",
                            "samples": plan_cfg.samples, "horizon": plan_cfg.horizon, "iterations": plan_cfg.iterations})
             results_path.parent.mkdir(parents=True, exist_ok=True)

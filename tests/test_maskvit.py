@@ -482,6 +482,77 @@ def test_cem_finds_the_minimum_of_a_quadratic():
     assert (mean - target).abs().max() < 0.15
 
 
+def _reach_env(camera: str = "corner"):
+    from maskvit.sim import VideoConfig, make_env
+
+    return make_env(VideoConfig(task="reach", image_size=32, camera=camera))
+
+
+def test_simulator_cost_is_zero_at_the_goal_and_leaves_the_env_untouched():
+    """The oracle cost of the actions that produced the goal frame has a zero last-step term."""
+    from maskvit.plan import SimulatorCost, pixel_cost
+    from maskvit.sim import frame_of, step_env
+    from maskvit.tokenizer import to_model_range
+
+    env = _reach_env()
+    try:
+        obs = env.reset(5)
+        start = env.snapshot()
+        actions = torch.tensor([[1.0, 0.0, 0.0, 0.0], [1.0, 0.0, -1.0, 0.0], [0.0, -1.0, 0.0, 0.0]])
+        frames = [frame_of(step_env(env, a.numpy(), 4)[0]) for a in actions]
+        goal = frames[-1]
+        env.restore(start)
+        cost = SimulatorCost(env, action_repeat=4, last_step_weight=10.0)
+        cost.set_state(frame_of(obs), goal)
+        others = torch.rand(5, 3, 4) * 2 - 1
+        values = cost(torch.cat([actions[None], others]))
+        truth = to_model_range(torch.from_numpy(np.stack(frames)))[None]
+        assert torch.allclose(values[0], pixel_cost(truth, to_model_range(torch.from_numpy(goal)), 10.0)[0])
+        assert values[0] == pytest.approx(pixel_cost(truth[:, :2], to_model_range(torch.from_numpy(goal)), 1.0)[0].item(), abs=1e-6)
+        assert (values[1:] > values[0]).all()
+        # the env is back at the start: the same actions reproduce the same frames
+        again = [frame_of(step_env(env, a.numpy(), 4)[0]) for a in actions]
+        assert all(np.array_equal(x, y) for x, y in zip(again, frames))
+    finally:
+        env.close()
+
+
+def test_oracle_cem_moves_the_arm_towards_a_goal_frame():
+    """CEM with the simulator as predictor plans a short reach: its plan costs less than doing nothing."""
+    from maskvit.plan import SimulatorCost, cem_optimize
+    from maskvit.sim import frame_of, step_env
+
+    env = _reach_env()
+    try:
+        obs = env.reset(7)
+        start = env.snapshot()
+        hand0 = env.raw_observation[:3].copy()
+        for a in ([0.0, 1.0, 0.0, 0.0],) * 3:
+            goal_obs, _ = step_env(env, np.array(a, dtype=np.float32), 4)
+        hand_goal = env.raw_observation[:3].copy()
+        env.restore(start)
+        cost = SimulatorCost(env, action_repeat=4, last_step_weight=10.0)
+        cost.set_state(frame_of(obs), frame_of(goal_obs))
+        plan, best = cem_optimize(cost, horizon=3, action_dim=4, samples=24, iterations=3, elite_fraction=0.15, beta=0.3,
+                                  generator=torch.Generator().manual_seed(0))
+        assert best[-1] <= best[0] and best[-1] < cost(torch.zeros(1, 3, 4))[0]
+        for a in plan.numpy():
+            step_env(env, a, 4)
+        hand = env.raw_observation[:3]
+        assert np.linalg.norm(hand - hand_goal) < np.linalg.norm(hand0 - hand_goal)
+    finally:
+        env.close()
+
+
+def test_unknown_planning_policy_is_a_clear_error(tmp_path):
+    from maskvit.cli import PlanConfig
+    from maskvit.plan import evaluate_planning
+    from maskvit.sim import VideoConfig
+
+    with pytest.raises(ValueError, match="plan.policies: unknown \\['mpc'\\]"):
+        evaluate_planning(None, None, VideoConfig(), PlanConfig(policies=["mpc"]), tmp_path / "r.jsonl")
+
+
 @pytest.mark.slow
 def test_cli_pipeline_end_to_end(tmp_path):
     """videos -> tokenizer -> stp.train loop -> predict (media + PSNR/SSIM) -> plan, at toy size."""
@@ -510,10 +581,10 @@ def test_cli_pipeline_end_to_end(tmp_path):
     assert metrics["lpips"].startswith("not computed") and metrics["fvd"].startswith("not computed")
     assert (tmp_path / "predict" / "strip_000.png").is_file() and (tmp_path / "predict" / "video_000.gif").is_file()
     records = [_json.loads(line) for line in (tmp_path / "plan_results.jsonl").read_text().splitlines()]
-    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "random"]
+    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "oracle_cem", "random"]
     # rerunning resumes: nothing is redone or appended
     assert main(["maskvit", "plan", *overrides]) == 0
-    assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 2
+    assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 3
 
 
 @pytest.mark.slow
