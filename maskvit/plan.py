@@ -4,8 +4,9 @@ Each planning round samples M action sequences of horizon H around a per-step me
 std; the noise is correlated over time, n_i = (1 - beta) u_i + beta n_{i-1}, u_i ~ N(0, sigma_i^2);
 MaskViT predicts the H future frames from the current frame and the actions (iterative decoding,
 few steps); the cost is the pixel L2 to the goal image summed over the predicted frames with the
-last one weighted `last_step_weight`; the elites' mean/std become the next distribution. The
-first `replan_every` actions of the final mean are executed, then it replans.
+last one weighted `last_step_weight`; the elites' mean/std become the next distribution. After
+the last iteration the first `replan_every` actions of its best-scoring sequence are executed;
+then it replans from the initial distribution.
 
 The goal image is the camera image of the same seeded scene with the arm at the goal, obtained by
 running the suite's scripted expert until success. A random Gaussian policy (the paper's baseline)
@@ -52,7 +53,11 @@ def cem_optimize(
     mean: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, list[float]]:
-    """Minimise cost_fn((M, H, A) actions) -> (M,) costs; returns (mean plan (H, A), best cost per iteration)."""
+    """Minimise cost_fn((M, H, A) actions) -> (M,) costs.
+
+    Returns the best-scoring sequence of the last iteration (H, A), which the paper executes (A.2),
+    and the best cost of each iteration.
+    """
     mu = torch.zeros(horizon, action_dim) if mean is None else mean.clone()
     sigma = torch.full((horizon, action_dim), float(init_std))
     n_elite = max(1, int(round(elite_fraction * samples)))
@@ -60,10 +65,11 @@ def cem_optimize(
     for _ in range(iterations):
         actions = (mu + correlated_noise(sigma, samples, beta, generator)).clamp(low, high)
         costs = cost_fn(actions)
-        elite = actions[costs.argsort()[:n_elite]]
+        order = costs.argsort()
+        elite = actions[order[:n_elite]]
         mu, sigma = elite.mean(0), elite.std(0, unbiased=False) + 1e-3
-        best.append(float(costs.min()))
-    return mu, best
+        best.append(float(costs[order[0]]))
+    return actions[order[0]], best
 
 
 def pixel_cost(frames: torch.Tensor, goal: torch.Tensor, last_step_weight: float) -> torch.Tensor:
@@ -160,7 +166,6 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
     """One episode of `policy` ("random", or CEM with `cost`) from reset seed `seed`."""
     obs = env.reset(seed)
     success_any = False
-    plan: torch.Tensor | None = None
     t0 = time.perf_counter()
     A = env.action_dim
     for step in range(plan_cfg.episode_steps):
@@ -168,11 +173,10 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
         if policy == "random":
             action = np.clip(rng.normal(0.0, plan_cfg.init_std, size=A), -1, 1).astype(np.float32)
         else:
-            if k == 0:
+            if k == 0:  # replan from the initial distribution (mean 0, std init_std), as the paper
                 cost.set_state(frame_of(obs), goal)
-                warm = None if plan is None else torch.cat([plan[plan_cfg.replan_every :], torch.zeros(plan_cfg.replan_every, A)])[: plan_cfg.horizon]
                 plan, _ = cem_optimize(cost, plan_cfg.horizon, A, plan_cfg.samples, plan_cfg.iterations, plan_cfg.elite_fraction,
-                                       plan_cfg.beta, plan_cfg.init_std, mean=warm, generator=generator)
+                                       plan_cfg.beta, plan_cfg.init_std, generator=generator)
             action = plan[k].numpy().astype(np.float32)
         obs, succ = step_env(env, action, video_cfg.action_repeat)
         success_any = success_any or succ

@@ -476,10 +476,11 @@ def test_cem_finds_the_minimum_of_a_quadratic():
 
     target = torch.tensor([[0.5, -0.3], [0.1, 0.8], [-0.6, 0.2]])
     cost = lambda a: ((a - target) ** 2).sum(dim=(1, 2))  # noqa: E731
-    mean, best = cem_optimize(cost, 3, 2, samples=256, iterations=6, elite_fraction=0.05, beta=0.3,
+    plan, best = cem_optimize(cost, 3, 2, samples=256, iterations=6, elite_fraction=0.05, beta=0.3,
                               generator=torch.Generator().manual_seed(0))
     assert best[-1] < best[0]
-    assert (mean - target).abs().max() < 0.15
+    assert (plan - target).abs().max() < 0.15
+    assert cost(plan[None])[0] == pytest.approx(best[-1])  # the returned plan is the last iteration's best sample
 
 
 def _reach_env(camera: str = "corner"):
