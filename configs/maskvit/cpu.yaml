@@ -2,7 +2,7 @@
 # (x4 tokenizer), 6-frame clips (1 context + 5 predicted), 2 blocks of spatial (1x16x16) +
 # spatiotemporal (6x4x4) window layers at 64 dim, action-conditioned, random-action MetaWorld
 # reach videos. CEM sized down (docs/maskvit.md): 32 samples, horizon 5, 2 iterations, 10% elites,
-# 3 decoding steps, 12 control steps of 4 physics steps, replanning every 3.
+# 3 decoding steps, 15 control steps of 4 physics steps (the paper's T = 15), replanning every 3.
 _base_: gpu.yaml
 run_dir: runs/maskvit_cpu
 threads: 1
@@ -52,5 +52,5 @@ plan:
   elite_fraction: 0.1
   replan_every: 3
   decode_steps: 3
-  episode_steps: 12
+  episode_steps: 15
   episodes: 5

@@ -11,6 +11,10 @@ videos:
   action_repeat: 4
   hold: 2
   image_size: 64
+  # corner, not the BC suite's top_cap2: in top_cap2 the pixel L2 to the goal image falls as the hand
+  # moves AWAY from the goal (Spearman mean -0.55 over 4 seeds; corner +0.75), so no planner can
+  # follow it (benchmarks/planning_cost.py; docs/maskvit.md, Planning).
+  camera: corner
 held_out_episodes: 256
 tokenizer:
   image_size: 64

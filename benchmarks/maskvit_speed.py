@@ -11,8 +11,8 @@ K = 1024, as in the paper's BAIR setting, on a narrow model that fits a CPU (--d
    peak RSS increase of a fresh child process running only that step (resource.ru_maxrss).
 Both members of each pair run in the same invocation; ratios are printed.
 
-    .venv/bin/python benchmarks/maskvit.py              # CPU defaults
-    .venv/bin/python benchmarks/maskvit.py --device cuda --dim 768 --depth 6
+    .venv/bin/python benchmarks/maskvit_speed.py              # CPU defaults
+    .venv/bin/python benchmarks/maskvit_speed.py --device cuda --dim 768 --depth 6
 """
 
 from __future__ import annotations
