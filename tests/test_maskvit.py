@@ -455,6 +455,38 @@ def test_tiny_model_overfits_tiny_video_set():
     assert psnr(pred_frames, truth) > psnr(copy_last, truth) + 3.0
 
 
+@pytest.mark.slow
+def test_gpu_profile_builds_and_takes_a_training_step():
+    """configs/maskvit/gpu.yaml (Table 5, BAIR) loads, and its tokenizer and transformer run on 16-frame clips.
+
+    The transformer keeps every width and window of the profile (768 dim, 1x16x16 and 16x8x8) with
+    one block instead of six, so that a forward/backward fits this test's CPU budget.
+    """
+    from dataclasses import replace
+
+    from maskvit.cli import MaskViTRunConfig
+    from stp.config import load_config
+
+    cfg = load_config(MaskViTRunConfig, "maskvit/gpu")
+    assert (cfg.model.embed_dim, cfg.model.depth, cfg.model.frames) == (768, 6, 16)
+    assert tuple(cfg.model.spatiotemporal_window) == (16, 8, 8) and cfg.decode.steps == 18
+    torch.manual_seed(0)
+    tokenizer = VQTokenizer(cfg.tokenizer)
+    frames = torch.rand(4, 3, 64, 64) * 2 - 1  # 4 x 256 latents: enough for k-means over K = 1024 codes
+    recon_loss = tokenizer({"frames": frames})["loss"]
+    recon_loss.backward()
+    assert math.isfinite(recon_loss.item())
+    with torch.no_grad():
+        codes = tokenizer.eval().encode(frames)
+    assert codes.shape == (4, 16, 16) and int(codes.max()) < 1024
+    model = MaskViT(replace(cfg.model, depth=1))
+    batch = {"tokens": torch.randint(0, 1024, (1, 16, 16, 16)), "actions": torch.rand(1, 16, 4) * 2 - 1}
+    out = model(batch)
+    out["loss"].backward()
+    assert math.isfinite(out["loss"].item()) and abs(out["loss"].item() - math.log(1024)) < 1.5  # ~uniform at init
+    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+
+
 # ------------------------------------------------------------------ planning
 def test_correlated_noise_follows_the_recursion():
     from maskvit.plan import correlated_noise

@@ -1,6 +1,10 @@
-# MaskViT at the paper's scale (ICLR 2023, Table 5, BAIR-like): 64 px frames -> 16 x 16 codes (x4),
-# K = 1024, 6 blocks (spatial 1x16x16 + spatiotemporal 16x4x4), 768 dim, FFN 3072, 4 heads, 16 frames,
-# Adam-style lr 3e-4 with warm-up + cosine; visual MPC of Table 6. Untested here (no GPU in this sandbox).
+# MaskViT at the paper's scale, Table 5's BAIR column (64 px, 1 context frame, 16 frames, action-
+# conditioned, as these random-action MetaWorld videos): VQ-GAN base width 160, K = 1024, n_z 256,
+# batch 320, lr 1e-4, 3e5 steps, no discriminator; transformer 6 blocks (spatial 1x16x16 +
+# spatiotemporal 16x8x8), 768 dim, FFN 3072, 4 heads, batch 64, lr 3e-4, 1e5 steps; decoding square,
+# 18 iterations, temperature 4.5, top-p 0.95; visual MPC of Table 6. Codes are 32-dim cosine codes of
+# vector-quantize-pytorch (the issue's low-dimensional codes), not taming's 256-dim ones. Not run on a
+# GPU yet (none was lent); tests/test_maskvit.py builds it and runs one training step on the CPU.
 run_dir: runs/maskvit_gpu
 threads: 8
 videos:
@@ -18,21 +22,21 @@ videos:
 held_out_episodes: 256
 tokenizer:
   image_size: 64
-  channels: [128, 256, 256]
+  channels: [160, 320, 320]
   res_blocks: 2
   latent_dim: 256
   codebook_size: 1024
   codebook_dim: 32
-  disc_start_step: 20000
+  disc_start_step: -1  # BAIR: none (KITTI starts it at 2e4)
 # The tokenizer's stp.train loop (a TrainConfig; run folder run_dir/tokenizer/): Adam betas (0.5, 0.9),
 # constant lr (min_lr = lr, no warm-up), no weight decay, fp32; discriminator in the same optimizer.
 tokenizer_train:
-  batch_size: 64
-  max_steps: 40000
+  batch_size: 320
+  max_steps: 300000
   amp: none
   optim:
-    lr: 3.0e-4
-    min_lr: 3.0e-4
+    lr: 1.0e-4
+    min_lr: 1.0e-4
     weight_decay: 0.0
     betas: [0.5, 0.9]
     warmup_steps: 0
@@ -50,11 +54,11 @@ model:
   num_heads: 4
   mlp_ratio: 4.0
   spatial_window: [1, 16, 16]
-  spatiotemporal_window: [16, 4, 4]
+  spatiotemporal_window: [16, 8, 8]
   context_frames: 1
   action_dim: 4
 train:
-  batch_size: 32
+  batch_size: 64
   max_steps: 100000
   optim:
     lr: 3.0e-4
