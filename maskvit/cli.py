@@ -62,6 +62,12 @@ class PlanConfig:
     seed: int = 1000  # episode seeds seed, seed + 1, ...
     init_std: float = 1.0  # initial action std (actions are in [-1, 1])
     policies: list[str] = field(default_factory=lambda: ["maskvit_cem", "oracle_cem", "random"])  # see maskvit.plan.POLICIES
+    execute: str = "best"  # "best": the last CEM iteration's best sample (paper, A.2); "mean": the elites' mean
+    warm_start: bool = False  # start each replan from the previous plan shifted by replan_every (paper: no)
+
+    def validate(self) -> None:
+        if self.execute not in ("best", "mean"):
+            raise ValueError(f"plan.execute must be 'best' or 'mean', got {self.execute!r}")
 
 
 @dataclass
@@ -110,6 +116,7 @@ class MaskViTRunConfig:
         self.tokenizer.validate()
         self.model.validate()
         self.metrics.validate()
+        self.plan.validate()
 
 
 # --------------------------------------------------------------------------------------------

@@ -6,7 +6,9 @@ MaskViT predicts the H future frames from the current frame and the actions (ite
 few steps); the cost is the pixel L2 to the goal image summed over the predicted frames with the
 last one weighted `last_step_weight`; the elites' mean/std become the next distribution. After
 the last iteration the first `replan_every` actions of its best-scoring sequence are executed;
-then it replans from the initial distribution.
+then it replans from the initial distribution (the paper's rule; `execute: mean` and
+`warm_start: true` are the common alternative of executing the elites' mean and starting the
+next round from the shifted plan).
 
 The goal image is the camera image of the same seeded scene with the arm at the goal, obtained by
 running the suite's scripted expert until success. A random Gaussian policy (the paper's baseline)
@@ -56,7 +58,7 @@ def cem_optimize(
     """Minimise cost_fn((M, H, A) actions) -> (M,) costs.
 
     Returns the best-scoring sequence of the last iteration (H, A), which the paper executes (A.2),
-    and the best cost of each iteration.
+    the last elites' mean (H, A), and the best cost of each iteration.
     """
     mu = torch.zeros(horizon, action_dim) if mean is None else mean.clone()
     sigma = torch.full((horizon, action_dim), float(init_std))
@@ -69,7 +71,7 @@ def cem_optimize(
         elite = actions[order[:n_elite]]
         mu, sigma = elite.mean(0), elite.std(0, unbiased=False) + 1e-3
         best.append(float(costs[order[0]]))
-    return actions[order[0]], best
+    return actions[order[0]], mu, best
 
 
 def pixel_cost(frames: torch.Tensor, goal: torch.Tensor, last_step_weight: float) -> torch.Tensor:
@@ -166,6 +168,7 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
     """One episode of `policy` ("random", or CEM with `cost`) from reset seed `seed`."""
     obs = env.reset(seed)
     success_any = False
+    plan: torch.Tensor | None = None
     t0 = time.perf_counter()
     A = env.action_dim
     for step in range(plan_cfg.episode_steps):
@@ -173,16 +176,20 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
         if policy == "random":
             action = np.clip(rng.normal(0.0, plan_cfg.init_std, size=A), -1, 1).astype(np.float32)
         else:
-            if k == 0:  # replan from the initial distribution (mean 0, std init_std), as the paper
+            if k == 0:
                 cost.set_state(frame_of(obs), goal)
-                plan, _ = cem_optimize(cost, plan_cfg.horizon, A, plan_cfg.samples, plan_cfg.iterations, plan_cfg.elite_fraction,
-                                       plan_cfg.beta, plan_cfg.init_std, generator=generator)
+                start = None  # the initial distribution (mean 0, std init_std), as the paper
+                if plan_cfg.warm_start and plan is not None:
+                    start = torch.cat([plan[plan_cfg.replan_every :], torch.zeros(plan_cfg.replan_every, A)])[: plan_cfg.horizon]
+                best, mean, _ = cem_optimize(cost, plan_cfg.horizon, A, plan_cfg.samples, plan_cfg.iterations, plan_cfg.elite_fraction,
+                                             plan_cfg.beta, plan_cfg.init_std, mean=start, generator=generator)
+                plan = best if plan_cfg.execute == "best" else mean
             action = plan[k].numpy().astype(np.float32)
         obs, succ = step_env(env, action, video_cfg.action_repeat)
         success_any = success_any or succ
     return {
         "policy": policy, "seed": seed, "success": bool(obs.success), "success_any": success_any,
-        "final_distance": hand_goal_distance(env), "steps": plan_cfg.episode_steps, "wall_s": time.perf_counter() - t0,
+        "final_distance": hand_goal_distance(env), "wall_s": time.perf_counter() - t0,
     }
 
 
@@ -200,9 +207,17 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
     if unknown:
         raise ValueError(f"plan.policies: unknown {sorted(unknown)}; expected a subset of {list(POLICIES)}")
     results_path = Path(results_path)
+    settings = {"task": f"{video_cfg.suite}/{video_cfg.task}", "camera": video_cfg.camera, "steps": plan_cfg.episode_steps,
+                "samples": plan_cfg.samples, "horizon": plan_cfg.horizon, "iterations": plan_cfg.iterations,
+                "execute": plan_cfg.execute, "warm_start": plan_cfg.warm_start}
     done = []
     if results_path.is_file():
         done = [json.loads(line) for line in results_path.read_text().splitlines() if line.strip()]
+    for r in done:
+        differ = {k: (r.get(k), v) for k, v in settings.items() if r.get(k) != v}
+        if differ:
+            raise ValueError(f"{results_path} holds results of other settings ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in differ.items())});"
+                             " use another run_dir or delete the file")
     seen = {(r["policy"], r["seed"]) for r in done}
     env = make_env(video_cfg)
     costs = {"random": None, "oracle_cem": SimulatorCost(env, video_cfg.action_repeat, plan_cfg.last_step_weight)}
@@ -217,8 +232,7 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
             if policy == "maskvit_cem":
                 costs[policy].generator = generator
             record = run_episode(env, policy, seed, goal, plan_cfg, video_cfg, costs[policy], np.random.default_rng(seed), generator)
-            record.update({"goal_reached_by_expert": reached, "task": f"{video_cfg.suite}/{video_cfg.task}",
-                           "samples": plan_cfg.samples, "horizon": plan_cfg.horizon, "iterations": plan_cfg.iterations})
+            record.update({"goal_reached_by_expert": reached, **settings})
             results_path.parent.mkdir(parents=True, exist_ok=True)
             with results_path.open("a") as f:
                 f.write(json.dumps(record) + "\n")
