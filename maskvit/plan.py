@@ -159,8 +159,11 @@ def goal_image(env, suite_name: str, seed: int, repeat: int, max_steps: int = 30
 
 
 def hand_goal_distance(env) -> float:
-    obs = env.raw_observation  # MetaWorld: hand xyz first, goal xyz last
-    return float(np.linalg.norm(obs[:3] - obs[-3:]))
+    """MetaWorld reach: the distance its success test uses (gripper tool centre to target, success <= 5 cm).
+
+    Not the observation's hand position, which is the end-effector body about 4.5 cm above the tool centre.
+    """
+    return float(np.linalg.norm(env.env.tcp_center - env.env._target_pos))
 
 
 def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_cfg: VideoConfig,

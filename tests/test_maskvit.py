@@ -577,6 +577,19 @@ def test_oracle_cem_moves_the_arm_towards_a_goal_frame():
         env.close()
 
 
+def test_reported_distance_is_the_one_reach_success_uses():
+    from maskvit.plan import goal_image, hand_goal_distance
+
+    env = _reach_env()
+    try:
+        env.reset(3)
+        assert hand_goal_distance(env) > 0.05
+        _, reached = goal_image(env, "metaworld", 3, repeat=4)
+        assert reached and hand_goal_distance(env) <= 0.05
+    finally:
+        env.close()
+
+
 def test_unknown_planning_policy_is_a_clear_error(tmp_path):
     from maskvit.cli import PlanConfig
     from maskvit.plan import evaluate_planning
