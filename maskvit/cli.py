@@ -57,6 +57,8 @@ class PlanConfig:
     last_step_weight: float = 10.0
     replan_every: int = 3
     decode_steps: int = 5
+    schedule: str = "cosine"  # Table 6
+    temperature: float = 0.0  # Gumbel noise while planning; 0 = deterministic predictions, so CEM ranks actions, not noise (Table 5 gives the planning model's RoboNet setting no temperature)
     episode_steps: int = 15  # control steps per episode
     episodes: int = 5
     seed: int = 1000  # episode seeds seed, seed + 1, ...
@@ -302,7 +304,7 @@ def step_plan(cfg: MaskViTRunConfig, checkpoint: str | None) -> list[dict]:
     if "maskvit_cem" in cfg.plan.policies:
         model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
     return evaluate_planning(model, tokenizer, cfg.videos, cfg.plan, run_path(cfg, "plan_results.jsonl"),
-                             cfg.decode.schedule, cfg.decode.temperature)
+                             cfg.plan.schedule, cfg.plan.temperature)
 
 
 # --------------------------------------------------------------------------------------------

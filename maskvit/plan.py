@@ -213,11 +213,16 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
     settings = {"task": f"{video_cfg.suite}/{video_cfg.task}", "camera": video_cfg.camera, "steps": plan_cfg.episode_steps,
                 "samples": plan_cfg.samples, "horizon": plan_cfg.horizon, "iterations": plan_cfg.iterations,
                 "execute": plan_cfg.execute, "warm_start": plan_cfg.warm_start}
+    model_settings = {"decode_steps": plan_cfg.decode_steps, "schedule": schedule, "temperature": temperature}
+
+    def settings_of(policy: str) -> dict:
+        return {**settings, **model_settings} if policy == "maskvit_cem" else settings
+
     done = []
     if results_path.is_file():
         done = [json.loads(line) for line in results_path.read_text().splitlines() if line.strip()]
     for r in done:
-        differ = {k: (r.get(k), v) for k, v in settings.items() if r.get(k) != v}
+        differ = {k: (r.get(k), v) for k, v in settings_of(r["policy"]).items() if r.get(k) != v}
         if differ:
             raise ValueError(f"{results_path} holds results of other settings ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in differ.items())});"
                              " use another run_dir or delete the file")
@@ -235,7 +240,7 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
             if policy == "maskvit_cem":
                 costs[policy].generator = generator
             record = run_episode(env, policy, seed, goal, plan_cfg, video_cfg, costs[policy], np.random.default_rng(seed), generator)
-            record.update({"goal_reached_by_expert": reached, **settings})
+            record.update({"goal_reached_by_expert": reached, **settings_of(policy)})
             results_path.parent.mkdir(parents=True, exist_ok=True)
             with results_path.open("a") as f:
                 f.write(json.dumps(record) + "\n")
