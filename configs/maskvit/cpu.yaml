@@ -1,13 +1,14 @@
-# MaskViT on a shared 2-core CPU: the paper's design at toy width. 64 px frames -> 16 x 16 codes
-# (x4 tokenizer), 6-frame clips (1 context + 5 predicted), 2 blocks of spatial (1x16x16) +
-# spatiotemporal (6x4x4) window layers at 64 dim, action-conditioned, random-action MetaWorld
-# reach videos. CEM sized down (docs/maskvit.md): 32 samples, horizon 5, 2 iterations, 10% elites,
-# 3 decoding steps, 15 control steps of 4 physics steps (the paper's T = 15), replanning every 3.
+# MaskViT on a 2-core CPU: the paper's design at toy width. 64 px frames (corner camera) -> 16 x 16
+# codes (x4 tokenizer), 6-frame clips (1 context + 5 predicted), 2 blocks of spatial (1x16x16) +
+# spatiotemporal (6x4x4) window layers at 64 dim, action-conditioned, 256 random-action MetaWorld
+# reach videos; tokenizer ~3 min, transformer 2400 steps of batch 8 ~35 min. CEM sized down
+# (docs/maskvit.md): 32 samples, horizon 5, 2 iterations, 10% elites, 3 decoding steps, 15 control
+# steps of 4 physics steps (the paper's T = 15), replanning every 3.
 _base_: gpu.yaml
 run_dir: runs/maskvit_cpu
 threads: 1
 videos:
-  episodes: 64
+  episodes: 256
   frames: 6
 held_out_episodes: 8
 tokenizer:
@@ -33,12 +34,12 @@ model:
   num_heads: 4
   spatiotemporal_window: [6, 4, 4]
 train:
-  batch_size: 4
-  max_steps: 300
+  batch_size: 8
+  max_steps: 2400
   optim:
     lr: 1.0e-3
-    warmup_steps: 20
-  checkpoint_every: 100
+    warmup_steps: 60
+  checkpoint_every: 200
   log_every: 10
 decode:
   steps: 8
