@@ -54,4 +54,8 @@ plan:
   replan_every: 3
   decode_steps: 3
   episode_steps: 15
+  # At 32 samples x 2 iterations the paper's rule (execute the best sample, replan from scratch) gave
+  # the simulator oracle 0/5 successes, executing the elites' mean with warm starts 2/5 (docs/maskvit.md).
+  execute: mean
+  warm_start: true
   episodes: 5
