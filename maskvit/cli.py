@@ -136,7 +136,7 @@ def clip_tensors(cfg: MaskViTRunConfig, split: str) -> tuple[torch.Tensor, torch
         data = videos_or_collect(run_path(cfg, f"videos_{split}.npz"), vcfg, first_seed=first)
         frames = torch.from_numpy(data["frames"][:, : cfg.model.frames])
         actions = torch.from_numpy(data["actions"][:, : cfg.model.frames])
-        return to_model_range(frames), actions, f"videos-{split}-{first}-{len(frames)}"
+        return to_model_range(frames), actions, f"videos-{split}-{data_fingerprint(frames)}"
     from stp.data import build_dataset
 
     source = cfg.data if split == "train" else cfg.heldout_data

@@ -1,7 +1,9 @@
 """Random-action videos of a simulated task (what the action-conditioned MaskViT and the planner use).
 
 A video is `frames` control steps of one seeded episode: frame t is the observation before action
-t. Actions are uniform in the action box, each held for `hold` steps (so the arm moves visibly),
+t. With `warmup_steps`, a video starts after a random number of unrecorded random control steps,
+so that clips also start from the arm poses a planning episode reaches, not only from the reset
+pose. Actions are uniform in the action box, each held for `hold` steps (so the arm moves visibly),
 and applied `action_repeat` times per control step (MetaWorld moves the hand <= 1 cm per physics
 step, under a pixel at 64 px). Saved as one .npz (frames uint8 (N, T, H, W, 3), actions float32
 (N, T, A), seeds int64 (N,)), written atomically.
@@ -29,6 +31,7 @@ class VideoConfig:
     image_size: int = 64
     camera: str | None = None  # None: the suite's default camera
     seed: int = 0  # episode i uses reset seed `seed + i`
+    warmup_steps: int = 0  # each video starts after U{0..warmup_steps} unrecorded random control steps
 
 
 def step_env(env, action: np.ndarray, repeat: int):
@@ -61,6 +64,11 @@ def collect_random_videos(cfg: VideoConfig, path: str | Path | None = None, firs
             seed = seed0 + ep
             rng = np.random.default_rng(seed)
             obs = env.reset(seed)
+            if cfg.warmup_steps > 0:
+                for t in range(int(rng.integers(0, cfg.warmup_steps + 1))):
+                    if t % cfg.hold == 0:
+                        warmup_action = rng.uniform(env.action_low, env.action_high).astype(np.float32)
+                    obs, _ = step_env(env, warmup_action, cfg.action_repeat)
             video, acts = [], []
             action = rng.uniform(env.action_low, env.action_high).astype(np.float32)
             for t in range(cfg.frames):
@@ -102,5 +110,15 @@ def load_videos(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def videos_or_collect(path: str | Path, cfg: VideoConfig, first_seed: int | None = None) -> dict[str, np.ndarray]:
-    """Load `path` if it exists, else collect and save it (resumable pipeline step)."""
-    return load_videos(path) if Path(path).is_file() else collect_random_videos(cfg, path, first_seed)
+    """Load `path` if it exists (it must have been collected with `cfg`), else collect and save it (resumable step)."""
+    if not Path(path).is_file():
+        return collect_random_videos(cfg, path, first_seed)
+    with np.load(path) as f:
+        saved = json.loads(str(f["config"])) if "config" in f.files else None
+    if saved is not None:
+        saved = {**asdict(VideoConfig()), **saved}  # keys added since the file was written have their defaults
+        differ = {k: (saved.get(k), v) for k, v in asdict(cfg).items() if saved.get(k) != v}
+        if differ:
+            raise ValueError(f"{path} was collected with other settings ({', '.join(f'{k}: {a!r} there, {b!r} now' for k, (a, b) in differ.items())});"
+                             " delete it or use another run_dir")
+    return load_videos(path)

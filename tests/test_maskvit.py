@@ -590,6 +590,22 @@ def test_reported_distance_is_the_one_reach_success_uses():
         env.close()
 
 
+def test_random_videos_warm_up_and_refuse_stale_files(tmp_path):
+    from dataclasses import replace
+
+    from maskvit.sim import VideoConfig, collect_random_videos, videos_or_collect
+
+    cfg = VideoConfig(task="reach", episodes=3, frames=2, image_size=16, camera="corner")
+    plain = collect_random_videos(cfg)
+    warm = videos_or_collect(tmp_path / "v.npz", replace(cfg, warmup_steps=6))
+    assert warm["frames"].shape == plain["frames"].shape == (3, 2, 16, 16, 3)
+    # some episode starts after warm-up steps, away from the reset pose that every plain video starts at
+    assert any(not np.array_equal(w[0], p[0]) for w, p in zip(warm["frames"], plain["frames"]))
+    assert np.array_equal(videos_or_collect(tmp_path / "v.npz", replace(cfg, warmup_steps=6))["frames"], warm["frames"])
+    with pytest.raises(ValueError, match="v.npz was collected with other settings \\(warmup_steps: 6 there, 0 now\\)"):
+        videos_or_collect(tmp_path / "v.npz", cfg)
+
+
 def test_unknown_planning_policy_is_a_clear_error(tmp_path):
     from maskvit.cli import PlanConfig
     from maskvit.plan import evaluate_planning

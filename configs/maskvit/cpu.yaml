@@ -10,6 +10,7 @@ threads: 1
 videos:
   episodes: 256
   frames: 6
+  warmup_steps: 10  # clips start anywhere in the first 10 of a 15-step planning episode's control steps
 held_out_episodes: 8
 tokenizer:
   channels: [16, 32, 32]
