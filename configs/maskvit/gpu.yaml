@@ -16,7 +16,7 @@ videos:
   hold: 2
   image_size: 64
   # corner, not the BC suite's top_cap2: in top_cap2 the pixel L2 to the goal image falls as the hand
-  # moves AWAY from the goal (Spearman mean -0.55 over 4 seeds; corner +0.75), so no planner can
+  # moves AWAY from the goal (Spearman mean -0.58 over 4 seeds; corner +0.77), so no planner can
   # follow it (benchmarks/planning_cost.py; docs/maskvit.md, Planning).
   camera: corner
 held_out_episodes: 256
