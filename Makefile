@@ -12,7 +12,7 @@ export TOKENIZERS_PARALLELISM := false
 PYTHON312 := $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'import sys' >/dev/null 2>&1 && echo python3.12 || \
 	ls -d $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 2>/dev/null | tail -n 1)
 
-.PHONY: setup test test-fast demo bench results-cpu clean-venv system-deps
+.PHONY: setup test test-fast demo bench results-cpu maskvit-cpu clean-venv system-deps
 
 $(VENV)/.installed: pyproject.toml
 	@if [ -z "$(PYTHON312)" ]; then echo "error: Python 3.12 not found (install it, e.g. 'pyenv install 3.12')" >&2; exit 1; fi
@@ -54,6 +54,13 @@ results-cpu: setup
 	$(VENV)/bin/stp attention --encoder random:vit_tiny_patch16 --encoder $(RESULTS)/pretrain/checkpoints/step_00000400 \
 		--labels random-init stp-tiny-corpus --dataset $(RESULTS)/demos/hammer --frames 0 60 120 180 \
 		--encoder-image-size 112 --out $(RESULTS)/attention
+
+# The MaskViT CPU profile end to end (~45 min on 2 cores): docs/maskvit.md's prediction and planning
+# numbers; each step resumes or skips what its run folder (runs/maskvit_cpu) already has.
+maskvit-cpu: setup
+	for step in videos tokenizer train predict; do OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit $$step || exit 1; done
+	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit predict --out predict_shuffled --shuffle-actions
+	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit plan
 
 bench: setup
 	for script in benchmarks/*.py; do $(PY) $$script || exit 1; done
