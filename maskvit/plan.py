@@ -54,7 +54,7 @@ def cem_optimize(
     high: float = 1.0,
     mean: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
-) -> tuple[torch.Tensor, list[float]]:
+) -> tuple[torch.Tensor, torch.Tensor, list[float]]:
     """Minimise cost_fn((M, H, A) actions) -> (M,) costs.
 
     Returns the best-scoring sequence of the last iteration (H, A), which the paper executes (A.2),
