@@ -160,9 +160,17 @@ def test_two_process_gloo_ddp_matches_one_process(video_folder, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     a, b = weights(single), weights(two_dir / "checkpoints" / "step_00000004")
     for name in a:
-        # Adam turns float-summation-order differences of near-zero gradients into small update
-        # differences; updates are ~lr = 1e-3 per step, so agreement to 1e-4 means the same training.
-        assert torch.allclose(a[name], b[name], atol=1e-4, rtol=1e-3), (name, (a[name] - b[name]).abs().max())
+        # Key biases get an exactly zero gradient (softmax ignores a constant added to every logit
+        # of a query), so theirs is float noise that depends on the summation order, and Adam turns
+        # noise into steps of up to lr: they may differ by up to the sum of the lrs (4 steps, warm-up
+        # 1/3, 2/3, 1 x 1e-3 then 1e-3: < 3e-3 each way). Everything else must agree to 1e-4.
+        free = torch.ones_like(a[name], dtype=torch.bool)
+        if name.endswith("qkv.bias"):
+            free[a[name].numel() // 3 : 2 * a[name].numel() // 3] = False
+        elif name.endswith("kv.bias"):
+            free[: a[name].numel() // 2] = False
+        assert torch.allclose(a[name][free], b[name][free], atol=1e-4, rtol=1e-3), (name, (a[name] - b[name])[free].abs().max())
+        assert ((a[name] - b[name])[~free].abs() < 6e-3).all(), name
     # The logged losses are the global-batch means in both runs (DDP averages them over ranks).
     loss_one, loss_two = read_metrics(tmp_path / "one")[-1]["loss"], read_metrics(two_dir)[-1]["loss"]
     assert loss_one == pytest.approx(loss_two, rel=1e-4)
