@@ -55,7 +55,7 @@ results-cpu: setup
 		--labels random-init stp-tiny-corpus --dataset $(RESULTS)/demos/hammer --frames 0 60 120 180 \
 		--encoder-image-size 112 --out $(RESULTS)/attention
 
-# The MaskViT CPU profile end to end (~45 min on 2 cores): docs/maskvit.md's prediction and planning
+# The MaskViT CPU profile end to end (~55 min on 2 cores, ~10 of them the oracle planner's episodes): docs/maskvit.md's prediction and planning
 # numbers; each step resumes or skips what its run folder (runs/maskvit_cpu) already has.
 maskvit-cpu: setup
 	for step in videos tokenizer train predict; do OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit $$step || exit 1; done
