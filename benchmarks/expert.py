@@ -1,5 +1,12 @@
-"""Planner cost per control step: `mujoco.rollout` (C threads) vs a Python loop of `physics.step`.
+"""The DMControl planning experts: their real-env returns, and the planner's cost per control step.
 
+`returns`: real-env episodes of the experts (no rendering) through the one episode loop
+(eval/episode.py): return, seconds per episode, action smoothness (mean |a_t - a_{t-1}|); one JSON line
+per episode appended to OUT/results.jsonl as it finishes (a rerun skips them), OUT/summary.md.
+
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/expert.py returns --tasks walker-walk --seeds 1 2 3 --out runs/experts
+
+`cost`: planner cost per control step, `mujoco.rollout` (C threads) vs a Python loop of `physics.step`.
 For each task, the expert's planner (configs/experts/dmcontrol.yaml) plans a few control steps
 from the same env state three ways, in this one process:
   1. `mujoco.rollout.Rollout` with one thread per core (what the expert uses),
@@ -10,21 +17,29 @@ The rewards of 1 and 3 are checked to agree, then the median ms per control step
 methods interleaved step by step) and the ratio loop / rollout are printed. On a shared machine
 thread pools suffer most from other processes: only ratios from one run compare.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/expert.py
-    .venv/bin/python benchmarks/expert.py --tasks walker-walk cheetah-run --steps 5
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/expert.py cost
+    .venv/bin/python benchmarks/expert.py cost --tasks walker-walk cheetah-run --steps 5
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from eval.experts.planner import PlanningExpert, SamplingPlanner, load_experts_config
+import eval  # noqa: F401  (headless rendering)
+from eval.episode import rollout_expert
+from eval.experts.planner import PlannerConfig, PlanningExpert, SamplingPlanner, load_experts_config
 from eval.suites.dmcontrol import DMControlEnv
+from stp.io import append_jsonl, read_jsonl
+
+TASKS = ["reacher-hard", "walker-stand", "walker-walk", "cheetah-run", "finger-spin"]
+log = logging.getLogger("benchmarks.expert")
 
 
 def loop_simulate(planner: SamplingPlanner, physics, knots: np.ndarray, state: np.ndarray, warmstart: np.ndarray) -> np.ndarray:
@@ -61,12 +76,67 @@ def time_step(planner: SamplingPlanner, plan: np.ndarray, state: np.ndarray, war
     return seconds
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", nargs="+", default=["reacher-hard", "walker-stand", "walker-walk", "cheetah-run", "finger-spin"])
-    parser.add_argument("--steps", type=int, default=10, help="control steps timed per method (median reported)")
-    parser.add_argument("--warmup-steps", type=int, default=20, help="expert steps before timing (a state mid-motion)")
-    args = parser.parse_args()
+def run_episode(task: str, seed: int, steps: int = 1000, config: PlannerConfig | None = None, nthread: int | None = None) -> dict:
+    """One real-env episode of the expert (no rendering): return, seconds, action smoothness."""
+    with DMControlEnv(task, cameras=(), image_size=0) as env:
+        expert = PlanningExpert(env, config=config, nthread=nthread)
+        start = time.perf_counter()
+        frames, info = rollout_expert(env, expert, seed, steps)
+        seconds = time.perf_counter() - start
+        expert.close()
+    actions = frames["action"]
+    smoothness = float(np.abs(np.diff(actions, axis=0)).mean()) if len(actions) > 1 else 0.0
+    return {
+        "task": task,
+        "seed": int(seed),
+        "steps": info["length"],
+        "return": float(info["return"]),
+        "seconds": float(seconds),
+        "action_smoothness": smoothness,
+        "mean_abs_action": float(np.abs(actions).mean()),
+    }
+
+
+def summarize(records: list[dict]) -> str:
+    """A markdown table: per task mean / std / min of returns, s/episode, smoothness."""
+    lines = ["| task | episodes | return mean | std | min | s/episode | mean abs(a_t - a_t-1) |", "|---|---|---|---|---|---|---|"]
+    for task in dict.fromkeys(r["task"] for r in records):
+        rows = [r for r in records if r["task"] == task]
+        returns = np.array([r["return"] for r in rows])
+        lines.append(
+            f"| {task} | {len(rows)} | {returns.mean():.1f} | {returns.std():.1f} | {returns.min():.1f} | "
+            f"{np.mean([r['seconds'] for r in rows]):.1f} | {np.mean([r['action_smoothness'] for r in rows]):.3f} |"
+        )
+    return "\n".join(lines)
+
+
+def returns(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(message)s", handlers=[logging.FileHandler(args.out / "log.txt"), logging.StreamHandler()]
+    )
+    experts = load_experts_config(args.overrides)
+    nthread = experts.nthread if args.nthread is None else args.nthread
+    results = args.out / "results.jsonl"
+    records = read_jsonl(results)
+    done = {(r["task"], r["seed"]) for r in records}
+    todo = [(task, seed) for task in args.tasks for seed in args.seeds if (task, seed) not in done]
+    log.info("experts: %d episodes to run (%d already in %s), nthread=%d", len(todo), len(done), results, nthread)
+    for task, seed in tqdm(todo, desc="expert episodes"):
+        record = run_episode(task, seed, args.steps, experts.task(task), nthread)
+        record["nthread"] = nthread
+        records.append(record)
+        append_jsonl(results, record)  # appended as they come: the run is resumable
+        log.info("%s seed %d: return %.1f in %.1f s, smoothness %.3f", task, seed, record["return"], record["seconds"], record["action_smoothness"])
+    table = summarize([r for r in records if r["task"] in args.tasks and r["seed"] in args.seeds])
+    (args.out / "summary.md").write_text(table + "\n")
+    print(table)
+    return 0
+
+
+def cost(args: argparse.Namespace) -> int:
     cores = os.cpu_count() or 1
     experts = load_experts_config()
     print(f"planner cost per control step (median of {args.steps}, interleaved); rollout threads = {cores} cores")
@@ -108,6 +178,26 @@ def main() -> int:
             flush=True,
         )
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    modes = parser.add_subparsers(dest="mode", required=True)
+    measure = modes.add_parser("returns", help="real-env returns, seconds per episode and smoothness of the experts")
+    measure.add_argument("--tasks", nargs="+", default=TASKS)
+    measure.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3, 4, 5])
+    measure.add_argument("--steps", type=int, default=1000)
+    measure.add_argument("--nthread", type=int, default=None, help="rollout threads (default: the config's; 0 = cores)")
+    measure.add_argument("--out", type=Path, required=True, help="folder for results.jsonl, log.txt, summary.md")
+    measure.add_argument("overrides", nargs="*", help="config overrides, e.g. walker_walk.horizon=25")
+    measure.set_defaults(func=returns)
+    timing = modes.add_parser("cost", help="planner cost per control step: mujoco.rollout vs a Python loop")
+    timing.add_argument("--tasks", nargs="+", default=TASKS)
+    timing.add_argument("--steps", type=int, default=10, help="control steps timed per method (median reported)")
+    timing.add_argument("--warmup-steps", type=int, default=20, help="expert steps before timing (a state mid-motion)")
+    timing.set_defaults(func=cost)
+    args = parser.parse_args(argv)
+    return args.func(args)
 
 
 if __name__ == "__main__":

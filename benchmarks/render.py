@@ -19,7 +19,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from eval.demos import collect_demos  # noqa: E402
+from eval.collect import collect_demos  # noqa: E402
 from eval.suites import RenderConfig, get_suite  # noqa: E402
 
 

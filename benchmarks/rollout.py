@@ -76,10 +76,10 @@ def main() -> None:
     parser.add_argument("--checkpoint", default=None, help="an encoder checkpoint instead of a random-init one")
     args = parser.parse_args()
 
-    from stp.checkpoint import load_encoder, random_encoder
+    from stp import load_encoder
 
     torch.set_num_threads(1)
-    encoder = load_encoder(args.checkpoint) if args.checkpoint else random_encoder(args.arch, args.encoder_size)
+    encoder = load_encoder(args.checkpoint or f"random:{args.arch}:{args.encoder_size}")
     k = 3
     torch.manual_seed(0)
     policy = make_policy("mlp3_relu", k * encoder.embed_dim + 4, 4).eval()

@@ -37,6 +37,7 @@ from eval.features import DemoData, history_indices, load_demos, load_frames, po
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
 from eval.suites.base import SuiteProtocol
+from stp.errors import DataError
 from stp.io import atomic_write
 
 log = logging.getLogger("stp.bc")
@@ -58,7 +59,7 @@ class BCConfig:
     name: str = ""  # encoder name in results (default: from the checkpoint)
     finetune: bool = False
     workers: int = 2  # env worker processes (0: envs in this process)
-    cache_dir: str = ""  # embedding cache (default: $STP_CACHE_DIR or ~/.cache/stp, /embeddings)
+    cache_dir: str = ""  # embedding cache (default: $STP_CACHE/embeddings, see stp.io.cache_root)
     device: str = "auto"
     progress: bool = True
 
@@ -81,17 +82,15 @@ def resolve_device(device: str) -> torch.device:
 
 def build_encoder(spec: str, image_size: int, name: str = "") -> tuple[Any, dict[str, Any]]:
     """(encoder, {"name", "path", "hash"}) for a checkpoint path or `random:<arch>[:<image_size>]`."""
-    from stp.checkpoint import load_encoder, random_encoder
+    from stp.formats import load_encoder, split_spec
 
-    if spec.startswith("random:"):
-        arch, _, size = spec.removeprefix("random:").partition(":")
-        encoder = random_encoder(arch, int(size) if size else image_size, seed=0)
+    fmt, path = split_spec(spec)
+    if fmt is not None and fmt.name == "random":
+        encoder = load_encoder(spec, image_size=image_size)  # random:ARCH[:IMAGE_SIZE], the protocol's size by default
         path = None
     else:
-        if not Path(spec).exists():
-            raise FileNotFoundError(f"encoder checkpoint {spec} does not exist (or use random:<arch>)")
         encoder = load_encoder(spec)
-        path = str(Path(spec).resolve())
+        path = str(Path(path).resolve())
     return encoder, {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint}
 
 
@@ -101,7 +100,7 @@ def demo_root(demos: str | Path, task: str) -> Path:
     for root in (demos, demos / task):
         if (root / "meta" / "info.json").is_file():
             return root
-    raise FileNotFoundError(f"no demo dataset for task {task!r}: neither {demos} nor {demos / task} has meta/info.json "
+    raise DataError(f"no demo dataset for task {task!r}: neither {demos} nor {demos / task} has meta/info.json "
                             f"(collect them with `stp demos --task {task} --root {demos / task}`)")
 
 
@@ -381,6 +380,7 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Train and evaluate behaviour cloning on a frozen encoder."""
     parser.add_argument("--encoder", required=True, help="checkpoint (folder/.pth/.safetensors) or random:<arch>[:<image_size>]")
     parser.add_argument("--demos", required=True, help="a LeRobot demo dataset, or a folder of them per task (demos/{suite})")
     parser.add_argument("--out", default="runs/bc", help="run folder: config.yaml, bc.log, results.jsonl, policies/")

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -28,7 +27,9 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
-from stp.io import atomic_write
+from stp.data.lerobot import is_dataset, open_dataset
+from stp.errors import DataError
+from stp.io import atomic_write, cache_root
 
 CACHE_VERSION = 1
 
@@ -123,7 +124,7 @@ def encoder_config(encoder: Any) -> dict[str, Any]:
 
 
 def encoder_fingerprint(encoder: Any) -> str:
-    """The encoder's own `fingerprint` (stp.checkpoint.Encoder: weights + preprocessing) when it has one,
+    """The encoder's own `fingerprint` (stp.encoder.Encoder: weights + preprocessing) when it has one,
     else sha256 over its config and every tensor of its state dict (names, dtypes, shapes, bytes)."""
     if isinstance(getattr(encoder, "fingerprint", None), str):
         return encoder.fingerprint
@@ -153,10 +154,9 @@ def image_key(camera: str) -> str:
 
 
 def read_info(root: str | Path) -> dict[str, Any]:
-    path = Path(root) / "meta" / "info.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{root}: not a LeRobot dataset (no meta/info.json)")
-    return json.loads(path.read_text())
+    if not is_dataset(root):
+        raise DataError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+    return json.loads((Path(root) / "meta" / "info.json").read_text())
 
 
 def dataset_fingerprint(root: str | Path) -> str:
@@ -255,7 +255,8 @@ def cache_key(encoder_hash: str, dataset_hash: str, camera: str, image_size: Any
 
 
 def default_cache_dir() -> Path:
-    return Path(os.environ.get("STP_CACHE_DIR", Path.home() / ".cache" / "stp")) / "embeddings"
+    """`$STP_CACHE/embeddings` (stp.io.cache_root)."""
+    return cache_root() / "embeddings"
 
 
 def embed_camera(
@@ -313,8 +314,6 @@ def load_demos(
 
     With `task`, only that task's rows of a multi-task dataset (the cache still covers every frame).
     """
-    from eval.demos import open_dataset
-
     dataset = open_dataset(root)
     cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     encoder_hash = encoder_hash or encoder_fingerprint(encoder)
@@ -347,7 +346,5 @@ def task_rows(dataset: Any, task: str, task_index: np.ndarray) -> np.ndarray:
 
 def load_frames(root: str | Path, cameras: Sequence[str]) -> dict[str, np.ndarray]:
     """All frames of `cameras` as (N, H, W, 3) uint8 (end-to-end fine-tuning encodes them on the fly)."""
-    from eval.demos import open_dataset
-
     dataset = open_dataset(root)
     return {camera: np.concatenate(list(iter_frames(dataset, camera))) for camera in cameras}

@@ -43,11 +43,14 @@ def _stage(number: int, text: str) -> None:
 
 def run_pipeline(cfg: PipelineConfig) -> str:
     from eval.bc import BCConfig, load_protocol, run_bc
-    from eval.demos import collect_demos, ensure_corpus
+    from eval.collect import collect_demos
+    from eval.corpus import ensure_corpus
     from eval.report import write_report
     from stp.config import load_config
     from stp.data import SourceConfig
-    from stp.train import TrainConfig, latest_checkpoint, run_training, source_from_argument
+    from stp.data.lerobot import is_dataset
+    from stp.pretrain import run_training, source_from_argument
+    from stp.train import TrainConfig, latest_checkpoint
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -83,7 +86,7 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     _stage(3, f"expert demonstrations for {cfg.suite} {cfg.task}")
     demos = out / "demos" / cfg.task
     protocol = load_protocol(bc_config("", ""))
-    if not (demos / "meta" / "info.json").is_file():
+    if not is_dataset(demos):
         summary = collect_demos(cfg.suite, cfg.task, demos, num_episodes=protocol.num_demos, base_seed=cfg.demo_base_seed,
                                 cameras=protocol.cameras, image_size=protocol.image_size, render=protocol.render,
                                 horizon=protocol.horizon, workers=cfg.workers, profile=cfg.profile)
@@ -111,6 +114,7 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """The default pipeline: corpus -> tiny STP -> demos -> BC vs random init -> table."""
     parser.add_argument("--config", default="pipeline/demo", help="pipeline config (default configs/pipeline/demo.yaml)")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="e.g. task=drawer-open out=runs/demo2")
     parser.set_defaults(func=_main)

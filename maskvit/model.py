@@ -324,7 +324,7 @@ def load_maskvit(path: str | Path):
 class MaskViTBackbone(nn.Module):
     """Frozen MaskViT trunk as a representation: frame -> codes -> token stem -> trunk (one frame) -> mean pool.
 
-    Wrapped by `stp.checkpoint.Encoder` (preprocessing, freezing, fingerprint), so it has the same
+    Wrapped by `stp.encoder.Encoder` (preprocessing, freezing, fingerprint), so it has the same
     interface as the ViT encoders. Inputs are normalised with mean = std = 0.5, which maps [0, 1]
     pixels to the tokenizer's [-1, 1] range. The spatiotemporal windows shrink to 1 x 4 x 4 on a
     single frame (relative biases of time offset 0). It stays in eval mode: in training mode the
@@ -346,7 +346,7 @@ class MaskViTBackbone(nn.Module):
     def train(self, mode: bool = True) -> "MaskViTBackbone":
         return super().train(False)
 
-    # Attention read-out for stp.attention: the spatial-window layers attend over the whole frame.
+    # Attention read-out for eval.attention: the spatial-window layers attend over the whole frame.
     has_cls_token = False
 
     @property
@@ -374,8 +374,8 @@ class MaskViTBackbone(nn.Module):
 
 
 def encoder_from_checkpoint(path: str | Path):
-    """The frozen `stp.checkpoint.Encoder` of a MaskViT checkpoint (what `load_encoder` returns for one)."""
-    from stp.checkpoint import Encoder
+    """The frozen `stp.encoder.Encoder` of a MaskViT checkpoint (what `load_encoder` returns for one)."""
+    from stp.encoder import Encoder
 
     model, tokenizer = load_maskvit(path)
     backbone = MaskViTBackbone(model, tokenizer)

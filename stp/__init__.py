@@ -10,11 +10,11 @@ warnings.filterwarnings("ignore", message="Cannot enable progress bars", categor
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 
 
-def load_encoder(path, **kwargs):
-    """Load any supported checkpoint as a frozen encoder (see stp.checkpoint.load_encoder)."""
-    from stp.checkpoint import load_encoder as _load_encoder
+def load_encoder(spec, **options):
+    """Any supported checkpoint (a path, `FORMAT:PATH` or `random:ARCH`) as a frozen encoder (stp.formats)."""
+    from stp.formats import load_encoder as _load_encoder
 
-    return _load_encoder(path, **kwargs)
+    return _load_encoder(spec, **options)
 
 
 __all__ = ["load_encoder"]

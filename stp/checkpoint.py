@@ -1,4 +1,4 @@
-"""Checkpoints: the project's own format, foreign checkpoints, and frozen encoders.
+"""Checkpoints: the project's own format, reading foreign state dicts, and ViT encoders from tensors.
 
 Project checkpoint = a folder written atomically (temp folder + rename):
     model.safetensors     all model tensors; its metadata repeats config.json under "stp_config"
@@ -6,15 +6,16 @@ Project checkpoint = a folder written atomically (temp folder + rename):
                            "objective", "image_size", "mean", "std", "step", ...}
     training_state.pt     optimizer / scheduler / scaler / RNG / data position (training runs only)
 
-`load_encoder(path)` also accepts the released STP `.pth` (a dict with "model"), MAE `.pth`
-(encoder only or with decoder), and bare timm-layout state dicts (.pth/.pt/.bin/.safetensors),
-inferring the architecture from the tensor shapes.
+`read_checkpoint` also reads the released STP `.pth` (a dict with "model"), MAE `.pth` (encoder
+only or with decoder) and bare timm-layout state dicts (.pth/.pt/.bin/.safetensors);
+`encoder_from_state` builds a frozen ViT `Encoder` from any of them, inferring the architecture
+from the tensor shapes. `stp.load_encoder` picks the format (stp/formats/).
 """
 
 from __future__ import annotations
 
 import argparse
-import hashlib
+import functools
 import json
 import os
 import shutil
@@ -22,23 +23,18 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
-from stp.models import create_model, parse_model_name
+from stp.encoder import IMAGENET_MEAN, IMAGENET_STD, Encoder
+from stp.errors import CheckpointError
+from stp.models import create_model
 from stp.models.vit import HEADS_BY_WIDTH, VisionTransformer, sincos_2d
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 FORMAT = "stp-checkpoint"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be read or does not match what was asked for."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -136,6 +132,37 @@ def read_checkpoint(path: str | Path, weights_only: bool = True) -> tuple[dict[s
     return state, None
 
 
+@functools.lru_cache(maxsize=32)
+def _layout(path: str, mtime_ns: int, size: int) -> tuple[str | None, frozenset[str]] | None:
+    try:
+        if path.endswith(".safetensors"):
+            with safe_open(path, framework="pt") as handle:
+                return None, frozenset(handle.keys())
+        with torch.serialization.safe_globals([argparse.Namespace]):
+            try:
+                obj = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+            except RuntimeError:  # legacy (non-zip) files cannot be memory-mapped
+                obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # unreadable: no format claims it, and read_checkpoint names the problem
+        return None
+    if not isinstance(obj, dict):
+        return None
+    wrapper = next((key for key in ("model", "state_dict", "module") if isinstance(obj.get(key), dict)), None)
+    tensors = obj[wrapper] if wrapper else obj
+    return wrapper, frozenset(k.removeprefix("module.").removeprefix("_orig_mod.") for k in tensors)
+
+
+def checkpoint_layout(path: str | Path) -> tuple[str | None, frozenset[str]] | None:
+    """(the dict key the tensors sit under, or None; their names) of a state-dict file, None if unreadable.
+
+    For the formats' `detect`: cached per file version, so detecting several formats reads a file once."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    stat = path.stat()
+    return _layout(str(path), stat.st_mtime_ns, stat.st_size)
+
+
 def load_model(path: str | Path) -> tuple[nn.Module, dict[str, Any]]:
     """Rebuild the full model (encoder + decoders) of a project checkpoint, e.g. to resume or post-pre-train."""
     state, config = read_checkpoint(path)
@@ -149,73 +176,8 @@ def load_model(path: str | Path) -> tuple[nn.Module, dict[str, Any]]:
 
 
 # --------------------------------------------------------------------------------------------
-# Frozen encoders
+# ViT encoders from state dicts (every ViT checkpoint format uses these)
 # --------------------------------------------------------------------------------------------
-class Encoder(nn.Module):
-    """A frozen image encoder with its preprocessing.
-
-    `encoder(images)` maps normalised (B, 3, H, W) floats at `image_size` to (B, D) features
-    ([CLS] after the final norm). `encoder.preprocess(frames)` turns uint8 (B, H, W, 3) frames
-    (numpy or torch) into such inputs: resize (antialiased bilinear) and mean/std normalisation.
-    """
-
-    def __init__(
-        self,
-        backbone: nn.Module,
-        image_size: int,
-        mean: tuple[float, ...] = IMAGENET_MEAN,
-        std: tuple[float, ...] = IMAGENET_STD,
-        name: str = "encoder",
-        source: str = "",
-        embed_dim: int | None = None,
-    ):
-        super().__init__()
-        self.backbone = backbone
-        self.image_size = int(image_size)
-        self.mean = tuple(float(m) for m in mean)
-        self.std = tuple(float(s) for s in std)
-        self.name = name
-        self.source = source
-        self.embed_dim = int(embed_dim or backbone.embed_dim)
-        self.register_buffer("_mean", torch.tensor(self.mean).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("_std", torch.tensor(self.std).view(1, 3, 1, 1), persistent=False)
-        self._fingerprint: str | None = None
-        self.freeze()
-
-    def freeze(self) -> "Encoder":
-        self.requires_grad_(False)
-        return self.eval()
-
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.backbone(images)
-
-    def preprocess(self, frames: np.ndarray | torch.Tensor) -> torch.Tensor:
-        x = torch.as_tensor(np.ascontiguousarray(frames) if isinstance(frames, np.ndarray) else frames)
-        if x.ndim == 3:
-            x = x.unsqueeze(0)
-        if x.ndim != 4 or x.shape[-1] != 3:
-            raise ValueError(f"expected uint8 frames (B, H, W, 3), got shape {tuple(x.shape)}")
-        x = x.to(self._mean.device).permute(0, 3, 1, 2).float().div_(255.0)
-        if tuple(x.shape[-2:]) != (self.image_size, self.image_size):
-            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
-        return (x - self._mean) / self._std
-
-    @property
-    def fingerprint(self) -> str:
-        """A hash of the weights and preprocessing: the key for embedding caches."""
-        if self._fingerprint is None:
-            digest = hashlib.sha256()
-            digest.update(json.dumps([self.image_size, self.mean, self.std, type(self.backbone).__name__]).encode())
-            for name, tensor in sorted(self.backbone.state_dict().items()):
-                digest.update(name.encode())
-                digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
-            self._fingerprint = digest.hexdigest()[:16]
-        return self._fingerprint
-
-
-ENCODER_PREFIXES = ("cls_token", "pos_embed", "patch_embed.", "blocks.", "norm.")
-
-
 def infer_vit_arguments(state: dict[str, torch.Tensor], source: str, num_heads: int | None = None) -> dict[str, Any]:
     """ViT constructor arguments from timm-layout tensor shapes."""
     required = ["patch_embed.proj.weight", "cls_token", "pos_embed", "norm.weight", "blocks.0.attn.qkv.weight"]
@@ -258,62 +220,38 @@ def resample_pos_embed(pos_embed: torch.Tensor, grid: tuple[int, int]) -> torch.
     return torch.cat([cls, patches.permute(0, 2, 3, 1).reshape(1, grid[0] * grid[1], dim)], dim=1)
 
 
-def load_encoder(
-    path: str | Path,
+def encoder_from_state(
+    state: dict[str, torch.Tensor],
+    config: dict[str, Any] | None,
+    source: str,
+    name: str,
     image_size: int | None = None,
     num_heads: int | None = None,
     mean: tuple[float, ...] | None = None,
     std: tuple[float, ...] | None = None,
-    weights_only: bool = True,
 ) -> Encoder:
-    """A frozen encoder in eval mode from any supported checkpoint (see module docstring).
+    """A frozen ViT encoder from a timm/MAE-layout state dict (decoders and heads are ignored).
 
-    `image_size` resizes the position embedding (regenerated if it is the fixed sin-cos,
-    interpolated otherwise); `num_heads` is needed only for non-standard widths.
+    `config` is the project checkpoint's config.json (None for foreign files). `image_size` resizes
+    the position embedding (regenerated if it is the fixed sin-cos, interpolated otherwise);
+    `num_heads` is needed only for non-standard widths.
     """
-    if isinstance(path, str) and path.startswith("random:"):
-        return random_encoder(path.removeprefix("random:"), image_size or 224)
-    if str(path).endswith(".safetensors"):
-        from maskvit.model import encoder_from_checkpoint, is_maskvit_checkpoint
-
-        if is_maskvit_checkpoint(path):  # tokenizer + MaskViT trunk, mean-pooled (maskvit.model)
-            return encoder_from_checkpoint(path)
-    state, config = read_checkpoint(path, weights_only=weights_only)
-    source = str(path)
     arguments = infer_vit_arguments(state, source, num_heads)
-    name = Path(path).stem if config is None else f"{config['model_name']}@{config.get('step', 0)}"
     if config is not None:
         mean = mean or tuple(config.get("mean", IMAGENET_MEAN))
         std = std or tuple(config.get("std", IMAGENET_STD))
         if config.get("model_kwargs", {}).get("num_heads"):
             arguments["num_heads"] = int(config["model_kwargs"]["num_heads"])
-    encoder_state = {k: v for k, v in state.items() if k.startswith(ENCODER_PREFIXES)}
     if image_size is not None and image_size != arguments["img_size"]:
         if image_size % arguments["patch_size"]:
             raise CheckpointError(f"image_size {image_size} is not divisible by the patch size {arguments['patch_size']}")
-        grid = image_size // arguments["patch_size"]
-        encoder_state["pos_embed"] = resample_pos_embed(encoder_state["pos_embed"], (grid, grid))
         arguments["img_size"] = image_size
     backbone = VisionTransformer(**arguments)
+    own = backbone.state_dict()
+    encoder_state = {k: v for k, v in state.items() if k in own}  # the encoder's tensors, whatever the objective
+    if "pos_embed" in encoder_state and encoder_state["pos_embed"].shape != own["pos_embed"].shape:
+        encoder_state["pos_embed"] = resample_pos_embed(encoder_state["pos_embed"], backbone.grid_size)
     missing, unexpected = backbone.load_state_dict(encoder_state, strict=False)
     if missing or unexpected:
         raise CheckpointError(f"{source}: encoder tensors do not match the inferred ViT {arguments}: missing {missing}, unexpected {unexpected}")
     return Encoder(backbone, arguments["img_size"], mean or IMAGENET_MEAN, std or IMAGENET_STD, name=name, source=source)
-
-
-def random_encoder(arch: str = "vit_tiny_patch16", image_size: int = 112, seed: int = 0) -> Encoder:
-    """A randomly initialised encoder of a named architecture (MAE init), the floor of every comparison."""
-    name = arch if arch.startswith(("vit_", "mae_", "stp_")) else f"vit_{arch}"
-    try:
-        objective = parse_model_name(name)[0]
-    except ValueError as error:
-        raise CheckpointError(str(error)) from None
-    if objective != "vit":
-        raise CheckpointError(f"random_encoder takes an encoder name such as vit_tiny_patch16, got {arch!r}")
-    generator_state = torch.random.get_rng_state()
-    torch.manual_seed(seed)
-    try:
-        backbone = create_model(name, img_size=image_size)
-    finally:
-        torch.random.set_rng_state(generator_state)
-    return Encoder(backbone, image_size, name=f"random:{name}", source=f"random:{name}:seed{seed}")

@@ -1,50 +1,68 @@
 """The `stp` command. Each subcommand lives in the module that does its job.
 
-A module listed here exposes `register(parser)`, which adds its arguments and sets
-`func` (called with the parsed namespace). Only the chosen subcommand's module is
-imported, so `stp --help` stays fast.
+Subcommands are the `stp.commands` entry points (pyproject.toml): `name = "module:register"`, where
+`register(parser)` adds the command's arguments and sets `func` (called with the parsed namespace);
+the first line of its docstring is the command's help. Only the chosen command's module is imported,
+so `stp CMD` starts fast, and stp/ names no package above it.
+
+A user's mistake (stp.errors.UserError: ConfigError, CheckpointError, DataError, ...) prints
+`error: <message>` and exits with status 2; `--debug` (anywhere on the line) or STP_DEBUG=1 shows
+the traceback. Any other exception is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
+import inspect
+import os
 import sys
 
-COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("eval.pipeline:register", "the default pipeline: corpus -> tiny STP -> demos -> BC vs random init -> table"),
-    "pretrain": ("stp.train:register_pretrain", "pre-train an encoder (MAE or STP) on videos, frames or LeRobot datasets"),
-    "post-pretrain": ("stp.train:register_post_pretrain", "continue pre-training a checkpoint on task demonstrations"),
-    "demos": ("eval.demos:register", "collect expert demonstrations (or the default video corpus) into LeRobot datasets"),
-    "bc": ("eval.bc:register", "train and evaluate behaviour cloning on a frozen encoder"),
-    "report": ("eval.report:register", "tables and plots from results JSONL files"),
-    "attention": ("stp.attention:register", "[CLS] attention maps of encoders, as a PNG grid"),
-    "maskvit": ("maskvit.cli:register", "MaskViT: tokenizer, training, prediction, planning"),
-    "experts": ("eval.experts.evaluate:register", "measure the experts of a suite (success / return, time)"),
-}
+from stp.errors import UserError
+from stp.registry import entry_point_names, load_entry_point
+
+GROUP = "stp.commands"
+
+
+def command_help(register) -> str:
+    """The first line of the register function's docstring, else of its module's."""
+    text = register.__doc__ or inspect.getmodule(register).__doc__ or ""
+    return text.strip().splitlines()[0].strip("`. ") if text.strip() else ""
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    names = sorted(entry_point_names(GROUP))
+    parser = argparse.ArgumentParser(
+        prog="stp",
+        description="Visual pre-training for robot control: pre-train, post-pre-train, evaluate by behaviour cloning.",
+        epilog="commands: " + ", ".join(names) + "\n`stp COMMAND --help` for a command's options; --debug shows tracebacks",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="command")
+    chosen = [argv[0]] if argv and argv[0] in names else names if not argv or argv[0] in ("-h", "--help") else []
+    for name in chosen:
+        register = load_entry_point(GROUP, name)
+        text = command_help(register)
+        sub = subparsers.add_parser(name, help=text, description=text)
+        if name == (argv[0] if argv else None):
+            register(sub)
+    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(
-        prog="stp",
-        description="Visual pre-training for robot control: pre-train, post-pre-train, evaluate by behaviour cloning.",
-        epilog="commands:\n" + "\n".join(f"  {name:<14} {text}" for name, (_, text) in COMMANDS.items()),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    subparsers = parser.add_subparsers(dest="command", metavar="command")
-    if argv and argv[0] in COMMANDS:
-        name = argv[0]
-        target, text = COMMANDS[name]
-        module_name, function_name = target.split(":")
-        sub = subparsers.add_parser(name, help=text, description=text)
-        getattr(importlib.import_module(module_name), function_name)(sub)
-    args = parser.parse_args(argv)
+    debug = "--debug" in argv or os.environ.get("STP_DEBUG", "") not in ("", "0")
+    argv = [a for a in argv if a != "--debug"]
+    args = build_parser(argv).parse_args(argv)
     if getattr(args, "func", None) is None:
-        parser.print_help()
+        build_parser(["--help"]).print_help()
         return 2 if argv else 0
-    result = args.func(args)
-    return int(result or 0)
+    try:
+        return int(args.func(args) or 0)
+    except UserError as error:
+        if debug:
+            raise
+        print(f"error: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -21,13 +21,11 @@ from typing import Any, Sequence, TypeVar
 import dacite
 import yaml
 
+from stp.errors import ConfigError
+
 T = TypeVar("T")
 
 CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
-
-
-class ConfigError(ValueError):
-    """A config file or override that does not match its dataclass."""
 
 
 class _Loader(yaml.SafeLoader):

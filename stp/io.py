@@ -1,12 +1,13 @@
-"""Atomic file writes: nothing half-written is ever left under the final name."""
+"""Files: atomic writes (nothing half-written under the final name), the JSONL appender, the cache root."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Any, Iterator
 
 
 @contextlib.contextmanager
@@ -23,3 +24,37 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def cache_root() -> Path:
+    """The one cache setting: `$STP_CACHE`, default `$XDG_CACHE_HOME/stp` or `~/.cache/stp`.
+
+    Under it: `index/` (video frame counts), `embeddings/` (frozen-encoder features), `corpus/`
+    (the default pre-training corpus). `STP_CACHE_DIR` is a deprecated alias of `STP_CACHE`."""
+    root = os.environ.get("STP_CACHE")
+    if not root and os.environ.get("STP_CACHE_DIR"):
+        import warnings
+
+        warnings.warn("STP_CACHE_DIR is deprecated; set STP_CACHE", DeprecationWarning, stacklevel=2)
+        root = os.environ["STP_CACHE_DIR"]
+    if not root:
+        root = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "stp"
+    return Path(root).expanduser()
+
+
+def append_jsonl(path: str | Path, record: dict[str, Any]) -> None:
+    """Append one JSON line and flush it: results are written as they are produced, so a killed
+    run keeps every finished record and a rerun can skip them (the one JSONL writer)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a") as handle:
+        handle.write(json.dumps(record) + "\n")
+        handle.flush()
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """The records of a JSONL file (none when it does not exist); blank lines are skipped."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

@@ -6,8 +6,9 @@ import timm
 import torch
 from PIL import Image
 
-from stp.attention import attention_maps, encoder_heatmaps, minmax, overlay, save_grid, upsample
-from stp.checkpoint import Encoder, random_encoder
+from eval.attention import attention_maps, encoder_heatmaps, minmax, overlay, save_grid, upsample
+from stp.encoder import Encoder
+from stp.formats.random_init import random_encoder
 from stp.cli import main
 from stp.models.vit import VisionTransformer
 

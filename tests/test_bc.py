@@ -8,7 +8,9 @@ import torch
 from eval.bc import FineTuneFeatures, build_encoder, completed_runs, demo_root, evaluation_epochs, train_bc
 from eval.features import load_demos, load_frames
 from eval.policy import make_policy
-from stp.checkpoint import random_encoder, save_checkpoint
+from stp.checkpoint import save_checkpoint
+from stp.errors import CheckpointError, DataError
+from stp.formats.random_init import random_encoder
 from stp.cli import main
 from stp.models import create_model
 from test_features import shared_demos
@@ -66,9 +68,9 @@ def test_random_encoder_floor_and_bad_inputs(tmp_path):
     encoder, info = build_encoder("random:vit_tiny_patch16:64", 112)
     assert encoder.image_size == 64 and info["name"] == "random:vit_tiny_patch16" and info["path"] is None
     assert build_encoder("random:vit_tiny_patch16", 64)[1]["hash"] == info["hash"]  # same floor for every seed
-    with pytest.raises(FileNotFoundError, match="encoder checkpoint .*missing.pt does not exist"):
+    with pytest.raises(CheckpointError, match="checkpoint .*missing.pt does not exist"):
         build_encoder(str(tmp_path / "missing.pt"), 64)
-    with pytest.raises(FileNotFoundError, match="no demo dataset for task 'hammer'"):
+    with pytest.raises(DataError, match="no demo dataset for task 'hammer'"):
         demo_root(tmp_path, "hammer")
 
 

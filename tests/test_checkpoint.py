@@ -10,7 +10,8 @@ import torch
 from safetensors.torch import save_file
 
 from stp import load_encoder
-from stp.checkpoint import CheckpointError, load_model, random_encoder, save_checkpoint
+from stp.checkpoint import CheckpointError, load_model, save_checkpoint
+from stp.formats.random_init import random_encoder
 from stp.models import create_model
 
 

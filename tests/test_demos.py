@@ -11,10 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eval import demos
-from eval.demos import collect_demos, open_dataset
+from eval import collect, corpus
+from eval.collect import collect_demos
+from eval.episode import rollout_expert
 from eval.suites import get_suite
 from eval.suites.metaworld import EVALUATION_TASKS
+from stp.data.corpus import default_corpus_root
+from stp.data.lerobot import open_dataset
+from stp.errors import DataError
 
 SIZE = 32
 TASK = "hammer"  # its expert first succeeds after 60-70 steps
@@ -25,7 +29,7 @@ def expert_success(task, seeds, horizon):
     suite = get_suite("metaworld")
     with suite.make_env(task, cameras=()) as env:
         expert = suite.make_expert(env)
-        return {seed: demos.rollout_expert(env, expert, seed, horizon, record=False)[1]["success"] for seed in seeds}
+        return {seed: rollout_expert(env, expert, seed, horizon, record=False)[1]["success"] for seed in seeds}
 
 
 def read(root):
@@ -70,7 +74,7 @@ def test_frames_match_a_fresh_rollout(hammer_demos):
     suite = get_suite("metaworld")
     with suite.make_env(TASK, cameras=("top_cap2",), image_size=SIZE) as env:
         expert = suite.make_expert(env)
-        frames, _ = demos.rollout_expert(env, expert, seed, horizon=66)
+        frames, _ = rollout_expert(env, expert, seed, horizon=66)
     first = dataset[0]["observation.images.top_cap2"]  # (3, H, W) float in [0, 1]
     np.testing.assert_array_equal((first.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8), frames["image.top_cap2"][0])
     np.testing.assert_allclose(table["observation.environment_state"][:66], frames["state"])
@@ -103,7 +107,7 @@ def test_no_success_is_a_clear_error(tmp_path):
 
 
 def test_open_dataset_error_names_the_folder(tmp_path):
-    with pytest.raises(FileNotFoundError, match="info.json"):
+    with pytest.raises(DataError, match="info.json"):
         open_dataset(tmp_path / "missing")
     assert not (tmp_path / "missing").exists()
 
@@ -117,11 +121,11 @@ def test_existing_dataset_is_not_overwritten(hammer_demos):
 def test_interrupted_collection_resumes(tmp_path):
     """Episodes finished before an interruption are reused; the result equals a fresh run."""
     root = tmp_path / "resumed"
-    spec = demos.CollectionSpec("metaworld", ("top_cap2",), SIZE, False, False, 0.0, 12, None)
+    spec = collect.CollectionSpec("metaworld", ("top_cap2",), SIZE, False, False, 0.0, 12, None)
     episodes = root.with_name("resumed.partial") / "episodes"
     episodes.mkdir(parents=True)
-    (episodes.parent / demos.SPEC_FILE).write_text(json.dumps(__import__("dataclasses").asdict(spec), sort_keys=True))
-    worker = demos._Worker(spec, episodes, keep_failed=True)
+    (episodes.parent / collect.SPEC_FILE).write_text(json.dumps(__import__("dataclasses").asdict(spec), sort_keys=True))
+    worker = collect._Worker(spec, episodes, keep_failed=True)
     worker.run("reach", 0)  # what a killed run had finished
     worker.close()
     (episodes / "reach" / "1.npz.tmp").write_bytes(b"half-written")  # and what it was writing
@@ -139,29 +143,29 @@ def test_interrupted_collection_resumes(tmp_path):
 
 
 def test_corpus_excludes_the_evaluation_tasks():
-    tasks = demos.corpus_tasks()
-    held = demos.held_out_tasks(EVALUATION_TASKS)
+    tasks = corpus.corpus_tasks()
+    held = corpus.held_out_tasks(EVALUATION_TASKS)
     assert not set(tasks) & held
     assert {"disassemble", "drawer-close", "button-press-topdown-wall"} <= held
     available = get_suite("metaworld").available_tasks()
     assert set(tasks) <= set(available) and len(tasks) >= 10
     with pytest.raises(ValueError, match="evaluation tasks"):
-        demos.build_corpus("/nonexistent", tasks=["reach", "hammer"])
+        corpus.build_corpus("/nonexistent", tasks=["reach", "hammer"])
 
 
 def test_tiny_corpus_build_and_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("STP_CACHE", str(tmp_path / "cache"))
-    assert demos.default_corpus_root() == tmp_path / "cache" / "corpus" / "metaworld-v1"
+    assert default_corpus_root() == tmp_path / "cache" / "corpus" / "metaworld-v1"
     root = tmp_path / "corpus"
-    summary = demos.build_corpus(root, tasks=["reach", "door-open"], episodes=1, horizon=15, image_size=SIZE,
+    summary = corpus.build_corpus(root, tasks=["reach", "door-open"], episodes=1, horizon=15, image_size=SIZE,
                                  workers=1, progress=False)
     dataset, table = read(root)
-    assert dataset.num_episodes == 2 and summary["spec"]["action_noise"] == demos.CORPUS_NOISE
+    assert dataset.num_episodes == 2 and summary["spec"]["action_noise"] == corpus.CORPUS_NOISE
     assert set(dataset.meta.tasks.index) == {"reach", "door-open"}
     assert not set(dataset.meta.tasks.index) & set(EVALUATION_TASKS)
     info = root / "meta" / "info.json"
     stamp = info.stat().st_mtime_ns
-    assert demos.ensure_corpus(root) == root.resolve() and info.stat().st_mtime_ns == stamp  # cached, not rebuilt
+    assert corpus.ensure_corpus(root) == root.resolve() and info.stat().st_mtime_ns == stamp  # cached, not rebuilt
 
 
 def test_stp_demos_command(tmp_path):
@@ -216,7 +220,7 @@ def test_large_images_are_stored_as_video(tmp_path):
     assert dataset.meta.features["observation.images.top_cap2"]["dtype"] == "video"
     suite = get_suite("metaworld")
     with suite.make_env("reach", cameras=("top_cap2",), image_size=136) as env:
-        frames, _ = demos.rollout_expert(env, suite.make_expert(env), 0, horizon=6)
+        frames, _ = rollout_expert(env, suite.make_expert(env), 0, horizon=6)
     decoded = dataset[3]["observation.images.top_cap2"].permute(1, 2, 0).numpy() * 255
     assert decoded.shape == (136, 136, 3)
     assert np.abs(decoded - frames["image.top_cap2"][3]).mean() < 8  # lossy codec, same picture

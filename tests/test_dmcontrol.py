@@ -234,7 +234,8 @@ def test_replay_reproduces_recorded_episode(task):
 def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path, monkeypatch):
     """`stp demos --suite dmcontrol` (eval/demos.py) writes a LeRobot dataset; its actions replayed
     from its episode seeds reproduce its recorded states and frames."""
-    from eval.demos import collect_demos, open_dataset
+    from eval.collect import collect_demos
+    from stp.data.lerobot import open_dataset
 
     root = tmp_path / "reacher"
     summary = collect_demos(

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from eval.demos import collect_demos, open_dataset
+from eval.collect import collect_demos
+from stp.data.lerobot import open_dataset
 from eval.features import (
     History,
     dataset_fingerprint,
@@ -17,7 +18,7 @@ from eval.features import (
     load_demos,
     policy_inputs,
 )
-from stp.checkpoint import random_encoder
+from stp.formats.random_init import random_encoder
 
 CAMERA = "top_cap2"
 

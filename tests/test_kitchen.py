@@ -4,7 +4,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from eval.demos import collect_demos, open_dataset, rollout_expert
+from eval.collect import collect_demos
+from eval.episode import rollout_expert
+from stp.data.lerobot import open_dataset
 from eval.suites import RenderConfig, get_suite
 from eval.suites.kitchen import CAMERAS, DESK_SHIFT, EVALUATION_TASKS, HOLD_STEPS, JOINT_JITTER, TASKS, KitchenTaskEnv
 

@@ -19,7 +19,7 @@ from maskvit.model import (
     window_reverse,
 )
 from maskvit.tokenizer import FrameDataset, TokenizerConfig, TokenizerTraining, VQTokenizer, tokenize_clips
-from stp.checkpoint import load_encoder
+from stp import load_encoder
 
 
 def tiny_cfg(**kw) -> MaskViTConfig:
@@ -397,7 +397,7 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     ref = model.eval().features(codes[:, None]).mean(dim=(1, 2, 3))
     assert torch.allclose(features, ref, atol=1e-5)
     # stp attention works on it: mean over queries of the last spatial-window layer, per head on the token grid
-    from stp.attention import attention_maps
+    from eval.attention import attention_maps
 
     maps = attention_maps(encoder, x)
     assert maps.shape == (3, model.cfg.num_heads, model.cfg.grid, model.cfg.grid)

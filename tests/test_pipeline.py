@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from eval.demos import collect_demos
+from eval.collect import collect_demos
 from stp.cli import main
 
 

@@ -6,7 +6,7 @@ import torch
 
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, EpisodeResult, PolicyAgent, episode_seeds, summarize
-from stp.checkpoint import random_encoder
+from stp.formats.random_init import random_encoder
 
 SPEC = EnvSpec("metaworld", "drawer-open", ("top_cap2",), 64)
 

@@ -15,7 +15,8 @@ import yaml
 
 from stp.checkpoint import read_checkpoint
 from stp.config import from_dict
-from stp.train import GlobalBatchSampler, TrainConfig, learning_rate, param_groups, run_training
+from stp.pretrain import run_training
+from stp.train import GlobalBatchSampler, TrainConfig, learning_rate, param_groups
 
 SIZE = 48
 
@@ -181,7 +182,7 @@ def test_post_pretrain_starts_from_a_released_style_pth_with_its_decoders(video_
     from stp.cli import main
     from stp.config import load_config
     from stp.models import create_model
-    from stp.train import init_model_from
+    from stp.pretrain import init_model_from
 
     torch.manual_seed(0)
     released = create_model("stp_vit_tiny_patch16", img_size=32, depth=2, decoder_embed_dim=64, decoder_depth=1,

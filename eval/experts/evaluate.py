@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 import eval  # noqa: F401  (headless rendering)
-from eval.demos import rollout_expert
+from eval.episode import rollout_expert
 from eval.suites.base import RenderConfig, get_suite
 
 log = logging.getLogger("stp.experts")
@@ -100,6 +100,7 @@ def markdown_table(records: list[dict[str, Any]]) -> str:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """Measure the experts of a suite (success / return, time)."""
     parser.add_argument("--suite", default="metaworld")
     parser.add_argument("--task", action="append", default=None, help="task (repeatable); default: the suite's evaluation tasks")
     parser.add_argument("--episodes", type=int, default=50, help="seeds per task")

@@ -11,22 +11,17 @@ plus a planning bonus where the reward is sparse, minus optional control and smo
 "ps" keeps the best candidate, "mppi" takes the exp-weighted average. The first control of the
 plan is applied to the real env, then the plan is shifted by one step (warm start).
 
-    python -m eval.experts.planner --tasks walker-walk reacher-hard --seeds 1 2 3 4 5 --out runs/experts
-
-measures real-env returns, seconds per episode and action smoothness (mean |a_t - a_{t-1}|).
+`benchmarks/expert.py returns` measures the experts' real-env returns, seconds per episode and
+action smoothness; `benchmarks/expert.py cost` the planner's cost per control step.
 """
 
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
-import json
 import logging
 import os
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import mujoco
 import mujoco.rollout
@@ -266,87 +261,3 @@ class PlanningExpert(Expert):
         if self.planner is not None:
             self.planner.close()
             self.planner = None
-
-
-def run_episode(task: str, seed: int, steps: int = 1000, config: PlannerConfig | None = None, nthread: int | None = None) -> dict:
-    """One real-env episode of the expert (no rendering): return, seconds, action smoothness."""
-    from eval.suites.dmcontrol import DMControlEnv
-
-    with DMControlEnv(task, cameras=(), image_size=0) as env:
-        expert = PlanningExpert(env, config=config, nthread=nthread)
-        env.reset(seed)
-        expert.reset(seed)
-        start = time.perf_counter()
-        actions, total = [], 0.0
-        for _ in range(steps):
-            action = expert.act()
-            _, reward, done, _ = env.step(action)
-            actions.append(action)
-            total += reward
-            if done:
-                break
-        seconds = time.perf_counter() - start
-        expert.close()
-    actions = np.asarray(actions)
-    smoothness = float(np.abs(np.diff(actions, axis=0)).mean()) if len(actions) > 1 else 0.0
-    return {
-        "task": task,
-        "seed": int(seed),
-        "steps": len(actions),
-        "return": float(total),
-        "seconds": float(seconds),
-        "action_smoothness": smoothness,
-        "mean_abs_action": float(np.abs(actions).mean()),
-    }
-
-
-def summarise(records: list[dict]) -> str:
-    """A markdown table: per task mean / std / min of returns, s/episode, smoothness."""
-    lines = ["| task | episodes | return mean | std | min | s/episode | mean abs(a_t - a_t-1) |", "|---|---|---|---|---|---|---|"]
-    for task in dict.fromkeys(r["task"] for r in records):
-        rows = [r for r in records if r["task"] == task]
-        returns = np.array([r["return"] for r in rows])
-        lines.append(
-            f"| {task} | {len(rows)} | {returns.mean():.1f} | {returns.std():.1f} | {returns.min():.1f} | "
-            f"{np.mean([r['seconds'] for r in rows]):.1f} | {np.mean([r['action_smoothness'] for r in rows]):.3f} |"
-        )
-    return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    from tqdm import tqdm
-
-    parser = argparse.ArgumentParser(description="Measure the DMControl planning experts in the real env.")
-    parser.add_argument("--tasks", nargs="+", default=["reacher-hard", "walker-stand", "walker-walk", "cheetah-run", "finger-spin"])
-    parser.add_argument("--seeds", nargs="+", type=int, default=[1, 2, 3, 4, 5])
-    parser.add_argument("--steps", type=int, default=1000)
-    parser.add_argument("--nthread", type=int, default=None, help="rollout threads (default: the config's; 0 = cores)")
-    parser.add_argument("--out", type=Path, required=True, help="folder for results.jsonl, log.txt, summary.md")
-    parser.add_argument("overrides", nargs="*", help="config overrides, e.g. walker_walk.horizon=25")
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    logging.basicConfig(
-        level=logging.INFO, format="%(asctime)s %(message)s", handlers=[logging.FileHandler(args.out / "log.txt"), logging.StreamHandler()]
-    )
-    experts = load_experts_config(args.overrides)
-    nthread = experts.nthread if args.nthread is None else args.nthread
-    results = args.out / "results.jsonl"
-    records = [json.loads(line) for line in results.read_text().splitlines() if line.strip()] if results.exists() else []
-    done = {(r["task"], r["seed"]) for r in records}
-    todo = [(task, seed) for task in args.tasks for seed in args.seeds if (task, seed) not in done]
-    log.info("experts: %d episodes to run (%d already in %s), nthread=%d", len(todo), len(done), results, nthread)
-    for task, seed in tqdm(todo, desc="expert episodes"):
-        record = run_episode(task, seed, args.steps, experts.task(task), nthread)
-        record["nthread"] = nthread
-        records.append(record)
-        with results.open("a") as stream:  # appended as they come: the run is resumable
-            stream.write(json.dumps(record) + "\n")
-        log.info("%s seed %d: return %.1f in %.1f s, smoothness %.3f", task, seed, record["return"], record["seconds"], record["action_smoothness"])
-    table = summarise([r for r in records if r["task"] in args.tasks and r["seed"] in args.seeds])
-    (args.out / "summary.md").write_text(table + "\n")
-    print(table)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from stp.registry import Registry
+
 
 @dataclass(frozen=True)
 class RenderConfig:
@@ -169,18 +171,21 @@ class Suite(abc.ABC):
         return load_config(SuiteProtocol, f"suites/{self.name}/{profile}")
 
 
-_REGISTRY: dict[str, str] = {
-    "metaworld": "eval.suites.metaworld:MetaWorldSuite",
-    "dmcontrol": "eval.suites.dmcontrol:DMControlSuite",
-    "kitchen": "eval.suites.kitchen:KitchenSuite",
-}
+def _suite_modules() -> list[str]:
+    """Every module of this package but base: each registers its suite when imported."""
+    import pkgutil
+
+    import eval.suites
+
+    return [f"eval.suites.{m.name}" for m in pkgutil.iter_modules(eval.suites.__path__) if m.name != "base"]
+
+
+# name -> Suite class. A suite is one file in eval/suites/ whose class carries `@register_suite(name)`,
+# plus configs/suites/{name}/{cpu,gpu}.yaml; another package adds one on the `stp.suites` entry point.
+SUITES = Registry("suite", group="stp.suites", modules=_suite_modules)
+register_suite = SUITES.register
 
 
 def get_suite(name: str) -> Suite:
-    """The suite called `name` (imports its simulator lazily)."""
-    import importlib
-
-    if name not in _REGISTRY:
-        raise KeyError(f"unknown suite {name!r}; expected one of {sorted(_REGISTRY)}")
-    module_name, class_name = _REGISTRY[name].split(":")
-    return getattr(importlib.import_module(module_name), class_name)()
+    """An instance of the suite called `name` (its simulator is imported lazily)."""
+    return SUITES.get(name)()

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
+from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, register_suite
 
 TASKS: tuple[str, ...] = ("finger-spin", "reacher-easy", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
 # Returns of the state-based RL experts behind the reference demos (shared/reference/bc-protocols.md).
@@ -190,6 +190,7 @@ def replay_episode(
     return out
 
 
+@register_suite("dmcontrol")
 class DMControlSuite(Suite):
     name = "dmcontrol"
     evaluation_tasks = ("finger-spin", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
@@ -231,7 +232,7 @@ REPLAY_FROM_ENV = "STP_DMCONTROL_REPLAY_FROM"  # set by rerender_dataset; read b
 
 def recorded_actions(root: str | Path) -> dict[tuple[str, int], np.ndarray]:
     """(task, episode_seed) -> (T, A) actions of every episode of a demo dataset at `root`."""
-    from eval.demos import open_dataset
+    from stp.data.lerobot import open_dataset
 
     dataset = open_dataset(root)
     columns = dataset.hf_dataset.select_columns(["action", "episode_seed", "episode_index", "task_index"]).with_format("numpy")
@@ -288,7 +289,7 @@ def rerender_dataset(
     import json
     import os
 
-    from eval.demos import collect_demos
+    from eval.collect import collect_demos
 
     source = Path(source).expanduser().resolve()
     meta = source / "meta" / "stp_demos.json"

@@ -39,7 +39,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
+from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, register_suite
 
 # Suite task name -> FrankaKitchen-v1 task name.
 TASKS: dict[str, str] = {
@@ -224,6 +224,7 @@ class KitchenTaskEnv(TaskEnv):
         self.env.close()
 
 
+@register_suite("kitchen")
 class KitchenSuite(Suite):
     name = "kitchen"
     evaluation_tasks = EVALUATION_TASKS

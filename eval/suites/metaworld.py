@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 import eval  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
+from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, register_suite
 
 # The STP paper's (and CortexBench's) five MetaWorld evaluation tasks.
 EVALUATION_TASKS: tuple[str, ...] = ("assembly", "bin-picking", "button-press-topdown", "drawer-open", "hammer")
@@ -211,6 +211,7 @@ class MetaWorldExpert(Expert):
         return np.clip(action, self.env.action_low, self.env.action_high)
 
 
+@register_suite("metaworld")
 class MetaWorldSuite(Suite):
     name = "metaworld"
     evaluation_tasks = EVALUATION_TASKS

@@ -63,7 +63,7 @@ class DataConfig:
     std: tuple[float, float, float] = IMAGENET_STD
     max_unreadable_fraction: float = 0.1  # stop at start when more of a source's clips than this are unreadable
     num_workers: int = 4
-    cache_dir: str | None = None  # video frame-count index (default ~/.cache/stp/index)
+    cache_dir: str | None = None  # video frame-count index (default $STP_CACHE/index, see stp.io.cache_root)
 
     def validate(self, require_sources: bool = True) -> None:
         """Raise ValueError naming the key of the first bad value (`require_sources=False` for a config

@@ -18,24 +18,21 @@ import csv
 import hashlib
 import json
 import logging
-import os
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from stp.io import atomic_write
+from stp.data.lerobot import is_dataset, open_dataset
+from stp.errors import DataError
+from stp.io import atomic_write, cache_root
 
 log = logging.getLogger(__name__)
 
 VIDEO_EXTENSIONS = (".mp4", ".avi", ".mkv", ".webm", ".mov")
 EGOCLIP_COLUMNS = ("video_uid", "narration_source", "narration_ind", "length")
 INDEX_VERSION = 1
-
-
-class DataError(ValueError):
-    """Data that cannot be used: a missing path, an empty folder, a bad manifest, nothing readable."""
 
 
 @dataclass(frozen=True)
@@ -123,9 +120,8 @@ def _skip(skipped: Counter, reason: str, name: str, detail: str) -> None:
 
 
 def default_cache_dir() -> Path:
-    """`$XDG_CACHE_HOME/stp/index` (default `~/.cache/stp/index`): video frame-count indices live here."""
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "stp" / "index"
+    """`{cache_root()}/index` (stp.io.cache_root): video frame-count indices live here."""
+    return cache_root() / "index"
 
 
 def probe_video(path: Path) -> dict[str, Any]:
@@ -341,7 +337,7 @@ class LeRobotSource(FrameSource):
 
     def __init__(self, root: str | Path, camera_keys: Sequence[str] = (), repo_id: str | None = None):
         root = _check_path(root, "lerobot source")
-        if not (root / "meta" / "info.json").is_file():
+        if not is_dataset(root):
             raise DataError(f"lerobot source {str(root)!r}: no meta/info.json (not a LeRobot v3.0 dataset root)")
         self.name, self.root = str(root), root
         self.repo_id = repo_id or f"local/{root.name}"
@@ -371,10 +367,7 @@ class LeRobotSource(FrameSource):
     @property
     def dataset(self):
         if self._dataset is None:
-            os.environ.setdefault("HF_HUB_OFFLINE", "1")
-            from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
-            self._dataset = LeRobotDataset(self.repo_id, root=self.root, video_backend="pyav")
+            self._dataset = open_dataset(self.root, self.repo_id)
             self._columns = {}
         return self._dataset
 

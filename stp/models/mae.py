@@ -10,7 +10,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from stp.models.vit import Block, LayerNorm, VisionTransformer, init_weights, patchify, sincos_2d
+from stp.models.vit import Block, LayerNorm, VisionTransformer, init_weights, patchify, sincos_2d, unpatchify
 
 
 def insert_mask_tokens(x: torch.Tensor, ids_restore: torch.Tensor, mask_token: torch.Tensor) -> torch.Tensor:
@@ -110,8 +110,23 @@ class MaskedAutoencoderViT(VisionTransformer):
     @torch.no_grad()
     def preview(self, batch: dict[str, torch.Tensor]) -> list[dict[str, torch.Tensor]]:
         """Rows of (input, masked, prediction) images for the reconstruction preview grid."""
-        from stp.models.stp import preview_row
-
         images = batch["frames"][:, 0]
         out = self.reconstruct(images)
         return [preview_row(self, images, out["pred"], out["mask"], "current")]
+
+
+def preview_row(
+    model: VisionTransformer, images: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, label: str
+) -> dict[str, torch.Tensor]:
+    """Input, masked input and prediction (pasted over the visible patches), in the input's normalisation."""
+    p = model.patch_size
+    grid = model.grid_size
+    pred = unnormalize_prediction(images, pred, p, getattr(model, "norm_pix_loss", True))
+    pixel_mask = unpatchify(mask.unsqueeze(-1).expand(-1, -1, p * p * images.shape[1]), p, grid, images.shape[1])
+    prediction = unpatchify(pred, p, grid, images.shape[1])
+    return {
+        "label": label,
+        "input": images,
+        "masked": images * (1 - pixel_mask),  # removed patches shown as the mean colour
+        "prediction": images * (1 - pixel_mask) + prediction * pixel_mask,
+    }

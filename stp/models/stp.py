@@ -22,8 +22,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from stp.models.mae import insert_mask_tokens, reconstruction_loss, unnormalize_prediction
-from stp.models.vit import Attention, Block, LayerNorm, Mlp, VisionTransformer, init_weights, sincos_2d, unpatchify
+from stp.models.mae import insert_mask_tokens, preview_row, reconstruction_loss
+from stp.models.vit import Attention, Block, LayerNorm, Mlp, VisionTransformer, init_weights, sincos_2d
 
 
 class CrossAttention(nn.Module):
@@ -196,20 +196,3 @@ class STPViT(VisionTransformer):
             rows.append(preview_row(self, current, out["pred_current"], out["mask_current"], "current"))
         rows.append(preview_row(self, future, out["pred_future"], out["mask_future"], "future"))
         return rows
-
-
-def preview_row(
-    model: VisionTransformer, images: torch.Tensor, pred: torch.Tensor, mask: torch.Tensor, label: str
-) -> dict[str, torch.Tensor]:
-    """Input, masked input and prediction (pasted over the visible patches), in the input's normalisation."""
-    p = model.patch_size
-    grid = model.grid_size
-    pred = unnormalize_prediction(images, pred, p, getattr(model, "norm_pix_loss", True))
-    pixel_mask = unpatchify(mask.unsqueeze(-1).expand(-1, -1, p * p * images.shape[1]), p, grid, images.shape[1])
-    prediction = unpatchify(pred, p, grid, images.shape[1])
-    return {
-        "label": label,
-        "input": images,
-        "masked": images * (1 - pixel_mask),  # removed patches shown as the mean colour
-        "prediction": images * (1 - pixel_mask) + prediction * pixel_mask,
-    }

@@ -18,7 +18,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from stp.checkpoint import Encoder
+from stp.data.lerobot import open_dataset
+from stp.encoder import Encoder
 
 
 @torch.no_grad()
@@ -138,8 +139,6 @@ def images_from_video(path: str, indices: Sequence[int]) -> tuple[list[np.ndarra
 
 
 def images_from_dataset(root: str, camera: str | None, indices: Sequence[int]) -> tuple[list[np.ndarray], list[str]]:
-    from eval.demos import open_dataset
-
     dataset = open_dataset(root)
     keys = [k for k in dataset.meta.camera_keys]
     key = camera if camera is not None else keys[0]
@@ -199,6 +198,7 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
+    """[CLS] attention maps of encoders, as a PNG grid."""
     parser.add_argument("--encoder", action="append", required=True, help="checkpoint (repeatable; random:vit_tiny_patch16 for a random init)")
     parser.add_argument("--labels", nargs="+", help="row labels, one per --encoder")
     source = parser.add_argument_group("images (one of)")

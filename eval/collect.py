@@ -1,0 +1,427 @@
+"""Expert demonstrations as LeRobot datasets: the worker pool, the seed scheduler and the dataset writer.
+
+Generic over suites: only the Suite interface is used, so `stp demos --suite dmcontrol
+--task walker-walk` works like MetaWorld. One dataset holds one or more tasks:
+
+    observation.images.{camera}     (H, W, 3) uint8 frames (`image` dtype at <= 128 px, else video)
+    observation.state               the suite's proprio vector (the low-dim state if it has none)
+    observation.environment_state   the full low-dim observation
+    action, next.reward, next.success, episode_seed (the reset seed), task (the task name)
+
+Frame t holds the observation before action t; `next.*` are the results of action t.
+fps in info.json is the env's control rate (`env.fps`).
+
+Collection is atomic and resumable. Workers roll episodes out in parallel and each finished
+episode lands in `<root>.partial/episodes/` as `<task>/<seed>.npz` plus a `.json` marker
+(written last, so a killed worker leaves nothing that counts). Re-running the same command
+skips the finished episodes. Only when every task has its episodes is the LeRobot dataset
+written, into `<root>.partial/dataset`, and renamed to `<root>`; the partial folder is then
+removed. So `<root>/meta/info.json` exists only for a complete dataset.
+
+For BC only successful episodes are kept (seeds base_seed, base_seed+1, ... until
+`num_episodes` successes per task; the kept seeds are the first successes in seed order,
+whatever the worker timing); `keep_failed=True` keeps every episode.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import json
+import logging
+import multiprocessing
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+import eval  # noqa: F401  (headless rendering, offline hub)
+from eval.episode import rollout_expert
+from eval.suites.base import RenderConfig, Suite, get_suite
+from stp.data.lerobot import is_dataset, write_dataset
+from stp.io import atomic_write
+
+log = logging.getLogger("stp.demos")
+
+IMAGE_DTYPE_MAX_SIZE = 128  # at or below: PNG frames (`image`); above: video
+SPEC_FILE = "collection.json"
+
+
+# --------------------------------------------------------------------------------------------
+# Workers: each keeps one env + expert per task, closed explicitly when the worker exits
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CollectionSpec:
+    """What makes two collections' episodes interchangeable (stored in the partial folder)."""
+
+    suite: str
+    cameras: tuple[str, ...]
+    image_size: int
+    shadows: bool
+    reflections: bool
+    action_noise: float
+    horizon: int
+    stop_after_success: int | None
+
+
+class _Worker:
+    def __init__(self, spec: CollectionSpec, episodes_dir: Path, keep_failed: bool):
+        self.spec = spec
+        self.episodes_dir = episodes_dir
+        self.keep_failed = keep_failed
+        self.suite: Suite = get_suite(spec.suite)
+        self.envs: dict[str, tuple[Any, Any]] = {}
+
+    def _env(self, task: str):
+        if task not in self.envs:
+            render = RenderConfig(shadows=self.spec.shadows, reflections=self.spec.reflections)
+            env = self.suite.make_env(task, cameras=self.spec.cameras, image_size=self.spec.image_size, render=render)
+            self.envs[task] = (env, self.suite.make_expert(env, action_noise=self.spec.action_noise))
+        return self.envs[task]
+
+    def run(self, task: str, seed: int) -> dict[str, Any]:
+        env, expert = self._env(task)
+        start = time.perf_counter()
+        frames, info = rollout_expert(env, expert, seed, self.spec.horizon, self.spec.stop_after_success)
+        info.update(task=task, seed=int(seed), seconds=time.perf_counter() - start, fps=int(getattr(env, "fps", 30)))
+        info["kept"] = bool(info["success"] or self.keep_failed)
+        folder = self.episodes_dir / _safe(task)
+        folder.mkdir(parents=True, exist_ok=True)
+        if info["kept"]:
+            _atomic_npz(folder / f"{seed}.npz", frames)
+        _atomic_text(folder / f"{seed}.json", json.dumps(info))
+        return info
+
+    def close(self) -> None:
+        for env, _ in self.envs.values():
+            env.close()
+        self.envs.clear()
+
+
+_WORKER: _Worker | None = None
+
+
+def _init_worker(spec: CollectionSpec, episodes_dir: str, keep_failed: bool) -> None:
+    global _WORKER
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _WORKER = _Worker(spec, Path(episodes_dir), keep_failed)
+    # Runs at the worker's normal exit (pool.close + join): frees the GL contexts explicitly.
+    multiprocessing.util.Finalize(None, _WORKER.close, exitpriority=10)
+
+
+def _run_in_worker(job: tuple[str, int]) -> dict[str, Any]:
+    return _WORKER.run(*job)
+
+
+# --------------------------------------------------------------------------------------------
+# Collection
+# --------------------------------------------------------------------------------------------
+def _safe(task: str) -> str:
+    return task.replace("/", "_")
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    with atomic_write(path) as tmp:
+        tmp.write_text(text)
+
+
+def _atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    with atomic_write(path) as tmp, open(tmp, "wb") as file:
+        np.savez(file, **arrays)
+
+
+def _finished(episodes_dir: Path, task: str) -> dict[int, dict[str, Any]]:
+    """Episodes of `task` already on disk (json marker present, frames present if kept)."""
+    done = {}
+    folder = episodes_dir / _safe(task)
+    for marker in folder.glob("*.json") if folder.is_dir() else ():
+        try:
+            info = json.loads(marker.read_text())
+        except json.JSONDecodeError:
+            continue
+        if info.get("kept") and not marker.with_suffix(".npz").is_file():
+            continue
+        done[int(info["seed"])] = info
+    return done
+
+
+@contextlib.contextmanager
+def _lock(path: Path) -> Iterator[None]:
+    """An exclusive lock so two processes never build the same dataset at once."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+class _Scheduler:
+    """Hands out (task, seed) jobs in seed order per task until each task has enough kept episodes.
+
+    A task gets its next seed while kept + pending < wanted (pending ones may still fail), so the
+    set of finished seeds is always a prefix and the kept episodes are the first ones in seed order.
+    """
+
+    def __init__(self, tasks, num_episodes, base_seed, max_attempts, keep_failed, finished):
+        self.num_episodes = num_episodes
+        self.keep_failed = keep_failed
+        self.results = {task: dict(finished[task]) for task in tasks}
+        self.pending: dict[str, int] = {task: 0 for task in tasks}
+        self.next_seed = {task: base_seed for task in tasks}
+        self.last_seed = {task: base_seed + max_attempts - 1 for task in tasks}
+        self.tasks = list(tasks)
+
+    def kept(self, task: str) -> int:
+        return self.selected_count(task)
+
+    def selected_count(self, task: str) -> int:
+        return len(self.selected(task))
+
+    def selected(self, task: str) -> list[int]:
+        seeds = sorted(s for s, info in self.results[task].items() if info["kept"] and (self.keep_failed or info["success"]))
+        return seeds[: self.num_episodes]
+
+    def next_job(self) -> tuple[str, int] | None:
+        for task in self.tasks:
+            while self.next_seed[task] <= self.last_seed[task]:
+                if len(self.selected(task)) + self.pending[task] >= self.num_episodes:
+                    break
+                seed = self.next_seed[task]
+                self.next_seed[task] += 1
+                if seed in self.results[task]:  # finished in an earlier (interrupted) run
+                    continue
+                self.pending[task] += 1
+                return task, seed
+        return None
+
+    def done(self, info: dict[str, Any]) -> None:
+        self.pending[info["task"]] -= 1
+        self.results[info["task"]][info["seed"]] = info
+
+
+def collect_demos(
+    suite_name: str,
+    tasks: str | Sequence[str],
+    root: str | Path,
+    num_episodes: int | None = None,
+    base_seed: int = 0,
+    cameras: Sequence[str] | None = None,
+    image_size: int | None = None,
+    render: RenderConfig | None = None,
+    action_noise: float = 0.0,
+    horizon: int | None = None,
+    stop_after_success: int | None = None,
+    workers: int = 1,
+    keep_failed: bool = False,
+    max_attempts: int | None = None,
+    profile: str = "cpu",
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Roll out the suite's expert and write one LeRobot dataset at `root`; returns a summary.
+
+    Unset arguments come from the suite's protocol (`configs/suites/{suite}/{profile}.yaml`):
+    num_demos, cameras, image_size, render settings, horizon. Episode seeds are base_seed,
+    base_seed + 1, ... per task (at most `max_attempts`, default 3 * num_episodes + 10).
+    """
+    from tqdm import tqdm
+
+    suite = get_suite(suite_name)
+    protocol = suite.protocol(profile)
+    tasks = [tasks] if isinstance(tasks, str) else list(tasks)
+    if not tasks:
+        raise ValueError("no tasks given")
+    unknown = [t for t in tasks if t not in suite.available_tasks()]
+    if unknown:
+        raise KeyError(f"unknown {suite_name} task(s) {unknown}; expected some of {sorted(suite.available_tasks())}")
+    num_episodes = protocol.num_demos if num_episodes is None else int(num_episodes)
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
+    render = protocol.render if render is None else render
+    spec = CollectionSpec(
+        suite=suite_name,
+        cameras=tuple(protocol.cameras if cameras is None else cameras),
+        image_size=int(protocol.image_size if image_size is None else image_size),
+        shadows=bool(render.shadows),
+        reflections=bool(render.reflections),
+        action_noise=float(action_noise),
+        horizon=int(protocol.horizon if horizon is None else horizon),
+        stop_after_success=stop_after_success,
+    )
+    if not spec.cameras:
+        raise ValueError("a demo dataset needs at least one camera")
+    max_attempts = 3 * num_episodes + 10 if max_attempts is None else int(max_attempts)
+
+    root = Path(root).expanduser().resolve()
+    partial = root.with_name(root.name + ".partial")
+    with _lock(root.with_name(root.name + ".lock")):
+        if is_dataset(root) and not overwrite:
+            raise FileExistsError(f"{root} already holds a dataset (pass overwrite=True / --overwrite to rebuild it)")
+        if root.is_dir() and not any(root.iterdir()):
+            root.rmdir()  # an empty folder is no dataset; the finished one is renamed into its place
+        elif root.exists() and not overwrite:
+            raise FileExistsError(f"{root} exists and is not a dataset; choose another root or pass --overwrite")
+        episodes_dir = partial / "episodes"
+        spec_path = partial / SPEC_FILE
+        spec_json = json.dumps(dataclasses.asdict(spec), sort_keys=True)
+        if spec_path.is_file() and spec_path.read_text() != spec_json:
+            log.warning("%s was collected with other settings; discarding its episodes", partial)
+            shutil.rmtree(partial)
+        episodes_dir.mkdir(parents=True, exist_ok=True)
+        _atomic_text(spec_path, spec_json)
+        handler = logging.FileHandler(partial / "collect.log")
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+        log.addHandler(handler)
+        try:
+            finished = {task: _finished(episodes_dir, task) for task in tasks}
+            resumed = sum(len(v) for v in finished.values())
+            if resumed:
+                log.info("resuming: %d finished episodes in %s", resumed, episodes_dir)
+            scheduler = _Scheduler(tasks, num_episodes, base_seed, max_attempts, keep_failed, finished)
+            start = time.perf_counter()
+            bar = tqdm(total=num_episodes * len(tasks), desc=f"demos {suite_name}", disable=not progress, unit="ep")
+            bar.update(sum(scheduler.selected_count(t) for t in tasks))
+            _run_jobs(scheduler, spec, episodes_dir, keep_failed, workers, bar)
+            bar.close()
+            collect_seconds = time.perf_counter() - start
+            target = partial / "dataset"
+            summary = _write_dataset(suite_name, tasks, scheduler, episodes_dir, partial, target, root.name, spec)
+            summary.update(root=str(root), collect_seconds=collect_seconds, workers=workers, resumed_episodes=resumed)
+            log.info("wrote %s: %s", root, json.dumps(summary["tasks"]))
+            _atomic_text(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
+            shutil.copy(partial / "collect.log", target / "meta" / "collect.log")
+            _move_into_place(target, root, overwrite)
+        finally:
+            log.removeHandler(handler)
+            handler.close()
+        shutil.rmtree(partial, ignore_errors=True)
+    return summary
+
+
+def _run_jobs(scheduler: _Scheduler, spec, episodes_dir: Path, keep_failed: bool, workers: int, bar) -> None:
+    def report(info: dict[str, Any]) -> None:
+        before = scheduler.selected_count(info["task"])
+        scheduler.done(info)
+        bar.update(scheduler.selected_count(info["task"]) - before)
+        log.info(
+            "%s seed %d: success=%s first_success=%s length=%d %.1fs",
+            info["task"], info["seed"], info["success"], info["first_success"], info["length"], info["seconds"],
+        )
+
+    if workers <= 1:
+        worker = _Worker(spec, episodes_dir, keep_failed)
+        try:
+            while (job := scheduler.next_job()) is not None:
+                report(worker.run(*job))
+        finally:
+            worker.close()
+        return
+    context = multiprocessing.get_context("spawn")  # a fresh GL context per worker
+    with context.Pool(workers, initializer=_init_worker, initargs=(spec, str(episodes_dir), keep_failed)) as pool:
+        in_flight = []
+        try:
+            while True:
+                while len(in_flight) < 2 * workers and (job := scheduler.next_job()) is not None:
+                    in_flight.append(pool.apply_async(_run_in_worker, (job,)))
+                if not in_flight:
+                    break
+                ready = next((r for r in in_flight if r.ready()), None)
+                if ready is None:
+                    in_flight[0].wait(0.05)
+                    continue
+                in_flight.remove(ready)
+                report(ready.get())
+        finally:
+            pool.close()
+            pool.join()
+
+
+def _features(spec: CollectionSpec, sample: dict[str, np.ndarray]) -> dict[str, dict]:
+    image_dtype = "image" if spec.image_size <= IMAGE_DTYPE_MAX_SIZE else "video"
+    features = {
+        f"observation.images.{camera}": {
+            "dtype": image_dtype,
+            "shape": tuple(sample[f"image.{camera}"].shape[1:]),
+            "names": ["height", "width", "channels"],
+        }
+        for camera in spec.cameras
+    }
+    state_key = "proprio" if sample["proprio"].shape[1] > 0 else "state"
+    features["observation.state"] = {"dtype": "float32", "shape": (sample[state_key].shape[1],), "names": None}
+    features["observation.environment_state"] = {"dtype": "float32", "shape": (sample["state"].shape[1],), "names": None}
+    features["action"] = {"dtype": "float32", "shape": (sample["action"].shape[1],), "names": None}
+    features["next.reward"] = {"dtype": "float32", "shape": (1,), "names": None}
+    features["next.success"] = {"dtype": "bool", "shape": (1,), "names": None}
+    features["episode_seed"] = {"dtype": "int64", "shape": (1,), "names": None}
+    return features
+
+
+def _move_into_place(target: Path, root: Path, overwrite: bool) -> None:
+    """Rename the finished dataset to `root` (replacing an old one only with `overwrite`)."""
+    if not root.exists():
+        os.replace(target, root)
+        return
+    if not overwrite:
+        raise FileExistsError(f"{root} appeared while collecting; not replacing it")
+    old = root.with_name(root.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    os.replace(root, old)
+    os.replace(target, root)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path, partial: Path, target: Path, name: str, spec):
+    """Write the kept episodes (task order, then seed order) as one LeRobot dataset at `target`."""
+    selected = [(task, seed) for task in tasks for seed in scheduler.selected(task)]
+    if not selected:
+        raise RuntimeError(f"the {suite_name} expert kept no episode of {tasks} (see {partial / 'collect.log'})")
+    per_task = {}
+    for task in tasks:
+        results = scheduler.results[task].values()
+        per_task[task] = {
+            "attempted": len(results),
+            "expert_success_rate": float(np.mean([r["success"] for r in results])) if results else 0.0,
+            "kept": len(scheduler.selected(task)),
+            "seeds": scheduler.selected(task),
+        }
+        if per_task[task]["kept"] < scheduler.num_episodes:
+            log.warning("%s: only %d of %d episodes kept after %d attempts", task, per_task[task]["kept"], scheduler.num_episodes, len(results))
+        log.info("%s: expert success %.2f over %d episodes", task, per_task[task]["expert_success_rate"], len(results))
+
+    with np.load(episodes_dir / _safe(selected[0][0]) / f"{selected[0][1]}.npz") as archive:
+        first = {key: archive[key] for key in archive.files}
+    fps = int(scheduler.results[selected[0][0]][selected[0][1]]["fps"])
+    state_key = "proprio" if first["proprio"].shape[1] > 0 else "state"
+
+    def episode_frames(task: str, seed: int):
+        with np.load(episodes_dir / _safe(task) / f"{seed}.npz") as archive:
+            data = {key: archive[key] for key in archive.files}  # NpzFile re-reads on every access
+        for t in range(data["action"].shape[0]):
+            frame = {f"observation.images.{camera}": data[f"image.{camera}"][t] for camera in spec.cameras}
+            frame.update({
+                "observation.state": data[state_key][t],
+                "observation.environment_state": data["state"][t],
+                "action": data["action"][t],
+                "next.reward": data["reward"][t : t + 1],
+                "next.success": data["success"][t : t + 1],
+                "episode_seed": np.array([seed], dtype=np.int64),
+                "task": task,
+            })
+            yield frame
+
+    frames_total = write_dataset(target, name, fps, _features(spec, first), (episode_frames(t, s) for t, s in selected))
+    return {
+        "suite": suite_name,
+        "episodes": len(selected),
+        "frames": frames_total,
+        "fps": fps,
+        "spec": dataclasses.asdict(spec),
+        "tasks": per_task,
+    }

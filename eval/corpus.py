@@ -1,0 +1,99 @@
+"""The default pre-training corpus: which MetaWorld tasks and episodes make it, and building it.
+
+Noisy MetaWorld experts on tasks other than the evaluation ones, every episode kept. Where it lives
+is stp/data/corpus.py (the data layer); this module is registered there as the corpus builder
+(entry point `stp.corpus`), so `stp pretrain` without data renders it on first use.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any, Sequence
+
+from eval.collect import collect_demos
+from eval.suites.base import RenderConfig
+from stp.data.corpus import default_corpus_root
+from stp.data.lerobot import is_dataset
+
+log = logging.getLogger("stp.demos")
+
+# Twelve tasks with varied objects and motions. None shares its object with an evaluation
+# task (assembly/disassemble, bin-picking, button-press-topdown(-wall), drawer-open/close, hammer).
+CORPUS_TASKS: tuple[str, ...] = (
+    "basketball", "box-close", "coffee-push", "dial-turn", "door-open", "faucet-open",
+    "lever-pull", "pick-place", "plate-slide", "push", "sweep-into", "window-open",
+)
+CORPUS_EPISODES = 4  # per task
+CORPUS_HORIZON = 150  # steps at most; noisy experts solve these tasks in ~40-140 steps
+CORPUS_STOP_AFTER_SUCCESS = 10  # a video of a finished task is a still image: stop soon after
+CORPUS_NOISE = 0.3  # Gaussian action noise (actions in [-1, 1]): varied motion, most still succeed
+CORPUS_IMAGE_SIZE = 112
+CORPUS_SEED = 10_000  # seeds disjoint from the evaluation seeds (100-400)
+
+
+def held_out_tasks(evaluation_tasks: Sequence[str]) -> set[str]:
+    """Evaluation tasks and the variants that share their objects (kept out of the corpus)."""
+    from eval.suites.metaworld import all_tasks
+
+    related = {"assembly": ["disassemble"], "drawer-open": ["drawer-close"]}
+    held = set(evaluation_tasks)
+    for task in evaluation_tasks:
+        held.update(t for t in all_tasks() if t.startswith(task))
+        held.update(related.get(task, []))
+    return held
+
+
+def corpus_tasks() -> tuple[str, ...]:
+    """The corpus' tasks; asserts that no evaluation task (or close variant) is among them."""
+    from eval.suites.metaworld import EVALUATION_TASKS
+
+    overlap = set(CORPUS_TASKS) & held_out_tasks(EVALUATION_TASKS)
+    if overlap:
+        raise ValueError(f"corpus tasks {sorted(overlap)} overlap the evaluation tasks")
+    return CORPUS_TASKS
+
+
+
+def build_corpus(
+    root: str | Path | None = None,
+    tasks: Sequence[str] | None = None,
+    episodes: int = CORPUS_EPISODES,
+    horizon: int = CORPUS_HORIZON,
+    image_size: int = CORPUS_IMAGE_SIZE,
+    workers: int = 2,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Render the corpus (every episode kept, success or not) into one LeRobot dataset."""
+    from eval.suites.metaworld import EVALUATION_TASKS
+
+    tasks = corpus_tasks() if tasks is None else tuple(tasks)
+    overlap = set(tasks) & held_out_tasks(EVALUATION_TASKS)
+    if overlap:
+        raise ValueError(f"the corpus must not contain evaluation tasks; got {sorted(overlap)}")
+    return collect_demos(
+        "metaworld", tasks, default_corpus_root() if root is None else root, num_episodes=episodes,
+        base_seed=CORPUS_SEED, cameras=("top_cap2",), image_size=image_size, render=RenderConfig(),
+        action_noise=CORPUS_NOISE, horizon=horizon, stop_after_success=CORPUS_STOP_AFTER_SUCCESS,
+        workers=workers, keep_failed=True, overwrite=overwrite, progress=progress,
+    )
+
+
+def ensure_corpus(root: str | Path | None = None, workers: int = 2) -> Path:
+    """The default corpus' root, rendered on first use (a few minutes on 2 cores) and cached."""
+    root = (default_corpus_root() if root is None else Path(root)).expanduser().resolve()
+    summary = root / "meta" / "stp_demos.json"
+    if summary.is_file():
+        spec = json.loads(summary.read_text()).get("spec", {})
+        if spec.get("action_noise") != CORPUS_NOISE or spec.get("horizon") != CORPUS_HORIZON:
+            log.warning("%s was rendered with other corpus settings (%s); `stp demos --corpus --overwrite` rebuilds it",
+                        root, spec)
+    if not is_dataset(root):
+        log.info("rendering the default video corpus into %s (first use)", root)
+        try:
+            build_corpus(root, workers=workers)
+        except FileExistsError:  # another process finished it while we waited for the lock
+            pass
+    return root

@@ -1,0 +1,66 @@
+"""The one reader and writer of LeRobot v3.0 datasets (local roots, offline, PyAV video decoding).
+
+A dataset is finished when `{root}/meta/info.json` exists: writers build it elsewhere (e.g.
+`{root}.partial/dataset`) and rename it into place, so every reader checks only `is_dataset`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+from pathlib import Path
+from typing import Any, Iterable
+
+from stp.errors import DataError
+
+# LeRobot warns at import that torchcodec cannot load without system FFmpeg; we decode with pyav.
+logging.getLogger("lerobot.utils.import_utils").setLevel(logging.ERROR)
+
+
+def is_dataset(root: str | Path) -> bool:
+    """Whether `root` holds a finished LeRobot dataset."""
+    return (Path(root).expanduser() / "meta" / "info.json").is_file()
+
+
+def open_dataset(root: str | Path, repo_id: str | None = None):
+    """The LeRobot dataset at `root`, read offline; a DataError when `root` is not a finished dataset."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(root).expanduser()
+    if not is_dataset(root):
+        hint = ""
+        if root.with_name(root.name + ".partial").exists():
+            hint = f" (an unfinished collection is in {root.name}.partial: re-run the same command to resume it)"
+        raise DataError(f"{root}: not a LeRobot dataset, {root / 'meta' / 'info.json'} is missing{hint}")
+    return LeRobotDataset(repo_id=repo_id or f"local/{root.name}", root=root, video_backend="pyav")
+
+
+def write_dataset(
+    root: str | Path, name: str, fps: int, features: dict[str, dict], episodes: Iterable[Iterable[dict[str, Any]]]
+) -> int:
+    """Write `episodes` (each an iterable of frame dicts, `task` included) as a new dataset `local/{name}`
+    at `root` (anything there is replaced); returns the number of frames. Not atomic: write to a
+    scratch root and rename it into place."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(root)
+    shutil.rmtree(root, ignore_errors=True)  # a write killed half-way starts over
+    dataset = LeRobotDataset.create(
+        repo_id=f"local/{name}", fps=fps, features=features, root=root,
+        use_videos=any(f["dtype"] == "video" for f in features.values()), image_writer_threads=2,
+    )
+    frames = 0
+    try:
+        for episode in episodes:
+            for frame in episode:
+                dataset.add_frame(frame)
+                frames += 1
+            dataset.save_episode()
+    finally:
+        dataset.finalize()
+    images = root / "images"  # LeRobot's scratch folder for PNGs, empty once embedded
+    if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
+        shutil.rmtree(images)
+    return frames

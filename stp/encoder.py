@@ -1,0 +1,79 @@
+"""The frozen image encoder every evaluation uses: a backbone plus its preprocessing.
+
+One class for every checkpoint format (stp.formats): ViT encoders of the project, released and
+foreign checkpoints, random inits and MaskViT's trunk all come out of `stp.load_encoder` as an Encoder.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from stp.data.transforms import IMAGENET_MEAN, IMAGENET_STD
+
+
+class Encoder(nn.Module):
+    """A frozen image encoder with its preprocessing.
+
+    `encoder(images)` maps normalised (B, 3, H, W) floats at `image_size` to (B, D) features
+    ([CLS] after the final norm). `encoder.preprocess(frames)` turns uint8 (B, H, W, 3) frames
+    (numpy or torch) into such inputs: resize (antialiased bilinear) and mean/std normalisation.
+    """
+
+    def __init__(
+        self,
+        backbone: nn.Module,
+        image_size: int,
+        mean: tuple[float, ...] = IMAGENET_MEAN,
+        std: tuple[float, ...] = IMAGENET_STD,
+        name: str = "encoder",
+        source: str = "",
+        embed_dim: int | None = None,
+    ):
+        super().__init__()
+        self.backbone = backbone
+        self.image_size = int(image_size)
+        self.mean = tuple(float(m) for m in mean)
+        self.std = tuple(float(s) for s in std)
+        self.name = name
+        self.source = source
+        self.embed_dim = int(embed_dim or backbone.embed_dim)
+        self.register_buffer("_mean", torch.tensor(self.mean).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("_std", torch.tensor(self.std).view(1, 3, 1, 1), persistent=False)
+        self._fingerprint: str | None = None
+        self.freeze()
+
+    def freeze(self) -> "Encoder":
+        self.requires_grad_(False)
+        return self.eval()
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.backbone(images)
+
+    def preprocess(self, frames: np.ndarray | torch.Tensor) -> torch.Tensor:
+        x = torch.as_tensor(np.ascontiguousarray(frames) if isinstance(frames, np.ndarray) else frames)
+        if x.ndim == 3:
+            x = x.unsqueeze(0)
+        if x.ndim != 4 or x.shape[-1] != 3:
+            raise ValueError(f"expected uint8 frames (B, H, W, 3), got shape {tuple(x.shape)}")
+        x = x.to(self._mean.device).permute(0, 3, 1, 2).float().div_(255.0)
+        if tuple(x.shape[-2:]) != (self.image_size, self.image_size):
+            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
+        return (x - self._mean) / self._std
+
+    @property
+    def fingerprint(self) -> str:
+        """A hash of the weights and preprocessing: the key for embedding caches."""
+        if self._fingerprint is None:
+            digest = hashlib.sha256()
+            digest.update(json.dumps([self.image_size, self.mean, self.std, type(self.backbone).__name__]).encode())
+            for name, tensor in sorted(self.backbone.state_dict().items()):
+                digest.update(name.encode())
+                digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+            self._fingerprint = digest.hexdigest()[:16]
+        return self._fingerprint

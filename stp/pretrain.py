@@ -1,0 +1,156 @@
+"""`stp pretrain` / `stp post-pretrain`: a model and a dataset from a TrainConfig, then the one loop.
+
+`init_from` starts from any checkpoint `stp.load_encoder` reads: the encoder architecture comes from
+the checkpoint, the decoders' sizes from the objective's `adapt` (stp.models), so that a checkpoint's
+decoders load too (the released STP `.pth`). Without data sources the default corpus is used
+(stp/data/corpus.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn as nn
+
+from stp.checkpoint import CheckpointError, infer_vit_arguments, read_checkpoint, resample_pos_embed
+from stp.config import CONFIG_ROOT, ConfigError, load_config
+from stp.data import SourceConfig, build_dataset
+from stp.data.corpus import default_sources
+from stp.data.lerobot import is_dataset
+from stp.models import OBJECTIVES, create_model, parse_model_name
+from stp.models.vit import VIT_SIZES
+from stp.train import train
+from stp.train_config import TrainConfig
+
+log = logging.getLogger("stp.train")
+
+
+def build_model(cfg: TrainConfig) -> nn.Module:
+    kwargs = dict(cfg.model.kwargs)
+    kwargs.setdefault("img_size", cfg.data.image_size)
+    try:
+        return create_model(cfg.model.name, **kwargs)
+    except (ValueError, TypeError) as error:
+        raise ConfigError(f"model: {error}") from None
+
+
+def init_model_from(path: str, cfg: TrainConfig) -> tuple[nn.Module, list[str]]:
+    """A model of `cfg.model.name`'s objective initialised from any ViT checkpoint.
+
+    Tensors present in the checkpoint with matching shapes are loaded (the released STP `.pth` brings
+    its decoders too); the rest stay freshly initialised and are reported. The encoder architecture
+    (width, depth, patch) is taken from the checkpoint, the decoder sizes from the objective's `adapt`.
+    """
+    state, config = read_checkpoint(path)
+    objective = OBJECTIVES.get(parse_model_name(cfg.model.name)[0])
+    arguments = infer_vit_arguments(state, path)
+    size = next((name for name, (width, _, _) in VIT_SIZES.items() if width == arguments["embed_dim"]), None)
+    if size is None:
+        raise CheckpointError(f"{path}: encoder width {arguments['embed_dim']} is not a standard ViT width")
+    name = f"{objective.name}_vit_{size}_patch{arguments['patch_size']}"
+    kwargs = dict(cfg.model.kwargs)
+    if config is not None and config["model_name"] == name:
+        kwargs = {**config["model_kwargs"], **kwargs}
+    kwargs.update(depth=arguments["depth"], num_heads=arguments["num_heads"], mlp_ratio=arguments["mlp_ratio"])
+    if objective.adapt is not None:
+        kwargs = objective.adapt(state, kwargs)
+    kwargs["img_size"] = cfg.data.image_size
+    model = create_model(name, **kwargs)
+    own = model.state_dict()
+    if arguments["img_size"] != cfg.data.image_size:
+        state = dict(state)
+        state["pos_embed"] = resample_pos_embed(state["pos_embed"], model.grid_size)
+        state.pop("decoder_pos_embed", None)  # fixed sin-cos: the new model already has it for its grid
+    loadable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
+    model.load_state_dict(loadable, strict=False)
+    fresh = sorted({k.split(".")[0] for k in own if k not in loadable and own[k].requires_grad})
+    return model, fresh
+
+
+def run_training(cfg: TrainConfig, resume: bool = False) -> Path:
+    if not cfg.data.sources:
+        cfg.data.sources = default_sources()
+    dataset = build_dataset(cfg.data, seed=cfg.seed)
+    extra: dict[str, Any] = {}
+    torch.manual_seed(cfg.seed)  # the same initial weights in every process and every rerun
+    if cfg.init_from:
+        model, fresh = init_model_from(cfg.init_from, cfg)
+        extra["init_from"] = cfg.init_from
+        log.info("initialised from %s; freshly initialised: %s", cfg.init_from, fresh or "nothing")
+    else:
+        model = build_model(cfg)
+    return train(model, dataset, cfg, resume=resume, checkpoint_extra=extra)
+
+
+# --------------------------------------------------------------------------------------------
+# Commands
+# --------------------------------------------------------------------------------------------
+def _common_arguments(parser: argparse.ArgumentParser, default_config: str | None, config_help: str) -> None:
+    parser.add_argument("--config", default=default_config, help=f"config under configs/ or a YAML path ({config_help})")
+    parser.add_argument("--data", action="append", default=[], metavar="PATH",
+                        help="data source (repeatable): a video folder, a LeRobot dataset root, or MANIFEST.csv@FRAME_ROOT for EgoClip frames")
+    parser.add_argument("--run-dir", help="output folder (default from the config)")
+    parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint in the run folder")
+    parser.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. optim.base_lr=3e-4 max_steps=100")
+
+
+def source_from_argument(text: str) -> SourceConfig:
+    """`MANIFEST.csv@ROOT` -> EgoClip; a folder with meta/info.json -> LeRobot; else a video folder or file."""
+    if "@" in text and text.split("@", 1)[0].endswith(".csv"):
+        manifest, root = text.split("@", 1)
+        return SourceConfig(kind="egoclip", path=root, manifest=manifest)
+    path = Path(text).expanduser()
+    if is_dataset(path):
+        return SourceConfig(kind="lerobot", path=str(path))
+    return SourceConfig(kind="videos", path=str(path))
+
+
+def _load(args: argparse.Namespace, extra_overrides: list[str]) -> TrainConfig:
+    cfg = load_config(TrainConfig, args.config, [*extra_overrides, *args.overrides])
+    if args.data:
+        cfg.data.sources = [source_from_argument(text) for text in args.data]
+    if args.run_dir:
+        cfg.run_dir = args.run_dir
+    return cfg
+
+
+def _pretrain(args: argparse.Namespace) -> int:
+    cfg = _load(args, [])
+    path = run_training(cfg, resume=args.resume)
+    print(f"checkpoint: {path}")
+    return 0
+
+
+def _post_pretrain(args: argparse.Namespace) -> int:
+    config = args.config or f"post_pretrain/{args.suite}_{args.profile}"
+    args.config = config
+    cfg = _load(args, [f"init_from={args.init}"])
+    if not args.data and not cfg.data.sources:
+        raise ConfigError("post-pretrain needs demonstration datasets: --data PATH (LeRobot demos from `stp demos`)")
+    path = run_training(cfg, resume=args.resume)
+    print(f"checkpoint: {path}")
+    return 0
+
+
+def register_pretrain(parser: argparse.ArgumentParser) -> None:
+    """Pre-train an encoder (MAE or STP) on videos, frames or LeRobot datasets."""
+    _common_arguments(parser, "pretrain/cpu_stp", "default pretrain/cpu_stp")
+    parser.set_defaults(func=_pretrain)
+
+
+def post_pretrain_suites() -> list[str]:
+    """The suites with a post-pre-training recipe: configs/post_pretrain/{suite}_{profile}.yaml."""
+    return sorted({p.stem.rsplit("_", 1)[0] for p in (CONFIG_ROOT / "post_pretrain").glob("*_*.yaml")})
+
+
+def register_post_pretrain(parser: argparse.ArgumentParser) -> None:
+    """Continue pre-training a checkpoint on task demonstrations."""
+    _common_arguments(parser, None, "default post_pretrain/{suite}_{profile}")
+    parser.add_argument("--init", required=True, help="checkpoint to start from (any ViT checkpoint load_encoder accepts)")
+    parser.add_argument("--suite", default="metaworld", choices=post_pretrain_suites())
+    parser.add_argument("--profile", default="cpu", choices=["cpu", "gpu"])
+    parser.set_defaults(func=_post_pretrain)

@@ -1,0 +1,58 @@
+"""The configs of a pre-training run: model, optimiser recipe, data, schedule, run folder (configs/pretrain/)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from stp.data import DataConfig
+
+
+@dataclass
+class ModelConfig:
+    name: str = "stp_vit_tiny_patch16"  # see stp.models; the image size comes from data.image_size
+    kwargs: dict[str, Any] = field(default_factory=dict)  # constructor overrides (mask ratios, decoder size, ...)
+
+
+@dataclass
+class OptimConfig:
+    base_lr: float = 1.5e-4  # lr = base_lr * effective_batch_size / 256
+    lr: float | None = None  # absolute peak lr (overrides base_lr)
+    min_lr: float = 0.0
+    weight_decay: float = 0.05
+    betas: tuple[float, float] = (0.9, 0.95)
+    warmup_epochs: float = 5.0
+    warmup_steps: int | None = None  # overrides warmup_epochs
+    clip_grad: float | None = None
+
+
+@dataclass
+class TrainConfig:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    batch_size: int = 64  # per process and micro-step
+    effective_batch_size: int | None = None  # if set, accumulation = effective / (batch_size * world size)
+    accum_iter: int = 1
+    epochs: float = 1.0
+    max_steps: int | None = None  # optimizer steps; overrides epochs
+    amp: str = "auto"  # auto (bf16 on CUDA, off on CPU) | bf16 | fp16 | none
+    seed: int = 0
+    run_dir: str = "runs/pretrain"
+    init_from: str | None = None  # start from a checkpoint (post-pre-training)
+    checkpoint_every: int = 500
+    keep_last: int = 2
+    log_every: int = 10
+    preview_every: int = 500
+    deterministic: bool = False
+    threads: int | None = None  # intra-op threads of the main process (default: torch's)
+
+    def validate(self) -> None:
+        if self.amp not in ("auto", "bf16", "fp16", "none"):
+            raise ValueError(f"amp must be auto, bf16, fp16 or none, got {self.amp!r}")
+        for key in ("batch_size", "accum_iter", "checkpoint_every", "keep_last", "log_every", "preview_every"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        if self.max_steps is None and self.epochs <= 0:
+            raise ValueError("give epochs > 0 or max_steps")
+        self.data.validate(require_sources=False)  # sources may come from the command line or the default corpus
