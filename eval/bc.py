@@ -1,7 +1,7 @@
 """Behaviour cloning on a frozen encoder with periodic seeded evaluation (`stp bc`).
 
 One run = one (encoder, suite, task, seed). The protocol (`configs/suites/{suite}/{profile}.yaml`,
-a `SuiteProtocol`, plus `--set key=value` overrides) gives the demos, cameras, history window,
+a `SuiteProtocol`, plus `protocol_overrides`, shortcut `--set key=value`) gives the demos, cameras, history window,
 proprio, BC epochs / batch / lr (STP paper Table 6), the evaluation cadence and the rollouts.
 Training is the reference's: MSE on actions, Adam, `max(1, N // batch)` minibatches per epoch
 (here drawn as a shuffled pass, not with replacement). The policy is evaluated every
@@ -37,15 +37,16 @@ from eval.features import DemoData, history_indices, load_demos, load_frames, po
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
 from eval.suites.base import SuiteProtocol
-from stp.errors import DataError
-from stp.io import atomic_write
+from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
+from stp.errors import ConfigError, DataError
+from stp.io import append_jsonl, atomic_write, read_jsonl
 
 log = logging.getLogger("stp.bc")
 
 
 @dataclass
 class BCConfig:
-    """What `stp bc` runs; saved as {out}/config.yaml next to the resolved protocol."""
+    """What `stp bc` runs (configs/bc/default.yaml + overrides); saved as {out}/config.yaml next to the resolved protocol."""
 
     encoder: str  # checkpoint path, or random:<arch>[:<image_size>]
     demos: str  # a LeRobot dataset, or a folder of them named by task (demos/{suite}/{task})
@@ -53,7 +54,7 @@ class BCConfig:
     suite: str = "metaworld"
     profile: str = "cpu"
     protocol_file: str = ""  # a SuiteProtocol YAML instead of configs/suites/{suite}/{profile}.yaml
-    overrides: tuple[str, ...] = ()  # protocol overrides, e.g. ("bc_epochs=10", "episodes=2")
+    protocol_overrides: tuple[str, ...] = ()  # SuiteProtocol key=value, e.g. ("bc_epochs=10", "episodes=2")
     tasks: tuple[str, ...] = ()  # default: the protocol's tasks
     seeds: tuple[int, ...] = ()  # default: the protocol's seeds
     name: str = ""  # encoder name in results (default: from the checkpoint)
@@ -65,12 +66,10 @@ class BCConfig:
 
 
 def load_protocol(config: BCConfig) -> SuiteProtocol:
-    from stp.config import load_config
-
     source = config.protocol_file or f"suites/{config.suite}/{config.profile}"
-    protocol = load_config(SuiteProtocol, source, list(config.overrides))
+    protocol = load_config(SuiteProtocol, source, list(config.protocol_overrides))
     if protocol.suite != config.suite:
-        raise ValueError(f"protocol {source} is for suite {protocol.suite!r}, not {config.suite!r}")
+        raise ConfigError(f"protocol {source} is for suite {protocol.suite!r}, not {config.suite!r}")
     return protocol
 
 
@@ -119,8 +118,6 @@ def check_demos(root: Path, protocol: SuiteProtocol) -> None:
 
 
 def protocol_record(protocol: SuiteProtocol) -> dict[str, Any]:
-    from stp.config import to_dict
-
     data = to_dict(protocol)
     data.pop("tasks", None)
     data.pop("seeds", None)
@@ -133,26 +130,8 @@ def run_id(encoder_info: dict[str, Any], task: str, seed: int, mode: str, profil
 
 
 def completed_runs(path: Path) -> set[str]:
-    """run_ids with a final record in a results JSONL file."""
-    if not path.is_file():
-        return set()
-    done = set()
-    for line in path.read_text().splitlines():
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut by a kill; the run is redone
-        if record.get("final"):
-            done.add(record["run_id"])
-    return done
-
-
-def append_record(path: Path, record: dict[str, Any]) -> None:
-    """One JSON line, flushed and fsynced (appending a line is atomic enough for one writer)."""
-    with path.open("a") as handle:
-        handle.write(json.dumps(record) + "\n")
-        handle.flush()
-        os.fsync(handle.fileno())
+    """run_ids with a final record in a results JSONL file (a line cut by a kill is redone)."""
+    return {record["run_id"] for record in read_jsonl(path) if record.get("final")}
 
 
 def evaluation_epochs(epochs: int, every: int) -> list[int]:
@@ -328,7 +307,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "episode_results": [[r["seed"], r["success"], r["success_any"], round(r["episode_return"], 4)] for r in summary["episodes_detail"]],
         }
-        append_record(results, record)
+        append_jsonl(results, record)
         records.append(record)
         log.info("%s seed %d epoch %d: %s %.1f (success_any %.1f, return %.1f), loss %.5f, eval %.1fs",
                  task, seed, epoch, protocol.metric, summary["value"], summary["success_any"], summary["return"], train_loss,
@@ -352,8 +331,6 @@ def save_policy(path: Path, policy: torch.nn.Module, meta: dict[str, Any]) -> No
 
 def run_bc(config: BCConfig) -> list[dict[str, Any]]:
     """Run every (task, seed) of `config` not already complete; returns the new records."""
-    from stp.config import save_config
-
     protocol = load_protocol(config)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -379,35 +356,31 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
         handler.close()
 
 
+SHORTCUTS = (
+    Shortcut("--encoder", "encoder", "checkpoint (folder/.pth/.safetensors), FORMAT:PATH or random:<arch>[:<image_size>]"),
+    Shortcut("--demos", "demos", "a LeRobot demo dataset, or a folder of them per task (demos/{suite})"),
+    Shortcut("--out", "out", "run folder: config.yaml, bc.log, results.jsonl, policies/"),
+    Shortcut("--suite", "suite", "suite name"),
+    Shortcut("--profile", "profile", "protocol configs/suites/{suite}/{profile}.yaml"),
+    Shortcut("--task", "tasks", "task (default: the protocol's)", "append"),
+    Shortcut("--seed", "seeds", "base seed (default: the protocol's)", "append", int),
+    Shortcut("--set", "protocol_overrides", "protocol override KEY=VALUE, e.g. --set bc_epochs=10", "append"),
+    Shortcut("--name", "name", "encoder name in the results"),
+    Shortcut("--finetune", "finetune", "train the encoder end to end (protocol finetune_lr / finetune_batch_size)", "true"),
+    Shortcut("--workers", "workers", "env worker processes for the rollouts (0: in this process)", type=int),
+    Shortcut("--no-progress", "progress", "no progress bars", "false"),
+)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Train and evaluate behaviour cloning on a frozen encoder."""
-    parser.add_argument("--encoder", required=True, help="checkpoint (folder/.pth/.safetensors) or random:<arch>[:<image_size>]")
-    parser.add_argument("--demos", required=True, help="a LeRobot demo dataset, or a folder of them per task (demos/{suite})")
-    parser.add_argument("--out", default="runs/bc", help="run folder: config.yaml, bc.log, results.jsonl, policies/")
-    parser.add_argument("--suite", default="metaworld")
-    parser.add_argument("--profile", default="cpu", help="protocol configs/suites/{suite}/{profile}.yaml")
-    parser.add_argument("--protocol", default="", help="a SuiteProtocol YAML file instead of the profile's")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="protocol override (repeatable), e.g. --set bc_epochs=10 --set episodes=2")
-    parser.add_argument("--task", dest="tasks", action="append", default=[], help="task (repeatable; default: the protocol's)")
-    parser.add_argument("--seed", dest="seeds", action="append", type=int, default=[], help="base seed (repeatable; default: the protocol's)")
-    parser.add_argument("--name", default="", help="encoder name in the results")
-    parser.add_argument("--finetune", action="store_true", help="train the encoder end to end (protocol finetune_lr / finetune_batch_size)")
-    parser.add_argument("--workers", type=int, default=2, help="env worker processes for the rollouts (0: in this process)")
-    parser.add_argument("--cache-dir", default="", help="embedding cache folder")
-    parser.add_argument("--device", default="auto")
-    parser.add_argument("--no-progress", dest="progress", action="store_false")
+    add_config_arguments(parser, "bc/default", SHORTCUTS, "encoder=random:vit_tiny_patch16 protocol_overrides=[episodes=2]")
     parser.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    config = BCConfig(
-        encoder=args.encoder, demos=args.demos, out=args.out, suite=args.suite, profile=args.profile,
-        protocol_file=args.protocol, overrides=tuple(args.overrides), tasks=tuple(args.tasks), seeds=tuple(args.seeds),
-        name=args.name, finetune=args.finetune, workers=args.workers, cache_dir=args.cache_dir, device=args.device,
-        progress=args.progress,
-    )
+    config = config_from_args(BCConfig, args)
     records = run_bc(config)
     finals = [r for r in records if r["final"]]
     for r in finals:

@@ -178,9 +178,6 @@ class _Scheduler:
         self.last_seed = {task: base_seed + max_attempts - 1 for task in tasks}
         self.tasks = list(tasks)
 
-    def kept(self, task: str) -> int:
-        return self.selected_count(task)
-
     def selected_count(self, task: str) -> int:
         return len(self.selected(task))
 

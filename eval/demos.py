@@ -9,63 +9,102 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 from eval.collect import collect_demos
 from eval.corpus import build_corpus
 from eval.suites.base import RenderConfig, get_suite
+from stp.config import Shortcut, add_config_arguments, config_from_args
 from stp.data.corpus import default_corpus_root
 from stp.data.lerobot import is_dataset
 
 
+@dataclass
+class DemosConfig:
+    """What `stp demos` collects (configs/demos/default.yaml + overrides). Unset (None / empty) settings
+    come from the suite's protocol configs/suites/{suite}/{profile}.yaml."""
+
+    suite: str = "metaworld"
+    tasks: tuple[str, ...] = ()  # default: the suite's evaluation tasks
+    root: str = ""  # with several tasks one dataset per task under it, unless one_dataset (default demos/{suite})
+    profile: str = "cpu"
+    episodes: int | None = None  # kept episodes per task (default: the protocol's num_demos)
+    base_seed: int = 0  # episode seeds are base_seed, base_seed + 1, ...
+    cameras: tuple[str, ...] = ()
+    image_size: int | None = None
+    horizon: int | None = None
+    shadows: bool | None = None  # None (both): the protocol's render settings; use the same for evaluation
+    reflections: bool | None = None
+    action_noise: float = 0.0  # std of Gaussian noise added to expert actions
+    stop_after_success: int | None = None  # end an episode this many steps after the first success
+    keep_failed: bool = False
+    one_dataset: bool = False  # all tasks in one dataset at root
+    workers: int = 1  # worker processes rendering in parallel
+    overwrite: bool = False
+    corpus: bool = False  # build the default pre-training video corpus instead
+
+    def validate(self) -> None:
+        if self.workers < 1:
+            raise ValueError(f"workers must be >= 1, got {self.workers}")
+
+
+SHORTCUTS = (
+    Shortcut("--suite", "suite", "suite name"),
+    Shortcut("--task", "tasks", "task name (default: the suite's evaluation tasks)", "append"),
+    Shortcut("--root", "root", "dataset folder (default demos/{suite})"),
+    Shortcut("--profile", "profile", "protocol giving the defaults (configs/suites/{suite}/{profile}.yaml)"),
+    Shortcut("--episodes", "episodes", "kept episodes per task", type=int),
+    Shortcut("--base-seed", "base_seed", "first episode seed", type=int),
+    Shortcut("--camera", "cameras", "camera (default: the protocol's)", "append"),
+    Shortcut("--image-size", "image_size", "image size", type=int),
+    Shortcut("--horizon", "horizon", "steps per episode at most", type=int),
+    Shortcut("--keep-failed", "keep_failed", "keep unsuccessful episodes too", "true"),
+    Shortcut("--workers", "workers", "worker processes rendering in parallel", type=int),
+    Shortcut("--overwrite", "overwrite", "replace an existing dataset", "true"),
+    Shortcut("--corpus", "corpus", "build the default pre-training video corpus instead", "true"),
+)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Collect expert demonstrations (or the default video corpus) into LeRobot datasets."""
-    parser.add_argument("--suite", default="metaworld", help="suite name (metaworld, dmcontrol, kitchen)")
-    parser.add_argument("--task", action="append", default=None, help="task name (repeatable); default: the suite's evaluation tasks")
-    parser.add_argument("--root", type=Path, default=None, help="dataset folder; with several tasks one dataset per task under it, unless --one-dataset (default ./demos/{suite})")
-    parser.add_argument("--profile", default="cpu", help="protocol giving the defaults below (configs/suites/{suite}/{profile}.yaml)")
-    parser.add_argument("--episodes", type=int, default=None, help="kept episodes per task (default: the protocol's num_demos)")
-    parser.add_argument("--base-seed", type=int, default=0, help="episode seeds are base_seed, base_seed+1, ...")
-    parser.add_argument("--camera", action="append", default=None, help="camera (repeatable; default: the protocol's)")
-    parser.add_argument("--image-size", type=int, default=None)
-    parser.add_argument("--horizon", type=int, default=None)
-    parser.add_argument("--shadows", action="store_true", help="render shadows (use the same setting for evaluation)")
-    parser.add_argument("--reflections", action="store_true", help="render reflections (same caveat)")
-    parser.add_argument("--action-noise", type=float, default=0.0, help="std of Gaussian noise added to expert actions")
-    parser.add_argument("--stop-after-success", type=int, default=None, help="end an episode this many steps after first success")
-    parser.add_argument("--keep-failed", action="store_true", help="keep unsuccessful episodes too")
-    parser.add_argument("--one-dataset", action="store_true", help="all tasks in one dataset at --root")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes rendering in parallel")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing dataset")
-    parser.add_argument("--corpus", action="store_true", help="build the default pre-training video corpus instead")
+    add_config_arguments(parser, "demos/default", SHORTCUTS, "action_noise=0.1 stop_after_success=10 shadows=true")
     parser.set_defaults(func=_main)
+
+
+def run_demos(cfg: DemosConfig) -> list[dict]:
+    """Collect what `cfg` asks for; one summary per dataset written."""
+    if cfg.corpus:
+        root = default_corpus_root() if not cfg.root else Path(cfg.root)
+        if is_dataset(root) and not cfg.overwrite:
+            print(f"{root}: the corpus is already built (overwrite=true rebuilds it)")
+            return []
+        summary = build_corpus(root, workers=cfg.workers, overwrite=cfg.overwrite)
+        print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"],
+                          "seconds": round(summary["collect_seconds"], 1)}))
+        return [summary]
+    suite = get_suite(cfg.suite)
+    tasks = list(cfg.tasks) or list(suite.evaluation_tasks)
+    base = Path(cfg.root) if cfg.root else Path("demos") / cfg.suite
+    groups = [(tasks, base)] if cfg.one_dataset or cfg.root and len(tasks) == 1 else [([t], base / t) for t in tasks]
+    render = None
+    if cfg.shadows is not None or cfg.reflections is not None:
+        render = RenderConfig(shadows=bool(cfg.shadows), reflections=bool(cfg.reflections))
+    summaries = []
+    for group, root in groups:
+        summary = collect_demos(
+            cfg.suite, group, root, num_episodes=cfg.episodes, base_seed=cfg.base_seed,
+            cameras=cfg.cameras or None, image_size=cfg.image_size, render=render, action_noise=cfg.action_noise,
+            horizon=cfg.horizon, stop_after_success=cfg.stop_after_success, workers=cfg.workers,
+            keep_failed=cfg.keep_failed, profile=cfg.profile, overwrite=cfg.overwrite,
+        )
+        rates = ", ".join(f"{t}: {v['expert_success_rate']:.2f} ({v['kept']} kept)" for t, v in summary["tasks"].items())
+        print(f"{summary['root']}: {summary['episodes']} episodes, {summary['frames']} frames; expert success {rates}")
+        summaries.append(summary)
+    return summaries
 
 
 def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if args.corpus:
-        root = default_corpus_root() if args.root is None else args.root
-        if is_dataset(root) and not args.overwrite:
-            print(f"{root}: the corpus is already built (--overwrite rebuilds it)")
-            return 0
-        summary = build_corpus(args.root, workers=max(1, args.workers), overwrite=args.overwrite)
-        print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"],
-                          "seconds": round(summary["collect_seconds"], 1)}))
-        return 0
-    suite = get_suite(args.suite)
-    tasks = args.task or list(suite.evaluation_tasks)
-    base = args.root or Path("demos") / args.suite
-    groups = [(tasks, base)] if args.one_dataset or args.root and len(tasks) == 1 else [([t], base / t) for t in tasks]
-    render = None
-    if args.shadows or args.reflections:
-        render = RenderConfig(shadows=args.shadows, reflections=args.reflections)
-    for group, root in groups:
-        summary = collect_demos(
-            args.suite, group, root, num_episodes=args.episodes, base_seed=args.base_seed,
-            cameras=args.camera, image_size=args.image_size, render=render, action_noise=args.action_noise,
-            horizon=args.horizon, stop_after_success=args.stop_after_success, workers=max(1, args.workers),
-            keep_failed=args.keep_failed, profile=args.profile, overwrite=args.overwrite,
-        )
-        rates = ", ".join(f"{t}: {v['expert_success_rate']:.2f} ({v['kept']} kept)" for t, v in summary["tasks"].items())
-        print(f"{summary['root']}: {summary['episodes']} episodes, {summary['frames']} frames; expert success {rates}")
+    run_demos(config_from_args(DemosConfig, args))
     return 0

@@ -80,7 +80,7 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     results = out / "bc"
     def bc_config(encoder: str, name: str) -> BCConfig:
         return BCConfig(encoder=encoder, demos=str(demos), out=str(results), suite=cfg.suite, profile=cfg.profile,
-                        overrides=tuple(cfg.protocol_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
+                        protocol_overrides=tuple(cfg.protocol_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
                         workers=cfg.workers)
 
     _stage(3, f"expert demonstrations for {cfg.suite} {cfg.task}")

@@ -180,3 +180,54 @@ def to_dict(config: Any) -> dict[str, Any]:
 
 def save_config(config: Any, path: str | Path) -> None:
     Path(path).write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+
+
+# --------------------------------------------------------------------------------------------
+# The command-line convention of every job: --config NAME + key=value overrides; flags are shortcuts
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Shortcut:
+    """A flag that stands for one config key: `--task reach` is `tasks=[reach]` (action "append"),
+    `--keep-failed` is `keep_failed=true` ("true"), `--no-progress` is `progress=false` ("false")."""
+
+    flag: str
+    key: str
+    help: str = ""
+    action: str = "value"  # value | append | true | false
+    type: type = str
+
+
+def add_config_arguments(parser: Any, default: str | None, shortcuts: Sequence[Shortcut] = (), example: str = "") -> None:
+    """`--config` (a YAML under configs/ or a path), the shortcut flags and trailing `key=value` overrides."""
+    parser.add_argument("--config", default=default, help=f"config under configs/ or a YAML path (default {default})")
+    for s in shortcuts:
+        dest = f"shortcut:{s.key}"
+        if s.action in ("true", "false"):
+            parser.add_argument(s.flag, dest=dest, action="store_const", const=s.action == "true", default=None,
+                                help=f"{s.help} (= {s.key}={s.action})")
+        else:
+            parser.add_argument(s.flag, dest=dest, type=s.type, default=[] if s.action == "append" else None,
+                                action="append" if s.action == "append" else "store",
+                                help=f"{s.help} (= {s.key}=[...], repeatable)" if s.action == "append" else f"{s.help} (= {s.key}=...)")
+    parser.add_argument("overrides", nargs="*", metavar="key=value", help=f"config overrides{', e.g. ' + example if example else ''}")
+    parser.set_defaults(config_shortcuts=tuple(shortcuts))
+
+
+def _yaml_value(value: Any) -> str:
+    return json.dumps(value) if isinstance(value, (str, list, bool)) else str(value)
+
+
+def overrides_from_args(args: Any) -> list[str]:
+    """The shortcut flags given as overrides, then the explicit `key=value` ones (which win)."""
+    found = []
+    for s in getattr(args, "config_shortcuts", ()):
+        value = getattr(args, f"shortcut:{s.key}")
+        if value is None or value == []:
+            continue
+        found.append(f"{s.key}={_yaml_value(value)}")
+    return [*found, *args.overrides]
+
+
+def config_from_args(cls: type[T], args: Any, extra: Sequence[str] = ()) -> T:
+    """`cls` from `--config`, `extra` overrides (a command's own), the shortcut flags and `key=value` overrides."""
+    return load_config(cls, args.config, [*extra, *overrides_from_args(args)])

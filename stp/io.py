@@ -43,18 +43,25 @@ def cache_root() -> Path:
 
 
 def append_jsonl(path: str | Path, record: dict[str, Any]) -> None:
-    """Append one JSON line and flush it: results are written as they are produced, so a killed
-    run keeps every finished record and a rerun can skip them (the one JSONL writer)."""
+    """Append one JSON line, flushed and fsynced: results are written as they are produced, so a killed
+    run keeps every finished record and a rerun can skip them (the one JSONL writer; one line is
+    atomic enough for one writer)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a") as handle:
         handle.write(json.dumps(record) + "\n")
         handle.flush()
+        os.fsync(handle.fileno())
 
 
 def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
-    """The records of a JSONL file (none when it does not exist); blank lines are skipped."""
+    """The records of a JSONL file (none when it does not exist); blank lines and a line cut by a
+    kill are skipped (that record is redone)."""
     path = Path(path)
-    if not path.is_file():
-        return []
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    records = []
+    for line in path.read_text().splitlines() if path.is_file() else ():
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return records

@@ -17,7 +17,7 @@ import torch
 import torch.nn as nn
 
 from stp.checkpoint import CheckpointError, infer_vit_arguments, read_checkpoint, resample_pos_embed
-from stp.config import CONFIG_ROOT, ConfigError, load_config
+from stp.config import CONFIG_ROOT, ConfigError, Shortcut, add_config_arguments, config_from_args
 from stp.data import SourceConfig, build_dataset
 from stp.data.corpus import default_sources
 from stp.data.lerobot import is_dataset
@@ -89,13 +89,13 @@ def run_training(cfg: TrainConfig, resume: bool = False) -> Path:
 # --------------------------------------------------------------------------------------------
 # Commands
 # --------------------------------------------------------------------------------------------
-def _common_arguments(parser: argparse.ArgumentParser, default_config: str | None, config_help: str) -> None:
-    parser.add_argument("--config", default=default_config, help=f"config under configs/ or a YAML path ({config_help})")
+def _common_arguments(parser: argparse.ArgumentParser, default_config: str | None) -> None:
+    add_config_arguments(parser, default_config, [Shortcut("--run-dir", "run_dir", "output folder")],
+                         "optim.base_lr=3e-4 max_steps=100")
     parser.add_argument("--data", action="append", default=[], metavar="PATH",
-                        help="data source (repeatable): a video folder, a LeRobot dataset root, or MANIFEST.csv@FRAME_ROOT for EgoClip frames")
-    parser.add_argument("--run-dir", help="output folder (default from the config)")
+                        help="data source (repeatable; = data.sources): a video folder, a LeRobot dataset root, "
+                             "or MANIFEST.csv@FRAME_ROOT for EgoClip frames")
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint in the run folder")
-    parser.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. optim.base_lr=3e-4 max_steps=100")
 
 
 def source_from_argument(text: str) -> SourceConfig:
@@ -110,11 +110,9 @@ def source_from_argument(text: str) -> SourceConfig:
 
 
 def _load(args: argparse.Namespace, extra_overrides: list[str]) -> TrainConfig:
-    cfg = load_config(TrainConfig, args.config, [*extra_overrides, *args.overrides])
+    cfg = config_from_args(TrainConfig, args, extra_overrides)
     if args.data:
         cfg.data.sources = [source_from_argument(text) for text in args.data]
-    if args.run_dir:
-        cfg.run_dir = args.run_dir
     return cfg
 
 
@@ -138,7 +136,7 @@ def _post_pretrain(args: argparse.Namespace) -> int:
 
 def register_pretrain(parser: argparse.ArgumentParser) -> None:
     """Pre-train an encoder (MAE or STP) on videos, frames or LeRobot datasets."""
-    _common_arguments(parser, "pretrain/cpu_stp", "default pretrain/cpu_stp")
+    _common_arguments(parser, "pretrain/cpu_stp")
     parser.set_defaults(func=_pretrain)
 
 
@@ -149,7 +147,7 @@ def post_pretrain_suites() -> list[str]:
 
 def register_post_pretrain(parser: argparse.ArgumentParser) -> None:
     """Continue pre-training a checkpoint on task demonstrations."""
-    _common_arguments(parser, None, "default post_pretrain/{suite}_{profile}")
+    _common_arguments(parser, None)  # default post_pretrain/{suite}_{profile}
     parser.add_argument("--init", required=True, help="checkpoint to start from (any ViT checkpoint load_encoder accepts)")
     parser.add_argument("--suite", default="metaworld", choices=post_pretrain_suites())
     parser.add_argument("--profile", default="cpu", choices=["cpu", "gpu"])

@@ -89,7 +89,7 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
     args = ["bc", "--encoder", str(checkpoint), "--name", "mae-tiny", "--demos", str(demos), "--task", "drawer-open",
             "--out", str(out), "--seed", "100", "--set", "episodes=2", "--set", "horizon=20", "--set", "bc_epochs=4",
             "--set", "bc_eval_every=2", "--set", "image_size=64", "--set", "num_demos=2", "--workers", "2",
-            "--cache-dir", str(tmp_path / "cache"), "--no-progress"]
+            f"cache_dir={tmp_path / 'cache'}", "--no-progress"]
     assert main(args) == 0
     lines = (out / "results.jsonl").read_text().splitlines()
     records = [json.loads(line) for line in lines]

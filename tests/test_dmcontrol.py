@@ -28,6 +28,8 @@ from eval.suites.dmcontrol import (
     rerender_dataset,
 )
 from stp.config import ConfigError
+from stp.config import load_config
+from stp.train import TrainConfig
 
 EVAL_TASKS = ("finger-spin", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
 
@@ -51,7 +53,8 @@ def test_suite_interface_and_protocols():
     gpu = suite.protocol("gpu")
     assert (gpu.num_demos, gpu.seeds, gpu.episodes) == (100, (100, 200, 300), 25)
     assert (gpu.bc_epochs, gpu.bc_batch_size, gpu.bc_lr) == (100, 256, 1e-3)
-    assert (gpu.post_pretrain_epochs, gpu.post_pretrain_batch_size, gpu.post_pretrain_frame_interval) == (50, 2048, 4)
+    post = load_config(TrainConfig, "post_pretrain/dmcontrol_gpu")  # STP paper Table 5
+    assert (post.epochs, post.effective_batch_size, post.data.frame_interval) == (50, 2048, 4)
     with pytest.raises(KeyError, match="unknown dmcontrol task"):
         suite.make_env("walker-fly")
     with pytest.raises(ValueError, match="camera 'nope' not found"):
@@ -281,7 +284,7 @@ def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path, monk
     code = main([
         "bc", "--encoder", "random:vit_tiny_patch16:32", "--demos", str(root), "--suite", "dmcontrol", "--out", str(out),
         "--set", "bc_epochs=1", "--set", "bc_eval_every=1", "--set", "episodes=1", "--set", "horizon=20", "--set", "image_size=32",
-        "--task", "reacher-hard", "--seed", "100", "--workers", "0", "--cache-dir", str(tmp_path / "cache"), "--no-progress",
+        "--task", "reacher-hard", "--seed", "100", "--workers", "0", f"cache_dir={tmp_path / 'cache'}", "--no-progress",
     ])
     assert code == 0
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]

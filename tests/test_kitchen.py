@@ -9,6 +9,8 @@ from eval.episode import rollout_expert
 from stp.data.lerobot import open_dataset
 from eval.suites import RenderConfig, get_suite
 from eval.suites.kitchen import CAMERAS, DESK_SHIFT, EVALUATION_TASKS, HOLD_STEPS, JOINT_JITTER, TASKS, KitchenTaskEnv
+from stp.config import load_config
+from stp.train import TrainConfig
 
 
 @pytest.fixture(scope="module")
@@ -22,7 +24,8 @@ def test_suite_interface(suite):
     assert protocol.cameras == CAMERAS and protocol.history_window == 1 and protocol.use_proprio
     assert protocol.seeds == (123, 124, 125) and protocol.episodes == 50 and protocol.num_demos == 25
     assert (protocol.bc_epochs, protocol.bc_batch_size, protocol.bc_policy) == (480, 32, "mlp2_tanh")
-    assert (protocol.post_pretrain_epochs, protocol.post_pretrain_batch_size) == (100, 128)
+    post = load_config(TrainConfig, "post_pretrain/kitchen_gpu")  # STP paper Table 5
+    assert (post.epochs, post.effective_batch_size, post.data.frame_interval) == (100, 128, 4)
     suite.protocol("cpu").validate()
     with pytest.raises(ValueError, match="unknown kitchen task 'kettle-boil'"):
         suite.make_env("kettle-boil", cameras=())

@@ -5,6 +5,8 @@ import pytest
 
 from eval.suites import RenderConfig, get_suite
 from eval.suites.metaworld import EVALUATION_TASKS, MetaWorldEnv
+from stp.config import load_config
+from stp.train import TrainConfig
 
 SIZE = 48
 
@@ -168,7 +170,8 @@ def test_protocols(suite):
     assert (gpu.num_demos, gpu.history_window, gpu.use_proprio, gpu.seeds, gpu.episodes, gpu.horizon) == (
         25, 3, True, (100, 200, 300), 25, 500)
     assert (gpu.bc_epochs, gpu.bc_batch_size, gpu.bc_lr, gpu.bc_eval_every) == (100, 256, 1e-3, 5)
-    assert (gpu.post_pretrain_epochs, gpu.post_pretrain_batch_size, gpu.post_pretrain_frame_interval) == (50, 1024, 4)
+    post = load_config(TrainConfig, "post_pretrain/metaworld_gpu")  # STP paper Table 5
+    assert (post.epochs, post.effective_batch_size, post.data.frame_interval) == (50, 1024, 4)
     assert gpu.metric == "success" and gpu.render == RenderConfig()
     cpu = suite.protocol("cpu")
     assert cpu.tasks == EVALUATION_TASKS and cpu.image_size <= 128 and cpu.horizon < gpu.horizon

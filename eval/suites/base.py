@@ -54,11 +54,6 @@ class SuiteProtocol:
     bc_policy: str = "mlp3_relu"
     finetune_batch_size: int = 64
     finetune_lr: float = 5e-5
-    # Post-pre-training (STP paper Table 5).
-    post_pretrain_epochs: int = 50
-    post_pretrain_warmup_epochs: int = 5
-    post_pretrain_batch_size: int = 1024
-    post_pretrain_frame_interval: int = 4
 
     def validate(self) -> None:
         if self.metric not in ("success", "score"):

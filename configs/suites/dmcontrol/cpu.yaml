@@ -11,6 +11,3 @@ num_demos: 10
 # epochs 50 and 100 only: a 1000-step rollout is the cost on a CPU.
 bc_epochs: 100
 bc_eval_every: 50
-post_pretrain_epochs: 5
-post_pretrain_warmup_epochs: 1
-post_pretrain_batch_size: 64

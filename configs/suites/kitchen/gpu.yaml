@@ -26,8 +26,3 @@ bc_batch_size: 32
 bc_lr: 1.0e-3
 bc_eval_every: 48
 bc_policy: mlp2_tanh
-# Post-pre-training (STP Table 5): 100 epochs, batch 128, frame interval 4.
-post_pretrain_epochs: 100
-post_pretrain_warmup_epochs: 5
-post_pretrain_batch_size: 128
-post_pretrain_frame_interval: 4

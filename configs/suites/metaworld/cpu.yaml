@@ -13,6 +13,3 @@ horizon: 200
 num_demos: 10
 bc_epochs: 100
 bc_eval_every: 50
-post_pretrain_epochs: 5
-post_pretrain_warmup_epochs: 1
-post_pretrain_batch_size: 64

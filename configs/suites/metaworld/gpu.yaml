@@ -21,7 +21,3 @@ bc_batch_size: 256
 bc_lr: 1.0e-3
 bc_eval_every: 5
 bc_policy: mlp3_relu
-post_pretrain_epochs: 50
-post_pretrain_warmup_epochs: 5
-post_pretrain_batch_size: 1024
-post_pretrain_frame_interval: 4

@@ -1,0 +1,16 @@
+# `stp bc`: behaviour cloning on a frozen encoder (eval/bc.py BCConfig). `encoder` and `demos` have no
+# default: give them as --encoder / --demos or encoder=... demos=...; the protocol (demos, cameras,
+# BC epochs, seeds, episodes) is configs/suites/{suite}/{profile}.yaml plus protocol_overrides.
+out: runs/bc
+suite: metaworld
+profile: cpu
+protocol_file: ""            # a SuiteProtocol YAML instead of the profile's
+protocol_overrides: []       # SuiteProtocol key=value, e.g. [bc_epochs=10, episodes=2] (shortcut: --set)
+tasks: []                    # default: the protocol's
+seeds: []                    # base seeds; default: the protocol's
+name: ""                     # encoder name in the results (default: from the checkpoint)
+finetune: false
+workers: 2                   # env worker processes for the rollouts (0: in this process)
+cache_dir: ""                # embedding cache (default: $STP_CACHE/embeddings)
+device: auto
+progress: true

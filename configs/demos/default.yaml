@@ -1,0 +1,20 @@
+# `stp demos`: expert demonstrations into LeRobot datasets (eval/demos.py DemosConfig). Unset (null or
+# empty) settings come from the suite's protocol, configs/suites/{suite}/{profile}.yaml.
+suite: metaworld
+tasks: []                 # default: the suite's evaluation tasks
+root: ""                  # default demos/{suite}; one dataset per task under it unless one_dataset
+profile: cpu
+episodes: null            # kept episodes per task (default: the protocol's num_demos)
+base_seed: 0
+cameras: []
+image_size: null
+horizon: null
+shadows: null             # null (both): the protocol's render settings
+reflections: null
+action_noise: 0.0
+stop_after_success: null
+keep_failed: false
+one_dataset: false
+workers: 1
+overwrite: false
+corpus: false             # build the default pre-training corpus instead
