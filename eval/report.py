@@ -39,7 +39,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-BOOTSTRAP_REPS = 10_000  # intervals of means and paired differences
+BOOTSTRAP_REPS = 5_000  # intervals of means and paired differences (arch loops in Python: ~0.1-1 ms a resample)
 POI_REPS = 2_000  # probability of improvement and profiles (each resample runs Mann-Whitney per task)
 SELECTIONS = ("best", "last")
 SUITE_ORDER = ("metaworld", "kitchen", "dmcontrol")  # Table 1's column order; other suites follow by name
@@ -368,8 +368,9 @@ def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BO
                 table.suite_cells[(label, suite)] = _cell(columns, seed_counts, reps)
                 every += columns
                 every_seeds += seed_counts
-        if every:
-            table.weighted[label] = _cell(every, every_seeds, reps)
+        if every:  # with one suite, WA is that suite's average
+            one = len(comparison.suites) == 1 and (label, *comparison.suites) in table.suite_cells
+            table.weighted[label] = table.suite_cells[(label, *comparison.suites)] if one else _cell(every, every_seeds, reps)
         if sum(len(s) for s in scores) >= MIN_IQM_RUNS:
             table.iqm[label] = Cell(*estimate(scores, iqm, reps), seeds=min(len(s) for s in scores), tasks=len(scores),
                                     units=sum(len(s) for s in scores))
@@ -513,10 +514,14 @@ def paired(comparison: Comparison, baseline: Row, row: Row, selection: str, reps
     for suite, cols in columns.items():
         result.suites[suite] = _cell(cols, [c.seeds for (s, _), c in result.tasks.items() if s == suite], reps)
     every = [c for cols in columns.values() for c in cols]
+    one = len(columns) == 1  # one suite: WA is that suite's
     if every:
-        result.weighted = _cell(every, [c.seeds for c in result.tasks.values()], reps)
+        result.weighted = next(iter(result.suites.values())) if one else _cell(every, [c.seeds for c in result.tasks.values()], reps)
     for key, (x, y) in scores.items():
-        result.poi[key] = probability_of_improvement(x, y)
+        if key != "WA" or not one:
+            result.poi[key] = probability_of_improvement(x, y, min(reps, POI_REPS))
+    if one:
+        result.poi["WA"] = next(iter(result.poi.values()))
     return result
 
 
@@ -633,7 +638,7 @@ def plot_paired(comparison: Comparison, results: list[Paired], selection: str, p
     return _save(fig, path)
 
 
-def plot_profiles(comparison: Comparison, path: str | Path) -> Path | None:
+def plot_profiles(comparison: Comparison, path: str | Path, reps: int = POI_REPS) -> Path | None:
     """rliable performance profiles (fraction of runs with score > tau, 95% intervals), best and last."""
     from rliable import library, plot_utils
 
@@ -650,7 +655,8 @@ def plot_profiles(comparison: Comparison, path: str | Path) -> Path | None:
         if not matrices:
             continue
         with _seeded():
-            profiles, intervals = library.create_performance_profile(matrices, tau, reps=POI_REPS)
+            profiles, intervals = library.create_performance_profile(
+                matrices, tau, custom_profile_func=lambda scores, t: (scores.reshape(-1, 1) > t).mean(axis=0), reps=reps)
         plot_utils.plot_performance_profiles(profiles, tau, performance_profile_cis=intervals, ax=ax,
                                              xlabel=r"score $\tau$ (%)", ylabel=r"fraction of runs with score $> \tau$")
         ax.set_title(f"{selection} evaluation", fontsize=10)
@@ -715,7 +721,7 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
         text += "\n".join(markdown(tables[s]) for s in SELECTIONS)
         for selection, table in tables.items():
             plots.append((f"{prefix}{selection}.png", lambda p, t=table: plot(t, p)))
-        plots.append((f"{prefix}profile.png", lambda p, c=comparison: plot_profiles(c, p)))
+        plots.append((f"{prefix}profile.png", lambda p, c=comparison: plot_profiles(c, p, min(reps, POI_REPS))))
         if base_row is None:
             continue
         if base_row not in comparison.rows:

@@ -1,18 +1,34 @@
-"""`stp report` against a table computed by hand."""
+"""`stp report` against tables, intervals and paired differences computed by hand."""
 
+import hashlib
 import json
 
 import numpy as np
 import pytest
+from scipy import stats
 
-from eval.report import bootstrap_mean, build_table, collect_runs, read_records
+from eval.report import build_table, collect_runs, comparisons, estimate, mean_of_task_means, read_records, write_report
 from stp.cli import main
 
+PROTOCOL = {"episodes": 5, "horizon": 200, "image_size": 112, "history_window": 3}
 
-def record(encoder, task, seed, epoch, value, final=False, suite="metaworld", mode="frozen"):
-    return {"run_id": f"{encoder}-{suite}-{task}-{seed}-{mode}", "encoder": {"name": encoder, "path": None, "hash": "x"},
-            "mode": mode, "suite": suite, "task": task, "seed": seed, "epoch": epoch, "final": final,
-            "metric": "success", "value": value}
+
+def record(encoder, task, seed, epoch, value, final=False, suite="metaworld", mode="frozen", digest=None, outcomes=None,
+           protocol=None, demos=None, episode_base=None, **encoder_extra):
+    """A results line as `stp bc` writes it; `outcomes` (success 0/1 per episode) gives `episode_results`."""
+    digest = digest or hashlib.sha256(encoder.encode()).hexdigest()[:16]
+    protocol = dict(protocol or PROTOCOL)
+    demos = demos or {"root": f"/demos/{task}", "episodes": 10, "frames": 1000}
+    rid = hashlib.sha256(json.dumps([digest, suite, task, seed, mode, protocol, demos]).encode()).hexdigest()[:16]
+    r = {"run_id": rid, "encoder": {"name": encoder, "path": None, "hash": digest, **encoder_extra},
+         "mode": mode, "suite": suite, "task": task, "seed": seed, "epoch": epoch, "final": final,
+         "metric": "success", "value": value, "profile": "cpu", "protocol": protocol, "demos": demos}
+    if outcomes is not None:
+        base = seed if episode_base is None else episode_base
+        r["episode_results"] = [[base + i, bool(o), bool(o), 0.0] for i, o in enumerate(outcomes)]
+        r["episode_seeds"] = [base, base + len(outcomes) - 1]
+        r["value"] = 100.0 * float(np.mean(outcomes))
+    return r
 
 
 def write(path, records):
@@ -20,12 +36,13 @@ def write(path, records):
     return path
 
 
-def test_report_reproduces_hand_computed_table(tmp_path, capsys):
+def test_report_reproduces_hand_computed_table(tmp_path):
     # encoder A, metaworld: task t1 seeds 100 (evals 40 -> 80 -> 60) and 200 (100 -> 100 -> 100)
     #   best: t1 = (80 + 100) / 2 = 90, last: t1 = (60 + 100) / 2 = 80
     #   task t2: both seeds 20 (one evaluation) -> best = last = 20 with a zero-width interval
     #   suite average best = (90 + 20) / 2 = 55, last = (80 + 20) / 2 = 50
     # encoder A, dmcontrol: one task, seeds 50 and 70 -> 60; WA best = (90 + 20 + 60) / 3 = 56.67
+    # No episode outcomes in these records: the bootstrap resamples seed means.
     a = [record("A", "t1", 100, e, v) for e, v in [(5, 40.0), (10, 80.0)]] + [record("A", "t1", 100, 15, 60.0, final=True)]
     a += [record("A", "t1", 200, e, 100.0, final=(e == 15)) for e in (5, 10, 15)]
     a += [record("A", "t2", s, 15, 20.0, final=True) for s in (100, 200)]
@@ -35,10 +52,9 @@ def test_report_reproduces_hand_computed_table(tmp_path, capsys):
     b += [record("B", "t2", 100, 5, 99.0)]
     first, second = write(tmp_path / "a.jsonl", a), write(tmp_path / "b.jsonl", b)
 
-    assert main(["report", str(first), str(second), "--out", str(tmp_path / "report")]) == 0
-    text = capsys.readouterr().out
+    text = write_report([first, second], tmp_path / "report", reps=2000)
     md = (tmp_path / "report" / "report.md").read_text()
-    assert md in text
+    assert md == text
     # Summary (best): A metaworld 55.0, dmcontrol 60.0, WA 56.7; B metaworld only t1 (30.0, rerun wins).
     # Two seeds a < b give the interval [a, b]; the suite mean (t1 + t2) / 2 resamples to {50, 55, 60}.
     assert "| encoder | metaworld | dmcontrol | WA |" in md
@@ -46,25 +62,145 @@ def test_report_reproduces_hand_computed_table(tmp_path, capsys):
     assert "| B | 30.0 [30.0, 30.0] (1/2 tasks) | - | 30.0 [30.0, 30.0] (1/3 tasks) |" in md
     # Last evaluation: metaworld (80 + 20) / 2 = 50, WA (80 + 20 + 60) / 3 = 53.3.
     assert "| A | 50.0 [40.0, 60.0] | 60.0 [50.0, 70.0] | 53.3 [43.3, 63.3] |" in md
-    # Per-task rows, best then last.
-    assert "| A | 90.0 [80.0, 100.0] | 20.0 [20.0, 20.0] | 55.0 [50.0, 60.0] | 2 |" in md
-    assert "| A | 80.0 [60.0, 100.0] | 20.0 [20.0, 20.0] | 50.0 [40.0, 60.0] | 2 |" in md
-    assert "Incomplete runs not counted: 1 (B-metaworld-t2-100-frozen)" in md
-    for name in ("best.png", "last.png"):
+    # Per-task rows, best then last (2 seeds x 1 unit: the seed means).
+    assert "| A | 90.0 [80.0, 100.0] | 20.0 [20.0, 20.0] | 55.0 [50.0, 60.0] | 2x1 |" in md
+    assert "| A | 80.0 [60.0, 100.0] | 20.0 [20.0, 20.0] | 50.0 [40.0, 60.0] | 2x1 |" in md
+    # IQM over A's 6 run scores (best): trim 1 of each end of [20, 20, 50, 70, 80, 100] -> (20+50+70+80)/4 = 55.
+    assert "| A | 55.0 [" in md.split("IQM of run scores")[1]
+    assert "Incomplete runs not counted: 1 (" + record("B", "t2", 100, 5, 0.0)["run_id"] + ")" in md
+    assert "optimistically biased" in md
+    for name in ("best.png", "last.png", "profile.png"):
         png = (tmp_path / "report" / name).read_bytes()
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
 
 
-def test_bootstrap_interval_matches_resampling_by_hand():
-    values = np.array([0.0, 0.0, 0.0, 0.0, 100.0])
-    mean, low, high = bootstrap_mean([values], samples=20_000, seed=3)
-    assert mean == 20.0
-    # A resample's mean is 20 X with X ~ Binomial(5, 0.2): P(X = 0) = 0.33 > 2.5%, so the low end is 0;
-    # P(X <= 2) = 0.942 < 97.5% <= P(X <= 3) = 0.993, so the high end is 60.
-    assert (low, high) == (0.0, 60.0)
-    runs = collect_runs([record("A", "t", s, 1, v, True) for s, v in zip(range(5), values)])
-    table = build_table(runs, "last")
-    assert table.task_cells[("A", "metaworld", "t")].seeds == 5
+def test_two_checkpoints_with_one_name_are_two_rows(tmp_path):
+    # Fails on the old code (keyed by display name): one row, and checkpoint 2's seed-100 run replaced checkpoint 1's.
+    name = "stp_vit_tiny_patch16@400"
+    records = [record(name, "t", 100, 100, 20.0, True, digest="aaaaaaaa11111111"),
+               record(name, "t", 100, 100, 80.0, True, digest="bbbbbbbb22222222"),
+               record(name, "t", 200, 100, 40.0, True, digest="aaaaaaaa11111111")]
+    # A rerun of checkpoint 1's seed-200 run (same run_id and epoch, later line) still supersedes it.
+    records.append(dict(records[-1], value=60.0))
+    md = write_report([write(tmp_path / "r.jsonl", records)], reps=1000)
+    assert f"| {name} [aaaaaaaa] | 40.0 [20.0, 60.0] |" in md  # (20 + 60) / 2
+    assert f"| {name} [bbbbbbbb] | 80.0 [80.0, 80.0] |" in md
+    with pytest.raises(ValueError, match=r"--baseline 'stp_vit_tiny_patch16@400' matches several encoders; use one of: "
+                                         r"'stp_vit_tiny_patch16@400 \[aaaaaaaa\]', 'stp_vit_tiny_patch16@400 \[bbbbbbbb\]'"):
+        write_report([tmp_path / "r.jsonl"], baseline=name)
+    assert "Paired difference to `stp_vit_tiny_patch16@400 [aaaaaaaa]`" in write_report(
+        [tmp_path / "r.jsonl"], baseline="aaaaaaaa", reps=200)
+
+
+def test_other_protocols_and_demo_sets_are_never_pooled(tmp_path):
+    # Fails on the old code: a 2-episode run and a 5-episode run of one encoder were averaged into one cell.
+    five = record("A", "t", 100, 100, 40.0, True)
+    two = record("A", "t", 200, 100, 100.0, True, protocol=dict(PROTOCOL, episodes=2, horizon=20))
+    runs, _ = collect_runs([five, two])
+    found = comparisons(runs)
+    assert len(found) == 2 and [list(c.cells.values())[0].keys() for c in found] == [{200}, {100}]
+    assert "protocol differs from the other metaworld results: episodes 2 vs 5, horizon 20 vs 200" in found[0].title
+    with pytest.raises(ValueError, match="the runs hold 2 comparisons, not one table"):
+        build_table(runs, "best")
+    md = write_report([write(tmp_path / "p.jsonl", [five, two])], reps=200)
+    # summary and task rows, best and last
+    assert md.count("| A | 40.0 [40.0, 40.0] |") == 4 and md.count("| A | 100.0 [100.0, 100.0] |") == 4
+    assert "## Comparison 1 of 2" in md and "## Comparison 2 of 2" in md
+    # Two demo sets of one task under one protocol: refused, naming both.
+    other_demos = record("B", "t", 100, 100, 60.0, True, demos={"root": "/elsewhere/t", "episodes": 10, "frames": 1000, "hash": "d2"})
+    with pytest.raises(ValueError, match=r"metaworld task 't' \(profile cpu\) has runs on 2 demo sets: .*/demos/t.*d2"):
+        comparisons(collect_runs([five, other_demos])[0])
+
+
+def test_intervals_resample_episodes_not_only_seed_means():
+    # Three seeds with 4 of 10 successes each: the seed means are all 40, so resampling seeds alone gives the
+    # zero-width interval [40, 40]; resampling the 30 episodes gives 100 K / 30 with K ~ Binomial(30, 0.4).
+    outcomes = [[1, 1, 1, 1, 0, 0, 0, 0, 0, 0]] * 3
+    runs, _ = collect_runs([record("A", "t", s, 100, 0, True, outcomes=o) for s, o in zip((100, 200, 300), outcomes)])
+    cell = build_table(runs, "last").task_cells[("A", "metaworld", "t")]
+    assert (cell.mean, cell.seeds, cell.units) == (40.0, 3, 30)
+    low, high = (100 * stats.binom.ppf(q, 30, 0.4) / 30 for q in (0.025, 0.975))
+    assert abs(cell.low - low) <= 100 / 30 + 1e-9 and abs(cell.high - high) <= 100 / 30 + 1e-9, (cell, low, high)
+    # The same numbers by hand for one column: [0, 0, 0, 0, 100] -> 20 X, X ~ Binomial(5, 0.2): P(X = 0) = 0.33,
+    # P(X <= 2) = 0.942 < 97.5% <= P(X <= 3) = 0.993, so the interval is [0, 60].
+    assert estimate([np.array([0.0, 0, 0, 0, 100])], mean_of_task_means) == (20.0, 0.0, 60.0)
+
+
+def paired_records(base_outcomes, other_outcomes, **other):
+    """Baseline B and encoder X on one task, 3 BC seeds x 10 episodes, the same episode seeds unless told."""
+    records = []
+    for s, (b, x) in zip((100, 200, 300), zip(base_outcomes, other_outcomes)):
+        records.append(record("B", "t", s, 100, 0, True, outcomes=b))
+        records.append(record("X", "t", s, 100, 0, True, outcomes=x, **other))
+    return records
+
+
+def summary_row(md, label, selection="last"):
+    section = md.split(f"### Paired difference to `B`, {selection}")[1]
+    return next(line for line in section.splitlines() if line.startswith(f"| {label} |"))
+
+
+def test_paired_difference_known_value_excludes_zero(tmp_path):
+    base = [[1, 0, 0, 1, 0, 1, 1, 0, 0, 0], [0, 0, 1, 1, 1, 1, 0, 1, 0, 0], [1, 1, 1, 0, 1, 0, 0, 0, 0, 1]]
+    # X wins 2 more episodes per seed (episodes where B failed), loses none: difference 100 * 6 / 30 = +20.
+    other = []
+    for b in base:
+        x, flipped = list(b), 0
+        for i, v in enumerate(b):
+            if v == 0 and flipped < 2:
+                x[i], flipped = 1, flipped + 1
+        other.append(x)
+    md = write_report([write(tmp_path / "r.jsonl", paired_records(base, other))], baseline="B", reps=5000)
+    cells = summary_row(md, "X").split(" | ")
+    diff, low, high = (float(v) for v in cells[1].replace("[", "").replace("]", "").replace(",", "").split())
+    assert diff == 20.0 and 0 < low <= 20.0 <= high
+    # 30 pairs, 6 of them +100: a resample has no win with probability (24/30)^30 = 0.1%, so the low end is above 0.
+    # P(improvement), rliable's: per task Mann-Whitney over the 3 x 3 run-score pairs; X's score is B's + 20 per seed.
+    xs = [100 * np.mean(x) for x in other]
+    bs = [100 * np.mean(b) for b in base]
+    by_hand = np.mean([(xi > bi) + 0.5 * (xi == bi) for xi in xs for bi in bs])
+    assert cells[2].startswith(f"{by_hand:.2f} [")
+    assert "| X | +20.0 [" in md.split("paired difference to `B` per task, last")[1]
+
+
+def test_paired_difference_of_identical_encoders_includes_zero(tmp_path):
+    rng = np.random.default_rng(1)
+    base = [list(rng.integers(0, 2, 10)) for _ in range(3)]
+    # Same outcomes under another encoder hash: difference 0 [0, 0], P(improvement) 0.5.
+    md = write_report([write(tmp_path / "same.jsonl", paired_records(base, base))], baseline="B", reps=1000)
+    assert summary_row(md, "X").startswith("| X | +0.0 [+0.0, +0.0] | 0.50 [")
+    # Wins and losses that cancel (3 each): difference 0 with an interval on both sides of it.
+    other = [list(b) for b in base]
+    for s in range(3):
+        ones, zeros = [i for i, v in enumerate(base[s]) if v], [i for i, v in enumerate(base[s]) if not v]
+        other[s][ones[0]], other[s][zeros[0]] = 0, 1
+    md = write_report([write(tmp_path / "noisy.jsonl", paired_records(base, other))], baseline="B", reps=1000)
+    cells = summary_row(md, "X").split(" | ")
+    diff, low, high = (float(v) for v in cells[1].replace("[", "").replace("]", "").replace(",", "").split())
+    assert diff == 0.0 and low < 0 < high
+
+
+def test_pairs_that_differ_are_refused_naming_the_condition(tmp_path):
+    base = [[1, 0, 1, 0, 1, 0, 1, 0, 1, 0]] * 3
+    # Other episode seeds (e.g. demos or evaluation collected from another base seed): refused.
+    md = write_report([write(tmp_path / "seeds.jsonl", paired_records(base, base, episode_base=5000))], baseline="B", reps=200)
+    assert summary_row(md, "X").startswith("| X | not paired | not paired |")
+    assert "Not paired with `B`: X: metaworld/t seed 100: episode seeds differ (100..109, 10 vs 5000..5009, 10)" in md
+    # Another encoder input (image size, token count): refused, and the protocol lines say so.
+    records = [dict(r, encoder=dict(r["encoder"], image_size=112 if r["encoder"]["name"] == "B" else 64,
+                                    num_tokens=49 if r["encoder"]["name"] == "B" else 16)) for r in paired_records(base, base)]
+    md = write_report([write(tmp_path / "input.jsonl", records)], baseline="B", reps=200)
+    assert "metaworld/t seed 100: encoder input differs (image_size 112 vs 64); metaworld/t seed 100: encoder input " \
+           "differs (num_tokens 49 vs 16)" in md
+    assert "- encoder input differs between encoders: B: image_size 112, num_tokens 49; X: image_size 64, num_tokens 16" in md
+    # Another protocol: X is in another comparison, where the baseline has no runs.
+    md = write_report([write(tmp_path / "proto.jsonl", paired_records(base, base, protocol=dict(PROTOCOL, horizon=20)))],
+                      baseline="B", reps=200)
+    assert "No paired differences here: the baseline `B` has no runs under this protocol and demo set." in md
+    assert "(protocol differs from the other metaworld results: horizon 20 vs 200)" in md or \
+           "(protocol differs from the other metaworld results: horizon 200 vs 20)" in md
+    with pytest.raises(ValueError, match=r"--baseline 'nobody' matches no encoder; use one of: 'B', 'X'"):
+        write_report([tmp_path / "proto.jsonl"], baseline="nobody")
 
 
 def test_bad_lines_name_the_file_and_line(tmp_path):
@@ -74,4 +210,7 @@ def test_bad_lines_name_the_file_and_line(tmp_path):
         read_records([path])
     path.write_text('{"run_id": "x"}\n')
     with pytest.raises(ValueError, match=r"r.jsonl:1: record lacks field"):
+        read_records([path])
+    path.write_text(json.dumps(dict(record("A", "t", 1, 1, 1.0), encoder={"name": "A"})) + "\n")
+    with pytest.raises(ValueError, match=r"r.jsonl:1: record's encoder has no hash"):
         read_records([path])
