@@ -135,8 +135,8 @@ def paired_records(base_outcomes, other_outcomes, **other):
     return records
 
 
-def summary_row(md, label, selection="last"):
-    section = md.split(f"### Paired difference to `B`, {selection}")[1]
+def summary_row(md, label, selection="last", baseline="B"):
+    section = md.split(f"### Paired difference to `{baseline}`, {selection}")[1]
     return next(line for line in section.splitlines() if line.startswith(f"| {label} |"))
 
 
@@ -214,3 +214,34 @@ def test_bad_lines_name_the_file_and_line(tmp_path):
     path.write_text(json.dumps(dict(record("A", "t", 1, 1, 1.0), encoder={"name": "A"})) + "\n")
     with pytest.raises(ValueError, match=r"r.jsonl:1: record's encoder has no hash"):
         read_records([path])
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    """demos/drawer-open: two real expert episodes (64 px), shared with tests/test_bc.py and tests/test_features.py."""
+    from test_features import shared_demos
+
+    return shared_demos(tmp_path_factory)
+
+
+@pytest.mark.slow
+def test_paired_report_on_real_bc_records(demos, tmp_path, capsys):
+    # Two encoders through the real `stp bc` (same demos, BC seeds, episode seeds), then `stp report --baseline`.
+    common = ["--demos", str(demos), "--task", "drawer-open", "--seed", "100", "--seed", "200", "--set", "episodes=2",
+              "--set", "horizon=20", "--set", "bc_epochs=2", "--set", "bc_eval_every=1", "--set", "image_size=64",
+              "--set", "num_demos=2", "--workers", "0", "--cache-dir", str(tmp_path / "cache"), "--no-progress"]
+    for arch in ("tiny", "small"):
+        assert main(["bc", "--encoder", f"random:vit_{arch}_patch16", "--name", arch, "--out", str(tmp_path / arch), *common]) == 0
+    capsys.readouterr()
+    assert main(["report", str(tmp_path / "tiny"), str(tmp_path / "small"), "--baseline", "tiny", "--out", str(tmp_path / "report")]) == 0
+    md = capsys.readouterr().out
+    records = [json.loads(line) for arch in ("tiny", "small") for line in (tmp_path / arch / "results.jsonl").read_text().splitlines()]
+    last = {(r["encoder"]["name"], r["seed"]): r for r in records if r["final"]}
+    # The paired difference by hand: per (BC seed, episode seed), small's success minus tiny's, averaged.
+    diffs = [100.0 * (a[1] - b[1]) for s in (100, 200) for a, b in zip(last[("small", s)]["episode_results"], last[("tiny", s)]["episode_results"])]
+    assert len(diffs) == 4 and all(a[0] == b[0] for s in (100, 200) for a, b in zip(last[("small", s)]["episode_results"], last[("tiny", s)]["episode_results"]))
+    assert summary_row(md, "small", baseline="tiny").startswith(f"| small | {np.mean(diffs):+.1f} [")
+    assert "| small | " in md.split("### Summary, last evaluation")[1] and "| tiny | " in md
+    assert "not paired" not in md
+    for name in ("best.png", "last.png", "profile.png", "paired_best.png", "paired_last.png"):
+        assert (tmp_path / "report" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
