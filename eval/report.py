@@ -690,6 +690,8 @@ def protocols(comparison: Comparison) -> str:
         inputs[comparison.labels[run.row]].add(", ".join(f"{k} {v}" for k, v in sorted(run.input.items())) or "not recorded")
     if len({frozenset(v) for v in inputs.values()}) > 1:
         lines.append("- encoder input differs between encoders: " + "; ".join(f"{k}: {' | '.join(sorted(v))}" for k, v in sorted(inputs.items())))
+    elif len(inputs) > 1 and all(v == {"not recorded"} for v in inputs.values()):
+        lines.append("- encoder input (image_size, num_tokens) not recorded: not checked to be the same for every encoder")
     return "\n".join(lines)
 
 
