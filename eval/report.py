@@ -622,19 +622,23 @@ def plot(table: Table, path: str | Path) -> Path:
     return _save(fig, path)
 
 
-def plot_paired(comparison: Comparison, results: list[Paired], selection: str, path: str | Path) -> Path | None:
+def plot_paired(comparison: Comparison, baseline: Row, results: list[Paired], selection: str, path: str | Path) -> Path | None:
     """rliable interval plot: per suite and WA, each encoder's difference to the baseline with its 95% interval."""
     from rliable import plot_utils
 
     shown = [p for p in results if not p.failures and p.weighted is not None]
     if not shown:
         return None
+    baseline_label = comparison.labels[baseline]
     metrics_ = [*comparison.suites, "WA"]
     cells = {p.label: [*(p.suites.get(s) for s in comparison.suites), p.weighted] for p in shown}
     points = {k: np.array([c.mean if c else np.nan for c in v]) for k, v in cells.items()}
     intervals = {k: np.array([[c.low if c else np.nan for c in v], [c.high if c else np.nan for c in v]]) for k, v in cells.items()}
-    fig, _ = plot_utils.plot_interval_estimates(points, intervals, metric_names=metrics_, algorithms=list(cells),
-                                                xlabel=f"difference to baseline ({selection}), 95% interval")
+    fig, axes = plot_utils.plot_interval_estimates(points, intervals, metric_names=metrics_, algorithms=list(cells),
+                                                   row_height=0.6, xlabel_y_coordinate=-0.6 / (0.6 * len(cells)),
+                                                   xlabel=f"difference to {baseline_label} ({selection} evaluation), 95% interval")
+    for ax in np.atleast_1d(axes):
+        ax.axvline(0.0, color="gray", linewidth=0.8, linestyle="--")
     return _save(fig, path)
 
 
@@ -660,7 +664,7 @@ def plot_profiles(comparison: Comparison, path: str | Path, reps: int = POI_REPS
         plot_utils.plot_performance_profiles(profiles, tau, performance_profile_cis=intervals, ax=ax,
                                              xlabel=r"score $\tau$ (%)", ylabel=r"fraction of runs with score $> \tau$")
         ax.set_title(f"{selection} evaluation", fontsize=10)
-        ax.legend(list(matrices), fontsize=7, loc="upper right")
+        ax.legend(ax.get_lines()[:len(matrices)], list(matrices), fontsize=7, loc="upper right")
         drawn = True
     if not drawn:
         plt.close(fig)
@@ -732,7 +736,7 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
         for selection in SELECTIONS:
             results = [paired(comparison, base_row, row, selection, reps) for row in comparison.rows if row != base_row]
             text += "\n" + paired_markdown(comparison, base_row, results, selection)
-            plots.append((f"{prefix}paired_{selection}.png", lambda p, c=comparison, r=results, s=selection: plot_paired(c, r, s, p)))
+            plots.append((f"{prefix}paired_{selection}.png", lambda p, c=comparison, r=results, s=selection: plot_paired(c, base_row, r, s, p)))
     if incomplete:
         text += f"\nIncomplete runs not counted: {len(incomplete)} ({', '.join(incomplete)})\n"
     if out is not None:
