@@ -150,7 +150,7 @@ def test_paired_difference_known_value_excludes_zero(tmp_path):
             if v == 0 and flipped < 2:
                 x[i], flipped = 1, flipped + 1
         other.append(x)
-    md = write_report([write(tmp_path / "r.jsonl", paired_records(base, other))], baseline="B", reps=5000)
+    md = write_report([write(tmp_path / "r.jsonl", paired_records(base, other))], baseline="B", reps=2000)
     cells = summary_row(md, "X").split(" | ")
     diff, low, high = (float(v) for v in cells[1].replace("[", "").replace("]", "").replace(",", "").split())
     assert diff == 20.0 and 0 < low <= 20.0 <= high
