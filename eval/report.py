@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 
 BOOTSTRAP_REPS = 5_000  # intervals of means and paired differences (arch loops in Python: ~0.1-1 ms a resample)
-POI_REPS = 2_000  # probability of improvement and profiles (each resample runs Mann-Whitney per task)
+POI_REPS = 1_000  # probability of improvement, IQM and profiles: a costlier function per resample (Mann-Whitney per task)
 SELECTIONS = ("best", "last")
 SUITE_ORDER = ("metaworld", "kitchen", "dmcontrol")  # Table 1's column order; other suites follow by name
 MIN_IQM_RUNS = 4  # below this the 25% trimmed mean trims nothing or almost everything
@@ -273,29 +273,30 @@ def _seeded(seed: int = 0):
         np.random.set_state(state)
 
 
-def estimate(columns: Sequence[np.ndarray], statistic: Callable[[list[np.ndarray]], float],
-             reps: int = BOOTSTRAP_REPS) -> tuple[float, float, float]:
-    """`statistic(columns)` and its 95% percentile interval from rliable's stratified bootstrap: each column
-    (one task's units: episodes, pairs or runs) is resampled with replacement on its own."""
+def estimate_all(columns: Sequence[np.ndarray], statistics: Callable[[list[np.ndarray]], np.ndarray],
+                 reps: int = BOOTSTRAP_REPS) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`statistics(columns)` (a vector) and their 95% percentile intervals from rliable's stratified bootstrap:
+    each column (one task's units: episodes, pairs or runs) is resampled with replacement on its own, and
+    every statistic is computed on the same resamples."""
     from rliable import library
 
     columns = [np.asarray(c, dtype=np.float64) for c in columns]
-    point = float(statistic(columns))
+    points = np.atleast_1d(np.asarray(statistics(columns), dtype=np.float64))
     with _seeded():
         if len({len(c) for c in columns}) == 1:  # a (units x tasks) matrix: rliable's StratifiedBootstrap
-            matrix = np.stack(columns, axis=1)
             _, interval = library.get_interval_estimates(
-                {"x": matrix}, lambda m: np.array([statistic(list(m.T))]), reps=reps)
+                {"x": np.stack(columns, axis=1)}, lambda m: np.atleast_1d(statistics(list(m.T))), reps=reps)
         else:  # unequal units per task: StratifiedIndependentBootstrap, one (n, 1) array per task
             _, interval = library.get_interval_estimates(
-                {"x": [c[:, None] for c in columns]}, lambda *a: np.array([statistic([x[:, 0] for x in a])]), reps=reps)
-    low, high = interval["x"][:, 0]
-    return point, float(low), float(high)
+                {"x": [c[:, None] for c in columns]}, lambda *a: np.atleast_1d(statistics([x[:, 0] for x in a])), reps=reps)
+    return points, interval["x"][0], interval["x"][1]
 
 
-def mean_of_task_means(columns: list[np.ndarray]) -> float:
-    """The mean over tasks of each task's mean (WA: every task weighs the same)."""
-    return float(np.mean([c.mean() for c in columns]))
+def estimate(columns: Sequence[np.ndarray], statistic: Callable[[list[np.ndarray]], float],
+             reps: int = BOOTSTRAP_REPS) -> tuple[float, float, float]:
+    """One statistic and its 95% interval (`estimate_all` of one)."""
+    points, lows, highs = estimate_all(columns, statistic, reps)
+    return float(points[0]), float(lows[0]), float(highs[0])
 
 
 def iqm(columns: list[np.ndarray]) -> float:
@@ -340,8 +341,27 @@ class Table:
     iqm: dict[str, Cell] = field(default_factory=dict)  # encoder -> IQM of run scores (>= MIN_IQM_RUNS runs)
 
 
-def _cell(columns: list[np.ndarray], seeds: list[int], reps: int) -> Cell:
-    return Cell(*estimate(columns, mean_of_task_means, reps), seeds=min(seeds), tasks=len(columns), units=min(len(c) for c in columns))
+def table_cells(columns: dict[tuple[str, str], np.ndarray], seeds: dict[tuple[str, str], int], reps: int
+                ) -> tuple[dict[tuple[str, str], Cell], dict[str, Cell], Cell]:
+    """Per (suite, task) column of units: the task means, suite averages and WA (mean of task means), with
+    intervals from one stratified bootstrap, so every cell of a row comes from the same resamples."""
+    keys = list(columns)
+    suites = list(dict.fromkeys(suite for suite, _ in keys))
+    members = [[i for i, (s, _) in enumerate(keys) if s == suite] for suite in suites]
+
+    def statistics(cols: list[np.ndarray]) -> np.ndarray:
+        means = np.array([c.mean() for c in cols])
+        return np.array([*means, *(means[m].mean() for m in members), means.mean()])
+
+    points, lows, highs = estimate_all([columns[k] for k in keys], statistics, reps)
+
+    def cell(i: int, index: list[int]) -> Cell:
+        return Cell(float(points[i]), float(lows[i]), float(highs[i]), seeds=min(seeds[keys[j]] for j in index),
+                    tasks=len(index), units=min(len(columns[keys[j]]) for j in index))
+
+    tasks = {key: cell(i, [i]) for i, key in enumerate(keys)}
+    per_suite = {suite: cell(len(keys) + n, members[n]) for n, suite in enumerate(suites)}
+    return tasks, per_suite, cell(len(points) - 1, list(range(len(keys))))
 
 
 def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BOOTSTRAP_REPS) -> Table:
@@ -352,27 +372,22 @@ def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BO
     table = Table(selection, [labels[r] for r in comparison.rows], comparison.suites, {}, {}, {})
     for row in comparison.rows:
         label = labels[row]
-        every, every_seeds, scores = [], [], []
+        columns, seeds_of, scores = {}, {}, []
         for suite, tasks in comparison.suites.items():
-            columns, seed_counts = [], []
             for task in tasks:
                 seeds = comparison.cells.get((row, suite, task))
-                if not seeds:
-                    continue
-                units = task_units(seeds, selection)
-                table.task_cells[(label, suite, task)] = _cell([units], [len(seeds)], reps)
-                columns.append(units)
-                seed_counts.append(len(seeds))
-                scores.append(np.array([seeds[s].score(selection) for s in sorted(seeds)]))
-            if columns:
-                table.suite_cells[(label, suite)] = _cell(columns, seed_counts, reps)
-                every += columns
-                every_seeds += seed_counts
-        if every:  # with one suite, WA is that suite's average
-            one = len(comparison.suites) == 1 and (label, *comparison.suites) in table.suite_cells
-            table.weighted[label] = table.suite_cells[(label, *comparison.suites)] if one else _cell(every, every_seeds, reps)
+                if seeds:
+                    columns[(suite, task)] = task_units(seeds, selection)
+                    seeds_of[(suite, task)] = len(seeds)
+                    scores.append(np.array([seeds[s].score(selection) for s in sorted(seeds)]))
+        if not columns:
+            continue
+        tasks, suites, weighted = table_cells(columns, seeds_of, reps)
+        table.task_cells.update({(label, suite, task): c for (suite, task), c in tasks.items()})
+        table.suite_cells.update({(label, suite): c for suite, c in suites.items()})
+        table.weighted[label] = weighted
         if sum(len(s) for s in scores) >= MIN_IQM_RUNS:
-            table.iqm[label] = Cell(*estimate(scores, iqm, reps), seeds=min(len(s) for s in scores), tasks=len(scores),
+            table.iqm[label] = Cell(*estimate(scores, iqm, min(reps, POI_REPS)), seeds=min(len(s) for s in scores), tasks=len(scores),
                                     units=sum(len(s) for s in scores))
     return table
 
@@ -490,33 +505,25 @@ def probability_of_improvement(x: list[np.ndarray], y: list[np.ndarray], reps: i
 
 def paired(comparison: Comparison, baseline: Row, row: Row, selection: str, reps: int = BOOTSTRAP_REPS) -> Paired:
     result = Paired(comparison.labels[row], [])
-    columns: dict[str, list[np.ndarray]] = defaultdict(list)
+    columns, seeds_of = {}, {}
     scores: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = defaultdict(lambda: ([], []))
     for suite, tasks in comparison.suites.items():
         for task in tasks:
             base, other = comparison.cells.get((baseline, suite, task), {}), comparison.cells.get((row, suite, task), {})
             seeds = sorted(set(base) & set(other))
-            if not seeds:
-                continue
             for seed in seeds:
                 result.failures += pairing_failures(base[seed], other[seed], selection)
-            if result.failures:
+            if not seeds or result.failures:
                 continue
-            units = np.concatenate([paired_units(base[s], other[s], selection) for s in seeds])
-            result.tasks[(suite, task)] = _cell([units], [len(seeds)], reps)
-            columns[suite].append(units)
+            columns[(suite, task)] = np.concatenate([paired_units(base[s], other[s], selection) for s in seeds])
+            seeds_of[(suite, task)] = len(seeds)
             for key in (suite, "WA"):
                 scores[key][0].append(np.array([other[s].score(selection) for s in seeds]))
                 scores[key][1].append(np.array([base[s].score(selection) for s in seeds]))
-    if result.failures:
-        result.tasks.clear()
+    if result.failures or not columns:
         return result
-    for suite, cols in columns.items():
-        result.suites[suite] = _cell(cols, [c.seeds for (s, _), c in result.tasks.items() if s == suite], reps)
-    every = [c for cols in columns.values() for c in cols]
-    one = len(columns) == 1  # one suite: WA is that suite's
-    if every:
-        result.weighted = next(iter(result.suites.values())) if one else _cell(every, [c.seeds for c in result.tasks.values()], reps)
+    result.tasks, result.suites, result.weighted = table_cells(columns, seeds_of, reps)
+    one = len(result.suites) == 1  # one suite: WA's P(improvement) is that suite's
     for key, (x, y) in scores.items():
         if key != "WA" or not one:
             result.poi[key] = probability_of_improvement(x, y, min(reps, POI_REPS))

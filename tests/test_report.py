@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from eval.report import build_table, collect_runs, comparisons, estimate, mean_of_task_means, read_records, write_report
+from eval.report import build_table, collect_runs, comparisons, estimate, read_records, write_report
 from stp.cli import main
 
 PROTOCOL = {"episodes": 5, "horizon": 200, "image_size": 112, "history_window": 3}
@@ -123,7 +123,7 @@ def test_intervals_resample_episodes_not_only_seed_means():
     assert abs(cell.low - low) <= 100 / 30 + 1e-9 and abs(cell.high - high) <= 100 / 30 + 1e-9, (cell, low, high)
     # The same numbers by hand for one column: [0, 0, 0, 0, 100] -> 20 X, X ~ Binomial(5, 0.2): P(X = 0) = 0.33,
     # P(X <= 2) = 0.942 < 97.5% <= P(X <= 3) = 0.993, so the interval is [0, 60].
-    assert estimate([np.array([0.0, 0, 0, 0, 100])], mean_of_task_means) == (20.0, 0.0, 60.0)
+    assert estimate([np.array([0.0, 0, 0, 0, 100])], lambda columns: columns[0].mean()) == (20.0, 0.0, 60.0)
 
 
 def paired_records(base_outcomes, other_outcomes, **other):
