@@ -60,6 +60,7 @@ class BCConfig:
     workers: int = 2  # env worker processes (0: envs in this process)
     cache_dir: str = ""  # embedding cache (default: $STP_CACHE_DIR or ~/.cache/stp, /embeddings)
     device: str = "auto"
+    amp: str = "auto"  # [speed] frozen-encoder inference precision: auto (bf16 on CUDA / AMX CPUs, else fp32) | bf16 | fp16 | none
     progress: bool = True
 
 
@@ -79,8 +80,8 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
-def build_encoder(spec: str, image_size: int, name: str = "") -> tuple[Any, dict[str, Any]]:
-    """(encoder, {"name", "path", "hash"}) for a checkpoint path or `random:<arch>[:<image_size>]`."""
+def build_encoder(spec: str, image_size: int, name: str = "", precision: str = "fp32") -> tuple[Any, dict[str, Any]]:
+    """(encoder, {"name", "path", "hash", "precision"}) for a checkpoint path or `random:<arch>[:<image_size>]`."""
     from stp.checkpoint import load_encoder, random_encoder
 
     if spec.startswith("random:"):
@@ -92,7 +93,8 @@ def build_encoder(spec: str, image_size: int, name: str = "") -> tuple[Any, dict
             raise FileNotFoundError(f"encoder checkpoint {spec} does not exist (or use random:<arch>)")
         encoder = load_encoder(spec)
         path = str(Path(spec).resolve())
-    return encoder, {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint}
+    encoder.set_precision(precision)  # [speed] the hash covers it (unless fp32)
+    return encoder, {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint, "precision": precision}
 
 
 def demo_root(demos: str | Path, task: str) -> Path:
@@ -366,7 +368,9 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
         save_config(config, out / "config.yaml")
         save_config(protocol, out / "protocol.yaml")
         device = resolve_device(config.device)
-        encoder, info = build_encoder(config.encoder, protocol.image_size, config.name)
+        from stp.precision import resolve_precision
+
+        encoder, info = build_encoder(config.encoder, protocol.image_size, config.name, resolve_precision(config.amp, device))  # [speed]
         tasks = list(config.tasks or protocol.tasks)
         seeds = [int(s) for s in (config.seeds or protocol.seeds)]
         log.info("bc: encoder %s (%s), %s tasks %s, seeds %s, mode %s, device %s", info["name"], info["hash"], config.suite,

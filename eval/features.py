@@ -2,8 +2,8 @@
 
 Every demo frame is encoded once per (encoder, dataset, camera, preprocessing) and the (N, D)
 [CLS] embeddings are cached on disk as safetensors (+ a JSON sidecar), keyed by a hash of the
-encoder's weights and config, the dataset's meta/info.json and episode count, the camera and the
-image size, so a changed encoder or setting never reuses a stale cache.
+encoder's weights and config, the dataset's meta/info.json and episode count, the camera, the
+image size and the encoder's inference precision (bf16 / fp16 when not fp32, stp.precision), so a changed encoder or setting never reuses a stale cache.
 
 (The dataset part also hashes meta/stats.json and the episode metadata, so a re-collection with
 other seeds but the same shape is a new key.)
@@ -246,11 +246,11 @@ class DemoData:
         return policy_inputs(windows, self.proprio if use_proprio else None)
 
 
-def cache_key(encoder_hash: str, dataset_hash: str, camera: str, image_size: Any) -> str:
-    text = json.dumps(
-        {"version": CACHE_VERSION, "encoder": encoder_hash, "dataset": dataset_hash, "camera": camera, "image_size": _jsonable(image_size)},
-        sort_keys=True,
-    )
+def cache_key(encoder_hash: str, dataset_hash: str, camera: str, image_size: Any, precision: str = "fp32") -> str:
+    fields = {"version": CACHE_VERSION, "encoder": encoder_hash, "dataset": dataset_hash, "camera": camera, "image_size": _jsonable(image_size)}
+    if precision != "fp32":  # [speed] the encoder's inference precision; fp32 keys stay those of older caches
+        fields["precision"] = precision
+    text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -273,7 +273,7 @@ def embed_camera(
     """
     encoder_hash = encoder_hash or encoder_fingerprint(encoder)
     dataset_hash = dataset_fingerprint(dataset.root)
-    key = cache_key(encoder_hash, dataset_hash, camera, encoder.image_size)
+    key = cache_key(encoder_hash, dataset_hash, camera, encoder.image_size, getattr(encoder, "precision", "fp32"))
     cache_dir = Path(cache_dir)
     path = cache_dir / f"{key[:32]}.safetensors"
     if path.is_file():
@@ -290,7 +290,8 @@ def embed_camera(
     bar.close()
     embeddings = torch.cat(chunks).contiguous()
     meta = {"key": key, "encoder": encoder_hash, "dataset": dataset_hash, "dataset_root": str(dataset.root),
-            "camera": camera, "image_size": json.dumps(_jsonable(encoder.image_size)), "frames": str(len(embeddings))}
+            "camera": camera, "image_size": json.dumps(_jsonable(encoder.image_size)), "frames": str(len(embeddings)),
+            "precision": getattr(encoder, "precision", "fp32")}  # [speed]
     cache_dir.mkdir(parents=True, exist_ok=True)
     with atomic_write(path) as tmp:
         save_file({"embeddings": embeddings}, str(tmp), metadata=meta)

@@ -31,6 +31,7 @@ from safetensors.torch import load_file, safe_open, save_file
 
 from stp.models import create_model, parse_model_name
 from stp.models.vit import HEADS_BY_WIDTH, VisionTransformer, sincos_2d
+from stp.precision import DTYPES, autocast
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -157,6 +158,8 @@ class Encoder(nn.Module):
     `encoder(images)` maps normalised (B, 3, H, W) floats at `image_size` to (B, D) features
     ([CLS] after the final norm). `encoder.preprocess(frames)` turns uint8 (B, H, W, 3) frames
     (numpy or torch) into such inputs: resize (antialiased bilinear) and mean/std normalisation.
+    `precision` ("fp32" unless `set_precision` says otherwise, see stp.precision) is the autocast
+    the forward runs under; features are float32 either way, and it is part of the fingerprint.
     """
 
     def __init__(
@@ -180,14 +183,23 @@ class Encoder(nn.Module):
         self.register_buffer("_mean", torch.tensor(self.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("_std", torch.tensor(self.std).view(1, 3, 1, 1), persistent=False)
         self._fingerprint: str | None = None
+        self.precision = "fp32"  # [speed]
         self.freeze()
 
     def freeze(self) -> "Encoder":
         self.requires_grad_(False)
         return self.eval()
 
+    def set_precision(self, precision: str) -> "Encoder":  # [speed]
+        """Run the forward at a resolved precision ("fp32", "bf16", "fp16"; see stp.precision.resolve_precision)."""
+        if precision not in DTYPES:
+            raise ValueError(f"precision must be one of {', '.join(DTYPES)}, got {precision!r}")
+        self.precision, self._fingerprint = precision, None
+        return self
+
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.backbone(images)
+        with autocast(self.precision, images.device):  # [speed]
+            return self.backbone(images).float()
 
     def preprocess(self, frames: np.ndarray | torch.Tensor) -> torch.Tensor:
         x = torch.as_tensor(np.ascontiguousarray(frames) if isinstance(frames, np.ndarray) else frames)
@@ -202,10 +214,11 @@ class Encoder(nn.Module):
 
     @property
     def fingerprint(self) -> str:
-        """A hash of the weights and preprocessing: the key for embedding caches."""
+        """A hash of the weights, preprocessing and (unless fp32) precision: the key for embedding caches and runs."""
         if self._fingerprint is None:
             digest = hashlib.sha256()
-            digest.update(json.dumps([self.image_size, self.mean, self.std, type(self.backbone).__name__]).encode())
+            settings = [self.image_size, self.mean, self.std, type(self.backbone).__name__]
+            digest.update(json.dumps(settings + ([self.precision] if self.precision != "fp32" else [])).encode())  # [speed]
             for name, tensor in sorted(self.backbone.state_dict().items()):
                 digest.update(name.encode())
                 digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())

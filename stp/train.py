@@ -10,7 +10,8 @@ to switch a loss term on at a given step; resumed runs tell it the resumed step.
 
 Recipe (MAE / STP): AdamW betas (0.9, 0.95), weight decay 0.05 except biases, norms, position
 embeddings and tokens; lr = base_lr x effective_batch / 256; per-iteration linear warm-up then
-cosine to min_lr; gradient accumulation; bf16 autocast on GPUs; DDP under torchrun (NCCL on GPUs,
+cosine to min_lr; gradient accumulation; bf16 autocast on GPUs and AMX / AVX512-BF16 CPUs (`amp: auto`,
+stp.precision); DDP under torchrun (NCCL on GPUs,
 gloo on CPUs) on the same code path as one process.
 
 Run folder:
@@ -48,6 +49,7 @@ from stp.data import DataConfig, SourceConfig, build_dataset, make_loader
 from stp.models import create_model
 from stp.models.vit import VIT_SIZES
 from stp.io import atomic_write
+from stp.precision import AMP_CHOICES, DTYPES, autocast, resolve_precision
 
 log = logging.getLogger("stp.train")
 
@@ -83,7 +85,7 @@ class TrainConfig:
     accum_iter: int = 1
     epochs: float = 1.0
     max_steps: int | None = None  # optimizer steps; overrides epochs
-    amp: str = "auto"  # auto (bf16 on CUDA, off on CPU) | bf16 | fp16 | none
+    amp: str = "auto"  # auto (bf16 on CUDA and on CPUs with AMX / AVX512-BF16, else fp32) | bf16 | fp16 | none
     seed: int = 0
     run_dir: str = "runs/pretrain"
     init_from: str | None = None  # start from a checkpoint (post-pre-training)
@@ -95,7 +97,7 @@ class TrainConfig:
     threads: int | None = None  # intra-op threads of the main process (default: torch's)
 
     def validate(self) -> None:
-        if self.amp not in ("auto", "bf16", "fp16", "none"):
+        if self.amp not in AMP_CHOICES:
             raise ValueError(f"amp must be auto, bf16, fp16 or none, got {self.amp!r}")
         for key in ("batch_size", "accum_iter", "checkpoint_every", "keep_last", "log_every", "preview_every"):
             if getattr(self, key) < 1:
@@ -196,12 +198,6 @@ def init_distributed() -> tuple[Distributed, torch.device]:
         torch.cuda.set_device(info.local_rank)
         return info, torch.device("cuda", info.local_rank)
     return info, torch.device("cpu")
-
-
-def autocast_dtype(amp: str, device: torch.device) -> torch.dtype | None:
-    if amp == "auto":
-        return torch.bfloat16 if device.type == "cuda" else None
-    return {"bf16": torch.bfloat16, "fp16": torch.float16, "none": None}[amp]
 
 
 def rng_state() -> dict[str, Any]:
@@ -312,7 +308,8 @@ def train(
 
     model.to(device)
     optimizer = torch.optim.AdamW(param_groups(model, cfg.optim.weight_decay), lr=peak_lr, betas=cfg.optim.betas)
-    amp_dtype = autocast_dtype(cfg.amp, device)
+    precision = resolve_precision(cfg.amp, device)  # [speed] recorded in metrics.jsonl and the checkpoints
+    amp_dtype = DTYPES[precision]
     scaler = torch.amp.GradScaler(device.type, enabled=amp_dtype == torch.float16)
     objective = objective or getattr(model, "objective", "model")
     norm = (tuple(cfg.data.mean), tuple(cfg.data.std))
@@ -347,7 +344,7 @@ def train(
             "training %s: %d steps (%d per epoch), effective batch %d (%d x %d processes x %d accumulation), "
             "peak lr %.3g, warm-up %d steps, amp %s, device %s",
             objective, total_steps, steps_per_epoch, effective_batch, cfg.batch_size, dist_info.world_size, accum,
-            peak_lr, warmup, amp_dtype, device,
+            peak_lr, warmup, precision, device,
         )
     bar = tqdm(total=total_steps, initial=step, desc=f"{objective} pre-training", disable=not dist_info.is_main, dynamic_ncols=True)
     metrics_path = run_dir / "metrics.jsonl"
@@ -368,7 +365,7 @@ def train(
                 "step": step, "epoch": epoch, "batch_in_epoch": batch_in_epoch, "config": to_dict(cfg),
             }
             save_checkpoint(path, model, objective=objective, step=step, image_size=cfg.data.image_size,
-                            mean=norm[0], std=norm[1], extra=checkpoint_extra, training_state=training_state)
+                            mean=norm[0], std=norm[1], extra={**(checkpoint_extra or {}), "precision": precision}, training_state=training_state)
             old = sorted((run_dir / "checkpoints").glob("step_*"))[: -cfg.keep_last]
             for folder in old:
                 shutil.rmtree(folder, ignore_errors=True)
@@ -395,7 +392,7 @@ def train(
             micro += 1
             sync = ddp_model.no_sync() if dist_info.world_size > 1 and micro < accum else contextlib.nullcontext()
             with sync:
-                with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
+                with autocast(precision, device):
                     out = ddp_model(batch)
                 loss = out["loss"]
                 if not torch.isfinite(loss):
@@ -430,12 +427,12 @@ def train(
                 elapsed = time.perf_counter() - tick
                 record = {"step": step, "epoch": epoch, "lr": lr,
                           **{k: v if k == "replaced_samples" else v / steps_since for k, v in running.items()},
-                          "samples_per_s": samples_since / max(elapsed, 1e-9), "time": time.time()}
+                          "samples_per_s": samples_since / max(elapsed, 1e-9), "time": time.time(), "precision": precision}
                 if dist_info.is_main:
                     with metrics_path.open("a") as handle:
                         handle.write(json.dumps(record) + "\n")
                     for key, value in record.items():
-                        if key not in ("step", "time", "epoch"):
+                        if key not in ("step", "time", "epoch", "precision"):
                             writer.add_scalar(f"train/{key}", value, step)
                     bar.set_postfix(loss=f"{record['loss']:.4f}", lr=f"{lr:.2e}")
                 running, steps_since, samples_since, tick = {}, 0, 0, time.perf_counter()

@@ -272,8 +272,9 @@ class VisionTransformer(nn.Module):
                 block.attn.attention_weights = None
 
     def set_fused_attention(self, fused: bool) -> None:
+        """SDPA (True) or the explicit softmax(QK^T)V (False) in every attention layer, decoders included."""
         for module in self.modules():
-            if isinstance(module, Attention):
+            if hasattr(module, "fused") and isinstance(getattr(module, "fused"), bool):
                 module.fused = fused
 
 
