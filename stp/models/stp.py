@@ -20,10 +20,9 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from stp.models.mae import insert_mask_tokens, reconstruction_loss, unnormalize_prediction
-from stp.models.vit import Attention, Block, LayerNorm, Mlp, VisionTransformer, init_weights, sincos_2d, unpatchify
+from stp.models.vit import Attention, Block, attention, LayerNorm, Mlp, VisionTransformer, init_weights, sincos_2d, unpatchify
 
 
 class CrossAttention(nn.Module):
@@ -43,10 +42,7 @@ class CrossAttention(nn.Module):
         M = context.shape[1]
         q = self.q(x).reshape(B, N, self.num_heads, self.head_dim).transpose(1, 2)
         k, v = self.kv(context).reshape(B, M, 2, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4).unbind(0)
-        if self.fused:
-            x = F.scaled_dot_product_attention(q, k, v)
-        else:
-            x = ((q * self.head_dim**-0.5) @ k.transpose(-2, -1)).softmax(dim=-1) @ v
+        x = attention(q, k, v, fused=self.fused)
         return self.proj(x.transpose(1, 2).reshape(B, N, C))
 
 
@@ -110,6 +106,7 @@ class STPViT(VisionTransformer):
         self.spatial_loss_weight = spatial_loss_weight
         self.temporal_loss_weight = temporal_loss_weight
         self.norm_pix_loss = norm_pix_loss
+        self.pair_encoding = True  # False: the released code's two encoder passes (forward_pair_encoder)
         num_patches = self.patch_embed.num_patches
         pixels_per_patch = patch_size**2 * in_chans
         temporal_depth = temporal_decoder_depth or decoder_depth
@@ -164,13 +161,34 @@ class STPViT(VisionTransformer):
             x = x[:, num_context:]
         return self.decoder_pred_2(self.decoder_norm(x))[:, 1:, :]
 
+    def forward_pair_encoder(
+        self, current: torch.Tensor, future: torch.Tensor, noise_c: torch.Tensor | None, noise_f: torch.Tensor | None
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+        """`forward_encoder` of both frames in one pass: one patch embedding of the 2B images, and the
+        kept tokens of a pair side by side in one sequence [CLS_c, kept_c, CLS_f, kept_f] with a
+        block-diagonal attention bias, so the two frames never attend to each other. Every token's
+        output is the one the separate passes give (tested); the layers run once on twice the tokens."""
+        B = current.shape[0]
+        patches = self.patch_embed(torch.cat([current, future]))
+        x_c, mask_c, ids_c = self.mask_tokens(patches[:B], self.current_mask_ratio, noise_c)
+        x_f, mask_f, ids_f = self.mask_tokens(patches[B:], self.future_mask_ratio, noise_f)
+        n_c, n_f = x_c.shape[1], x_f.shape[1]
+        frame = torch.arange(n_c + n_f, device=x_c.device) >= n_c
+        bias = torch.zeros(n_c + n_f, n_c + n_f, device=x_c.device).masked_fill_(frame[:, None] != frame[None, :], float("-inf"))
+        x = self.forward_blocks(torch.cat([x_c, x_f], dim=1), bias)
+        return (x[:, :n_c], mask_c, ids_c), (x[:, n_c:], mask_f, ids_f)
+
     def predict(
-        self, current: torch.Tensor, future: torch.Tensor, noise: torch.Tensor | None = None
+        self, current: torch.Tensor, future: torch.Tensor, noise: torch.Tensor | None = None, reference: bool = False
     ) -> dict[str, torch.Tensor]:
-        """`noise` (B, 2, L), when given, fixes the current and future masks."""
+        """`noise` (B, 2, L), when given, fixes the current and future masks. `reference=True` encodes
+        the two frames in two separate passes, as the released code (same loss; benchmarks, tests)."""
         noise_c, noise_f = (None, None) if noise is None else (noise[:, 0], noise[:, 1])
-        latent_c, mask_c, ids_c = self.forward_encoder(current, self.current_mask_ratio, noise_c)
-        latent_f, mask_f, ids_f = self.forward_encoder(future, self.future_mask_ratio, noise_f)
+        if reference:
+            latent_c, mask_c, ids_c = self.forward_encoder(current, self.current_mask_ratio, noise_c)
+            latent_f, mask_f, ids_f = self.forward_encoder(future, self.future_mask_ratio, noise_f)
+        else:
+            (latent_c, mask_c, ids_c), (latent_f, mask_f, ids_f) = self.forward_pair_encoder(current, future, noise_c, noise_f)
         pred_f = self.forward_temporal_decoder(latent_f, ids_f, latent_c)
         loss_t = reconstruction_loss(future, pred_f, mask_f, self.patch_size, self.norm_pix_loss)
         out = {"loss_temporal": loss_t, "pred_future": pred_f, "mask_future": mask_f, "mask_current": mask_c}
@@ -187,7 +205,7 @@ class STPViT(VisionTransformer):
         frames = batch["frames"]
         if frames.ndim != 5 or frames.shape[1] < 2:
             raise ValueError(f"STP needs frame pairs (B, 2, 3, H, W), got {tuple(frames.shape)}")
-        out = self.predict(frames[:, 0], frames[:, 1], batch.get("mask_noise"))
+        out = self.predict(frames[:, 0], frames[:, 1], batch.get("mask_noise"), reference=not self.pair_encoding)
         return {key: value for key, value in out.items() if key.startswith("loss")}
 
     @torch.no_grad()

@@ -46,6 +46,28 @@ def sincos_2d(embed_dim: int, grid_size: tuple[int, int], cls_token: bool = True
 # --------------------------------------------------------------------------------------------
 # Blocks
 # --------------------------------------------------------------------------------------------
+def attention_weights(q: torch.Tensor, k: torch.Tensor, attn_bias: torch.Tensor | None = None) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d) + bias), (B, heads, N, M): the reference code's explicit attention."""
+    attn = (q * q.shape[-1] ** -0.5) @ k.transpose(-2, -1)
+    if attn_bias is not None:
+        attn = attn + attn_bias
+    return attn.softmax(dim=-1)
+
+
+def attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, attn_bias: torch.Tensor | None = None, fused: bool = True
+) -> torch.Tensor:
+    """softmax(q k^T / sqrt(d) + bias) v through `scaled_dot_product_attention` (`fused`) or explicitly.
+
+    On a CPU in bf16 / fp16 with gradients the explicit product runs even when `fused`: torch's CPU
+    flash-attention backward is several times slower there than the matrix products (the tiny STP
+    step took 1.9x longer with it; benchmarks/pretrain_step.py). Same function either way.
+    """
+    if fused and not (q.device.type == "cpu" and q.dtype != torch.float32 and torch.is_grad_enabled()):
+        return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_bias)
+    return attention_weights(q, k, attn_bias) @ v
+
+
 class Attention(nn.Module):
     """Multi-head self-attention with `scaled_dot_product_attention`.
 
@@ -71,16 +93,12 @@ class Attention(nn.Module):
         B, N, C = x.shape
         qkv = self.qkv(x).reshape(B, N, 3, self.num_heads, self.head_dim).permute(2, 0, 3, 1, 4)
         q, k, v = qkv.unbind(0)
-        if self.capture or not self.fused:
-            attn = (q * self.scale) @ k.transpose(-2, -1)
-            if attn_bias is not None:
-                attn = attn + attn_bias
-            attn = attn.softmax(dim=-1)
-            if self.capture:
-                self.attention_weights = attn.detach()
+        if self.capture:
+            attn = attention_weights(q, k, attn_bias)
+            self.attention_weights = attn.detach()
             x = attn @ v
         else:
-            x = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_bias)
+            x = attention(q, k, v, attn_bias, self.fused)
         return self.proj(x.transpose(1, 2).reshape(B, N, C))
 
 
@@ -244,11 +262,11 @@ class VisionTransformer(nn.Module):
         """L, the length of the masking noise the training loop draws per frame."""
         return self.patch_embed.num_patches
 
-    def forward_encoder(
+    def mask_tokens(
         self, x: torch.Tensor, mask_ratio: float = 0.0, noise: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Images -> (tokens (B, 1 + kept, D) after the final norm, mask (B, L), ids_restore (B, L))."""
-        x = self.patch_embed(x) + self.pos_embed[:, 1:, :]
+        """Patch embeddings (B, L, D) -> ([CLS] + kept tokens with positions (B, 1 + kept, D), mask, ids_restore)."""
+        x = x + self.pos_embed[:, 1:, :]
         if mask_ratio > 0:
             x, mask, ids_restore = random_masking(x, mask_ratio, noise)
         else:
@@ -256,10 +274,19 @@ class VisionTransformer(nn.Module):
             mask = x.new_zeros(B, L)
             ids_restore = torch.arange(L, device=x.device).expand(B, L)
         cls = (self.cls_token + self.pos_embed[:, :1, :]).expand(x.shape[0], -1, -1)
-        x = torch.cat([cls, x], dim=1)
+        return torch.cat([cls, x], dim=1), mask, ids_restore
+
+    def forward_blocks(self, x: torch.Tensor, attn_bias: torch.Tensor | None = None) -> torch.Tensor:
         for block in self.blocks:
-            x = block(x)
-        return self.norm(x), mask, ids_restore
+            x = block(x, attn_bias)
+        return self.norm(x)
+
+    def forward_encoder(
+        self, x: torch.Tensor, mask_ratio: float = 0.0, noise: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Images -> (tokens (B, 1 + kept, D) after the final norm, mask (B, L), ids_restore (B, L))."""
+        x, mask, ids_restore = self.mask_tokens(self.patch_embed(x), mask_ratio, noise)
+        return self.forward_blocks(x), mask, ids_restore
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_encoder(x)[0][:, 0]
