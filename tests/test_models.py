@@ -221,3 +221,59 @@ def test_vit_forward_encoder_without_mask_keeps_order():
     model = VisionTransformer(img_size=32, patch_size=16, embed_dim=32, depth=1, num_heads=2)
     tokens, mask, ids = model.forward_encoder(torch.randn(2, 3, 32, 32), 0.0)
     assert tokens.shape == (2, 5, 32) and mask.sum() == 0 and ids[0].tolist() == [0, 1, 2, 3]
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"temporal_decoder": "joint_self"},
+                                    {"current_mask_ratio": 0.0, "spatial_prediction": False, "future_mask_ratio": 0.9}])
+def test_stp_pair_encoder_gives_the_two_pass_loss_and_gradients(kwargs):
+    """Both frames in one encoder pass (block-diagonal attention) = the released code's two passes:
+    same tokens, masks, loss and gradients for the same weights and masks."""
+    torch.manual_seed(0)
+    model = create_model("stp_vit_tiny_patch16", img_size=48, depth=2, decoder_depth=2, **kwargs)
+    frames = torch.randn(3, 2, 3, 48, 48)
+    noise = torch.rand(3, 2, model.num_patches)
+    pair = model.forward_pair_encoder(frames[:, 0], frames[:, 1], noise[:, 0], noise[:, 1])
+    two = (model.forward_encoder(frames[:, 0], model.current_mask_ratio, noise[:, 0]),
+           model.forward_encoder(frames[:, 1], model.future_mask_ratio, noise[:, 1]))
+    for (tokens, mask, ids), (ref_tokens, ref_mask, ref_ids) in zip(pair, two):
+        torch.testing.assert_close(tokens, ref_tokens, atol=1e-5, rtol=1e-5)
+        assert torch.equal(mask, ref_mask) and torch.equal(ids, ref_ids)
+    losses, grads = {}, {}
+    for fused in (True, False):
+        model.set_fused_attention(fused)
+        for reference in (True, False):
+            model.zero_grad()
+            model.pair_encoding = not reference
+            out = model({"frames": frames, "mask_noise": noise})
+            out["loss"].backward()
+            losses[fused, reference] = {k: v.item() for k, v in out.items()}
+            grads[fused, reference] = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+    expected, expected_grads = losses[False, True], grads[False, True]  # the reference: explicit, two passes
+    for key in losses:
+        assert losses[key] == pytest.approx(expected, rel=1e-5), key
+        assert grads[key].keys() == expected_grads.keys()
+        for name, grad in grads[key].items():
+            torch.testing.assert_close(grad, expected_grads[name], atol=1e-5, rtol=1e-4, msg=f"{key} {name}")
+
+
+def test_set_fused_attention_reaches_the_cross_attention():
+    model = create_model("stp_vit_tiny_patch16", img_size=32, depth=1, decoder_depth=1)
+    model.set_fused_attention(False)
+    assert model.decoder_blocks_2[0].cross_attn.fused is False and model.blocks[0].attn.fused is False
+
+
+def test_attention_paths_agree_with_a_bias_and_in_cpu_bf16_training():
+    from stp.models.vit import attention
+
+    torch.manual_seed(0)
+    q, k, v = (torch.randn(2, 3, 7, 16, requires_grad=True) for _ in range(3))
+    bias = torch.zeros(7, 7).masked_fill_(torch.rand(7, 7) < 0.3, float("-inf")).fill_diagonal_(0.0)
+    torch.testing.assert_close(attention(q, k, v, bias, fused=True), attention(q, k, v, bias, fused=False))
+    # CPU bf16 with gradients takes the explicit product (fast backward); inference keeps SDPA. Same values.
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        qb, kb, vb = (t.to(torch.bfloat16) for t in (q, k, v))
+        out = attention(qb, kb, vb, bias, fused=True)
+        with torch.no_grad():
+            sdpa = attention(qb, kb, vb, bias, fused=True)
+    torch.testing.assert_close(out.float(), sdpa.float(), atol=2e-2, rtol=2e-2)
+    torch.testing.assert_close(out.float(), attention(q, k, v, bias).detach(), atol=3e-2, rtol=3e-2)
