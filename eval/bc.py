@@ -400,6 +400,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=2, help="env worker processes for the rollouts (0: in this process)")
     parser.add_argument("--cache-dir", default="", help="embedding cache folder")
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--amp", default="auto", choices=["auto", "bf16", "fp16", "none"],  # [speed]
+                        help="frozen-encoder precision: auto = bf16 on CUDA and on CPUs with AMX / AVX512-BF16, else fp32")
     parser.add_argument("--no-progress", dest="progress", action="store_false")
     parser.set_defaults(func=_main)
 
@@ -410,7 +412,7 @@ def _main(args: argparse.Namespace) -> int:
         encoder=args.encoder, demos=args.demos, out=args.out, suite=args.suite, profile=args.profile,
         protocol_file=args.protocol, overrides=tuple(args.overrides), tasks=tuple(args.tasks), seeds=tuple(args.seeds),
         name=args.name, finetune=args.finetune, workers=args.workers, cache_dir=args.cache_dir, device=args.device,
-        progress=args.progress,
+        amp=args.amp, progress=args.progress,
     )
     records = run_bc(config)
     finals = [r for r in records if r["final"]]

@@ -87,3 +87,12 @@ def test_tiny_stp_step_under_bf16_autocast_matches_fp32():
     (loss32, grad32), (loss16, grad16) = results["fp32"], results["bf16"]
     assert abs(loss16 - loss32) <= 0.02 * loss32
     assert F.cosine_similarity(grad16, grad32, dim=0) >= 0.99
+
+
+def test_bc_records_the_encoder_precision_in_its_hash():
+    from eval.bc import build_encoder
+
+    encoder, fp32 = build_encoder("random:vit_tiny_patch16:32", 32)
+    _, bf16 = build_encoder("random:vit_tiny_patch16:32", 32, precision="bf16")
+    assert (fp32["precision"], bf16["precision"], encoder.precision) == ("fp32", "bf16", "fp32")
+    assert bf16["hash"] != fp32["hash"]  # results' run ids and embedding caches of the two never mix
