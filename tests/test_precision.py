@@ -96,3 +96,22 @@ def test_bc_records_the_encoder_precision_in_its_hash():
     _, bf16 = build_encoder("random:vit_tiny_patch16:32", 32, precision="bf16")
     assert (fp32["precision"], bf16["precision"], encoder.precision) == ("fp32", "bf16", "fp32")
     assert bf16["hash"] != fp32["hash"]  # results' run ids and embedding caches of the two never mix
+
+
+@pytest.mark.slow
+def test_gpu_script_runs_every_part_in_cpu_smoke_mode(tmp_path):
+    """benchmarks/gpu.sh --cpu-smoke: the GPU script's four parts at tiny sizes on the CPU (a run check, no timings)."""
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHON": sys.executable, "WORK": str(tmp_path), "OMP_NUM_THREADS": "1", "STP_CACHE_DIR": str(tmp_path / "stp")}
+    run = subprocess.run(["bash", str(root / "benchmarks" / "gpu.sh"), "--cpu-smoke"], env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-3000:]
+    out = run.stdout
+    for variant in ("reference", "fp32", "bf16", "explicit-bf16"):
+        assert f"stp_vit_tiny_patch16       32     2 {variant}" in out
+    assert "vit_tiny_patch16     32     2" in out and "bf16: " in out and "fp32: " in out
+    assert "encoder random:vit_tiny_patch16 (bf16)" in out or "encoder random:vit_tiny_patch16 (fp32)" in out
+    assert "env steps/s" in out and (tmp_path / "bc" / "results.jsonl").is_file()
