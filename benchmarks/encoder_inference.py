@@ -20,7 +20,7 @@ import torch.nn.functional as F
 
 from eval.features import encode_frames
 from stp.checkpoint import random_encoder
-from stp.precision import cpu_bf16_features
+from stp.precision import describe_device
 
 PROFILES = {"tiny": ("vit_tiny_patch16", 112, 64), "base": ("vit_base_patch16", 224, 16)}  # arch, image, batch
 
@@ -47,8 +47,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--image-size", type=int, default=None, help="instead of the profile's (smoke runs)")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else f"CPU (bf16 instructions: {', '.join(cpu_bf16_features()) or 'none'})"
-    print(f"device {name}, threads {torch.get_num_threads()}, torch {torch.__version__}")
+    print(f"device {describe_device(device)}, threads {torch.get_num_threads()}, torch {torch.__version__}")
     print(f"{'encoder':<18} {'img':>4} {'batch':>5} {'fp32 img/s':>11} {'bf16 img/s':>11} {'bf16 / fp32':>12} {'min cosine':>11}")
     for size in args.sizes:
         arch, image_size, batch_size = PROFILES[size]

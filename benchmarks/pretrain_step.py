@@ -20,7 +20,7 @@ import time
 import torch
 
 from stp.models import create_model
-from stp.precision import autocast, cpu_bf16_features
+from stp.precision import autocast, describe_device
 
 PROFILES = {  # size -> (image size, batch size)
     "tiny": (112, 32),
@@ -56,12 +56,6 @@ def time_steps(model, batch, optimizer, steps: int, precision: str, device: torc
     return (time.perf_counter() - start) / steps
 
 
-def device_name(device: torch.device) -> str:
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    return f"CPU (bf16 instructions: {', '.join(cpu_bf16_features()) or 'none'})"
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", nargs="+", default=["tiny"], choices=list(PROFILES))
@@ -75,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--depth", type=int, default=None, help="encoder depth instead of the size's (smoke runs)")
     args = parser.parse_args(argv)
     device = torch.device(args.device)
-    print(f"device {device_name(device)}, threads {torch.get_num_threads()}, torch {torch.__version__}")
+    print(f"device {describe_device(device)}, threads {torch.get_num_threads()}, torch {torch.__version__}")
     print(f"{'model':<24} {'img':>4} {'batch':>5} {'variant':<14} {'attention':<9} {'encoder':<8} {'steps/s':>8} {'vs reference':>12}")
     for size in args.sizes:
         image_size, batch_size = PROFILES[size]

@@ -53,3 +53,11 @@ def autocast(precision: str, device: torch.device | str) -> contextlib.AbstractC
         raise ValueError(f"precision must be one of {', '.join(DTYPES)}, got {precision!r}")
     dtype = DTYPES[precision]
     return torch.autocast(torch.device(device).type, dtype=dtype or torch.float32, enabled=dtype is not None)
+
+
+def describe_device(device: torch.device | str) -> str:
+    """The card's name on CUDA, else the CPU's bf16 instructions: what benchmarks print with their figures."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return f"CPU (bf16 instructions: {', '.join(cpu_bf16_features()) or 'none'})"
