@@ -13,6 +13,7 @@ from eval.features import cache_key, encode_frames
 from stp.checkpoint import random_encoder
 from stp.models import create_model
 from stp.precision import autocast, cpu_bf16_features, resolve_precision
+from test_train import video_folder  # noqa: F401  (the real toy-video fixture)
 
 
 def test_resolve_precision_and_run_time_detection():
@@ -96,6 +97,20 @@ def test_bc_records_the_encoder_precision_in_its_hash():
     _, bf16 = build_encoder("random:vit_tiny_patch16:32", 32, precision="bf16")
     assert (fp32["precision"], bf16["precision"], encoder.precision) == ("fp32", "bf16", "fp32")
     assert bf16["hash"] != fp32["hash"]  # results' run ids and embedding caches of the two never mix
+
+
+def test_training_records_the_resolved_precision(video_folder, tmp_path):
+    """`amp: auto` resolves at run time; what ran is in every metrics record and in the checkpoint metadata."""
+    import json
+
+    from stp.train import run_training
+    from test_train import make_config
+
+    checkpoint = run_training(make_config(video_folder, tmp_path / "run", "stp", max_steps=2, log_every=1, amp="auto"))
+    expected = resolve_precision("auto", "cpu")
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["precision"] for r in records] == [expected, expected]
+    assert json.loads((checkpoint / "config.json").read_text())["precision"] == expected
 
 
 @pytest.mark.slow
