@@ -301,7 +301,7 @@ class VisionTransformer(nn.Module):
     def set_fused_attention(self, fused: bool) -> None:
         """SDPA (True) or the explicit softmax(QK^T)V (False) in every attention layer, decoders included."""
         for module in self.modules():
-            if hasattr(module, "fused") and isinstance(getattr(module, "fused"), bool):
+            if isinstance(getattr(module, "fused", None), bool):  # Attention, stp's CrossAttention
                 module.fused = fused
 
 
