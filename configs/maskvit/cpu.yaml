@@ -22,6 +22,7 @@ tokenizer:
 tokenizer_train:
   batch_size: 16
   max_steps: 300
+  amp: none  # fp32, as docs/maskvit.md measured it (amp auto is bf16 on AMX CPUs since issue 14)
   optim:
     lr: 1.0e-3
     min_lr: 1.0e-3
@@ -37,6 +38,7 @@ model:
 train:
   batch_size: 8
   max_steps: 2400
+  amp: none  # fp32, as docs/maskvit.md measured it
   optim:
     lr: 1.0e-3
     warmup_steps: 60

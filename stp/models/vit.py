@@ -60,8 +60,8 @@ def attention(
     """softmax(q k^T / sqrt(d) + bias) v through `scaled_dot_product_attention` (`fused`) or explicitly.
 
     On a CPU in bf16 / fp16 with gradients the explicit product runs even when `fused`: torch's CPU
-    flash-attention backward is several times slower there than the matrix products (the tiny STP
-    step took 1.9x longer with it; benchmarks/pretrain_step.py). Same function either way.
+    flash-attention backward in bf16 costs more than bf16 saves (with it the tiny STP step gained
+    nothing from bf16; docs/models.md, Speed). Same function either way.
     """
     if fused and not (q.device.type == "cpu" and q.dtype != torch.float32 and torch.is_grad_enabled()):
         return F.scaled_dot_product_attention(q, k, v, attn_mask=attn_bias)
