@@ -10,7 +10,8 @@ to switch a loss term on at a given step; resumed runs tell it the resumed step.
 
 Recipe (MAE / STP): AdamW betas (0.9, 0.95), weight decay 0.05 except biases, norms, position
 embeddings and tokens; lr = base_lr x effective_batch / 256; per-iteration linear warm-up then
-cosine to min_lr; gradient accumulation; bf16 autocast on GPUs; DDP under torchrun (NCCL on GPUs,
+cosine to min_lr; gradient accumulation; bf16 autocast on GPUs and AMX / AVX512-BF16 CPUs (`amp: auto`,
+stp.precision); DDP under torchrun (NCCL on GPUs,
 gloo on CPUs) on the same code path as one process.
 
 Run folder:
@@ -46,6 +47,7 @@ from stp.config import ConfigError, save_config, to_dict
 from stp.data import make_loader
 from stp.io import append_jsonl
 from stp.models import objective_of
+from stp.precision import DTYPES, autocast, resolve_precision
 from stp.preview import save_preview
 from stp.train_config import ModelConfig, OptimConfig, TrainConfig
 
@@ -147,12 +149,6 @@ def init_distributed() -> tuple[Distributed, torch.device]:
     return info, torch.device("cpu")
 
 
-def autocast_dtype(amp: str, device: torch.device) -> torch.dtype | None:
-    if amp == "auto":
-        return torch.bfloat16 if device.type == "cuda" else None
-    return {"bf16": torch.bfloat16, "fp16": torch.float16, "none": None}[amp]
-
-
 def rng_state() -> dict[str, Any]:
     state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
     if torch.cuda.is_available():
@@ -236,8 +232,10 @@ class Progress:
 class MetricLogger:
     """Running means of the model's metrics over the logged steps -> metrics.jsonl, TensorBoard, the bar."""
 
-    def __init__(self, run_dir: Path, dist_info: Distributed, total_steps: int, start_step: int, objective: str):
+    def __init__(self, run_dir: Path, dist_info: Distributed, total_steps: int, start_step: int, objective: str,
+                 precision: str = "fp32"):
         self.path = run_dir / "metrics.jsonl"
+        self.precision = precision
         self.dist_info = dist_info
         self.writer = None
         if dist_info.is_main:
@@ -270,11 +268,11 @@ class MetricLogger:
         elapsed = time.perf_counter() - self.tick
         record = {"step": step, "epoch": epoch, "lr": lr,
                   **{k: v if k == "replaced_samples" else v / self.steps for k, v in running.items()},
-                  "samples_per_s": self.samples / max(elapsed, 1e-9), "time": time.time()}
+                  "samples_per_s": self.samples / max(elapsed, 1e-9), "time": time.time(), "precision": self.precision}
         if self.dist_info.is_main:
             append_jsonl(self.path, record)
             for key, value in record.items():
-                if key not in ("step", "time", "epoch"):
+                if key not in ("step", "time", "epoch", "precision"):
                     self.writer.add_scalar(f"train/{key}", value, step)
             self.bar.set_postfix(loss=f"{record['loss']:.4f}", lr=f"{lr:.2e}")
         self.reset()
@@ -298,13 +296,13 @@ def train_one_epoch(
     device: torch.device,
     metrics: MetricLogger,
     end_of_step,
+    precision: str = "fp32",
 ) -> None:
     """One pass over the loader from `progress` (an epoch, or what is left of it), stopping at the last step.
 
     Per micro-batch: masking noise, lr, forward under autocast, loss / accum backward; every `accum`
     micro-batches an optimizer step, then `end_of_step(batch, lr)` (logging, previews, checkpoints).
     """
-    amp_dtype = autocast_dtype(cfg.amp, device)
     micro = 0
     for batch in loader:
         batch = {k: v.to(device, non_blocking=True) for k, v in batch.items() if isinstance(v, torch.Tensor)}
@@ -319,7 +317,7 @@ def train_one_epoch(
         micro += 1
         sync = ddp_model.no_sync() if dist_info.world_size > 1 and micro < schedule.accum else contextlib.nullcontext()
         with sync:
-            with torch.autocast(device.type, dtype=amp_dtype or torch.float32, enabled=amp_dtype is not None):
+            with autocast(precision, device):
                 out = ddp_model(batch)
             loss = out["loss"]
             if not torch.isfinite(loss):
@@ -372,7 +370,8 @@ def train(
     sampler = GlobalBatchSampler(len(dataset), cfg.batch_size, cfg.seed, dist_info.rank, dist_info.world_size, schedule.accum)
     model.to(device)
     optimizer = torch.optim.AdamW(param_groups(model, cfg.optim.weight_decay), lr=schedule.peak_lr, betas=cfg.optim.betas)
-    scaler = torch.amp.GradScaler(device.type, enabled=autocast_dtype(cfg.amp, device) == torch.float16)
+    precision = resolve_precision(cfg.amp, device)  # recorded in metrics.jsonl and the checkpoints
+    scaler = torch.amp.GradScaler(device.type, enabled=DTYPES[precision] == torch.float16)
     objective = objective_of(model)
     norm = (tuple(cfg.data.mean), tuple(cfg.data.std))
     progress = Progress()
@@ -389,13 +388,14 @@ def train(
             "training %s: %d steps (%d per epoch), effective batch %d (%d x %d processes x %d accumulation), "
             "peak lr %.3g, warm-up %d steps, amp %s, device %s",
             objective, schedule.total_steps, schedule.steps_per_epoch, schedule.effective_batch, cfg.batch_size,
-            dist_info.world_size, schedule.accum, schedule.peak_lr, schedule.warmup, autocast_dtype(cfg.amp, device), device,
+            dist_info.world_size, schedule.accum, schedule.peak_lr, schedule.warmup, precision, device,
         )
-    metrics = MetricLogger(run_dir, dist_info, schedule.total_steps, progress.step, objective)
+    metrics = MetricLogger(run_dir, dist_info, schedule.total_steps, progress.step, objective, precision)
     last_checkpoint: Path | None = None
 
     def write_checkpoint() -> Path:
-        return save_training_checkpoint(run_dir, model, optimizer, scaler, progress, cfg, dist_info, objective, norm, checkpoint_extra)
+        extra = {**(checkpoint_extra or {}), "precision": precision}
+        return save_training_checkpoint(run_dir, model, optimizer, scaler, progress, cfg, dist_info, objective, norm, extra)
 
     def end_of_step(batch: dict[str, torch.Tensor], lr: float) -> None:
         nonlocal last_checkpoint
@@ -414,7 +414,8 @@ def train(
         sampler.set_position(progress.epoch, progress.batch_in_epoch)
         if hasattr(dataset, "set_epoch"):
             dataset.set_epoch(progress.epoch)
-        train_one_epoch(model, ddp_model, loader, optimizer, scaler, schedule, progress, cfg, dist_info, device, metrics, end_of_step)
+        train_one_epoch(model, ddp_model, loader, optimizer, scaler, schedule, progress, cfg, dist_info, device, metrics, end_of_step,
+                        precision)
     metrics.close()
     if last_checkpoint is None:
         last_checkpoint = write_checkpoint()

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from stp.data import DataConfig
+from stp.precision import AMP_CHOICES
 
 
 @dataclass
@@ -36,7 +37,7 @@ class TrainConfig:
     accum_iter: int = 1
     epochs: float = 1.0
     max_steps: int | None = None  # optimizer steps; overrides epochs
-    amp: str = "auto"  # auto (bf16 on CUDA, off on CPU) | bf16 | fp16 | none
+    amp: str = "auto"  # auto (bf16 on CUDA and on CPUs with AMX / AVX512-BF16, else fp32) | bf16 | fp16 | none
     seed: int = 0
     run_dir: str = "runs/pretrain"
     init_from: str | None = None  # start from a checkpoint (post-pre-training)
@@ -48,7 +49,7 @@ class TrainConfig:
     threads: int | None = None  # intra-op threads of the main process (default: torch's)
 
     def validate(self) -> None:
-        if self.amp not in ("auto", "bf16", "fp16", "none"):
+        if self.amp not in AMP_CHOICES:
             raise ValueError(f"amp must be auto, bf16, fp16 or none, got {self.amp!r}")
         for key in ("batch_size", "accum_iter", "checkpoint_every", "keep_last", "log_every", "preview_every"):
             if getattr(self, key) < 1:

@@ -13,4 +13,5 @@ finetune: false
 workers: 2                   # env worker processes for the rollouts (0: in this process)
 cache_dir: ""                # embedding cache (default: $STP_CACHE/embeddings)
 device: auto
+amp: auto                    # frozen-encoder precision: auto (bf16 on CUDA and AMX / AVX512-BF16 CPUs, else fp32) | bf16 | fp16 | none
 progress: true
