@@ -19,7 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from eval.features import encode_frames
-from stp.checkpoint import random_encoder
+from stp.formats.random_init import random_encoder
 from stp.precision import describe_device
 
 PROFILES = {"tiny": ("vit_tiny_patch16", 112, 64), "base": ("vit_base_patch16", 224, 16)}  # arch, image, batch

@@ -248,7 +248,7 @@ class DemoData:
 
 def cache_key(encoder_hash: str, dataset_hash: str, camera: str, image_size: Any, precision: str = "fp32") -> str:
     fields = {"version": CACHE_VERSION, "encoder": encoder_hash, "dataset": dataset_hash, "camera": camera, "image_size": _jsonable(image_size)}
-    if precision != "fp32":  # [speed] the encoder's inference precision; fp32 keys stay those of older caches
+    if precision != "fp32":  # the encoder's inference precision; fp32 keys stay those of older caches
         fields["precision"] = precision
     text = json.dumps(fields, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()
@@ -292,7 +292,7 @@ def embed_camera(
     embeddings = torch.cat(chunks).contiguous()
     meta = {"key": key, "encoder": encoder_hash, "dataset": dataset_hash, "dataset_root": str(dataset.root),
             "camera": camera, "image_size": json.dumps(_jsonable(encoder.image_size)), "frames": str(len(embeddings)),
-            "precision": getattr(encoder, "precision", "fp32")}  # [speed]
+            "precision": getattr(encoder, "precision", "fp32")}
     cache_dir.mkdir(parents=True, exist_ok=True)
     with atomic_write(path) as tmp:
         save_file({"embeddings": embeddings}, str(tmp), metadata=meta)

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 
 from eval.features import cache_key, encode_frames
-from stp.checkpoint import random_encoder
+from stp.formats.random_init import random_encoder
 from stp.models import create_model
 from stp.precision import autocast, cpu_bf16_features, resolve_precision
 from test_train import video_folder  # noqa: F401  (the real toy-video fixture)
@@ -103,7 +103,7 @@ def test_training_records_the_resolved_precision(video_folder, tmp_path):
     """`amp: auto` resolves at run time; what ran is in every metrics record and in the checkpoint metadata."""
     import json
 
-    from stp.train import run_training
+    from stp.pretrain import run_training
     from test_train import make_config
 
     checkpoint = run_training(make_config(video_folder, tmp_path / "run", "stp", max_steps=2, log_every=1, amp="auto"))
@@ -121,7 +121,7 @@ def test_gpu_script_runs_every_part_in_cpu_smoke_mode(tmp_path):
     import sys
 
     root = Path(__file__).resolve().parents[1]
-    env = {**os.environ, "PYTHON": sys.executable, "WORK": str(tmp_path), "OMP_NUM_THREADS": "1", "STP_CACHE_DIR": str(tmp_path / "stp")}
+    env = {**os.environ, "PYTHON": sys.executable, "WORK": str(tmp_path), "OMP_NUM_THREADS": "1", "STP_CACHE": str(tmp_path / "stp")}
     run = subprocess.run(["bash", str(root / "benchmarks" / "gpu.sh"), "--cpu-smoke"], env=env, capture_output=True, text=True, timeout=900)
     assert run.returncode == 0, run.stderr[-3000:]
     out = run.stdout
