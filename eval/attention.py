@@ -11,6 +11,7 @@ Encoders without a [CLS] token (MaskViT's mean-pooled trunk) use the mean over a
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
@@ -18,8 +19,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from stp.config import Shortcut, add_config_arguments, config_from_args
 from stp.data.lerobot import open_dataset
 from stp.encoder import Encoder
+from stp.errors import DataError
 
 
 @torch.no_grad()
@@ -114,7 +117,7 @@ def images_from_files(paths: Sequence[str]) -> tuple[list[np.ndarray], list[str]
         try:
             frames.append(np.asarray(Image.open(path).convert("RGB")))
         except (OSError, ValueError) as error:
-            raise ValueError(f"cannot read image {path}: {error}") from None
+            raise DataError(f"cannot read image {path}: {error}") from None
     return frames, [Path(p).name for p in paths]
 
 
@@ -131,10 +134,10 @@ def images_from_video(path: str, indices: Sequence[int]) -> tuple[list[np.ndarra
                 if len(frames) == len(wanted):
                     break
     except (av.error.FFmpegError, OSError) as error:
-        raise ValueError(f"cannot decode video {path}: {error}") from None
+        raise DataError(f"cannot decode video {path}: {error}") from None
     missing = sorted(wanted - set(frames))
     if missing:
-        raise ValueError(f"video {path} has no frames {missing}")
+        raise DataError(f"video {path} has no frames {missing}")
     return [frames[i] for i in indices], [f"frame {i}" for i in indices]
 
 
@@ -143,7 +146,7 @@ def images_from_dataset(root: str, camera: str | None, indices: Sequence[int]) -
     keys = [k for k in dataset.meta.camera_keys]
     key = camera if camera is not None else keys[0]
     if key not in keys:
-        raise ValueError(f"dataset {root} has no camera {key!r}; cameras: {keys}")
+        raise DataError(f"dataset {root} has no camera {key!r}; cameras: {keys}")
     frames = []
     for i in indices:
         image = dataset[int(i)][key]  # (3, H, W) float in [0, 1]
@@ -164,57 +167,93 @@ def images_from_suite(suite_name: str, task: str, seeds: Sequence[int], camera: 
     return frames, [f"{task} seed {s}" for s in seeds]
 
 
-def _main(args: argparse.Namespace) -> int:
+@dataclass
+class AttentionConfig:
+    """What `stp attention` draws (configs/attention/default.yaml + overrides). Images: one of
+    `images` (files), `video` + `frames`, `dataset` + `frames` (+ `camera`), or `task` (+ `suite`, `seeds`)."""
+
+    encoders: tuple[str, ...] = ()  # checkpoints or specs (random:vit_tiny_patch16 for a random init)
+    labels: tuple[str, ...] = ()  # row labels, one per encoder (default: file names)
+    images: tuple[str, ...] = ()
+    video: str = ""
+    dataset: str = ""
+    task: str = ""  # render the initial scenes of a suite task
+    frames: tuple[int, ...] = (0,)
+    camera: str | None = None
+    suite: str = "metaworld"
+    seeds: tuple[int, ...] = (100, 101, 102, 103)
+    image_size: int = 224  # render size for `task`
+    encoder_image_size: int | None = None  # resize every encoder's position embedding to this size
+    layer: int = -1
+    mode: str = "bicubic"  # bilinear | bicubic
+    alpha: float = 0.5
+    cmap: str = "jet"
+    out: str = "runs/attention"
+
+    def validate(self) -> None:
+        if not self.encoders:
+            raise ValueError("give at least one encoder (--encoder PATH or encoders=[...])")
+        if not (self.images or self.video or self.dataset or self.task):
+            raise ValueError("give images: --images FILES, --video FILE --frames ..., --dataset ROOT --frames ..., or --task TASK")
+        if self.labels and len(self.labels) != len(self.encoders):
+            raise ValueError(f"labels has {len(self.labels)} names for {len(self.encoders)} encoders")
+        if self.mode not in ("bilinear", "bicubic"):
+            raise ValueError(f"mode must be bilinear or bicubic, got {self.mode!r}")
+
+
+def run_attention(cfg: AttentionConfig) -> Path:
+    """Draw the grid of `cfg`; returns the PNG's path."""
     from stp import load_encoder
 
-    if args.images:
-        frames, labels = images_from_files(args.images)
-    elif args.video:
-        frames, labels = images_from_video(args.video, args.frames)
-    elif args.dataset:
-        frames, labels = images_from_dataset(args.dataset, args.camera, args.frames)
-    elif args.task:
-        frames, labels = images_from_suite(args.suite, args.task, args.seeds, args.camera, args.image_size)
+    if cfg.images:
+        frames, labels = images_from_files(list(cfg.images))
+    elif cfg.video:
+        frames, labels = images_from_video(cfg.video, cfg.frames)
+    elif cfg.dataset:
+        frames, labels = images_from_dataset(cfg.dataset, cfg.camera, cfg.frames)
     else:
-        raise SystemExit("give images: --images FILES, --video FILE --frames ..., --dataset ROOT --frames ..., or --task TASK")
+        frames, labels = images_from_suite(cfg.suite, cfg.task, cfg.seeds, cfg.camera, cfg.image_size)
     size = min(min(f.shape[:2]) for f in frames)
     frames = [f[: size, : size] if f.shape[:2] != (size, size) else f for f in frames]
     batch = np.stack(frames)
-    names = args.labels or [Path(p).stem if not p.startswith("random:") else p for p in args.encoder]
-    if len(names) != len(args.encoder):
-        raise SystemExit(f"--labels has {len(names)} names for {len(args.encoder)} encoders")
+    names = list(cfg.labels) or [Path(p).stem if not p.startswith("random:") else p for p in cfg.encoders]
     rows, raw = [("input", list(batch))], {}
-    for name, path in zip(names, args.encoder):
-        encoder = load_encoder(path, image_size=args.encoder_image_size) if args.encoder_image_size else load_encoder(path)
-        maps, heat = encoder_heatmaps(encoder, batch, args.layer, args.mode)
+    for name, path in zip(names, cfg.encoders):
+        encoder = load_encoder(path, image_size=cfg.encoder_image_size) if cfg.encoder_image_size else load_encoder(path)
+        maps, heat = encoder_heatmaps(encoder, batch, cfg.layer, cfg.mode)
         raw[name] = maps
-        rows.append((name, [overlay(frame, h, args.alpha, args.cmap) for frame, h in zip(batch, heat)]))
-    out = Path(args.out)
+        rows.append((name, [overlay(frame, h, cfg.alpha, cfg.cmap) for frame, h in zip(batch, heat)]))
+    out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     save_grid(rows, labels, out / "attention.png")
     np.savez(out / "attention_maps.npz", **raw, labels=np.array(labels))
-    print(f"wrote {out / 'attention.png'} and {out / 'attention_maps.npz'} ({len(args.encoder)} encoders x {len(labels)} images)")
+    print(f"wrote {out / 'attention.png'} and {out / 'attention_maps.npz'} ({len(cfg.encoders)} encoders x {len(labels)} images)")
+    return out / "attention.png"
+
+
+SHORTCUTS = (
+    Shortcut("--encoder", "encoders", "checkpoint (random:vit_tiny_patch16 for a random init)", "append"),
+    Shortcut("--labels", "labels", "row labels, one per --encoder", "list"),
+    Shortcut("--images", "images", "image files", "list"),
+    Shortcut("--video", "video", "a video file (with --frames)"),
+    Shortcut("--dataset", "dataset", "a LeRobot dataset root (with --frames, --camera)"),
+    Shortcut("--task", "task", "render the initial scenes of a suite task (with --suite, --seeds)"),
+    Shortcut("--frames", "frames", "frame indices", "list", int),
+    Shortcut("--camera", "camera", "camera"),
+    Shortcut("--suite", "suite", "suite of --task"),
+    Shortcut("--seeds", "seeds", "scene seeds of --task", "list", int),
+    Shortcut("--image-size", "image_size", "render size for --task", type=int),
+    Shortcut("--encoder-image-size", "encoder_image_size", "resize every encoder's position embedding to this size", type=int),
+    Shortcut("--out", "out", "output folder"),
+)
+
+
+def _main(args: argparse.Namespace) -> int:
+    run_attention(config_from_args(AttentionConfig, args))
     return 0
 
 
 def register(parser: argparse.ArgumentParser) -> None:
     """[CLS] attention maps of encoders, as a PNG grid."""
-    parser.add_argument("--encoder", action="append", required=True, help="checkpoint (repeatable; random:vit_tiny_patch16 for a random init)")
-    parser.add_argument("--labels", nargs="+", help="row labels, one per --encoder")
-    source = parser.add_argument_group("images (one of)")
-    source.add_argument("--images", nargs="+", help="image files")
-    source.add_argument("--video", help="a video file (with --frames)")
-    source.add_argument("--dataset", help="a LeRobot dataset root (with --frames, --camera)")
-    source.add_argument("--task", help="render the initial scenes of a suite task (with --suite, --seeds)")
-    parser.add_argument("--frames", nargs="+", type=int, default=[0])
-    parser.add_argument("--camera")
-    parser.add_argument("--suite", default="metaworld")
-    parser.add_argument("--seeds", nargs="+", type=int, default=[100, 101, 102, 103])
-    parser.add_argument("--image-size", type=int, default=224, help="render size for --task")
-    parser.add_argument("--encoder-image-size", type=int, help="resize every encoder's position embedding to this size")
-    parser.add_argument("--layer", type=int, default=-1)
-    parser.add_argument("--mode", default="bicubic", choices=["bilinear", "bicubic"])
-    parser.add_argument("--alpha", type=float, default=0.5)
-    parser.add_argument("--cmap", default="jet")
-    parser.add_argument("--out", default="runs/attention")
+    add_config_arguments(parser, "attention/default", SHORTCUTS, "layer=-2 alpha=0.4 cmap=viridis")
     parser.set_defaults(func=_main)

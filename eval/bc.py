@@ -22,7 +22,6 @@ import copy
 import hashlib
 import json
 import logging
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -111,9 +110,9 @@ def check_demos(root: Path, protocol: SuiteProtocol) -> None:
     for camera in protocol.cameras:
         feature = features.get(image_key(camera))
         if feature is None:
-            raise KeyError(f"{root}: no frames of camera {camera!r} (protocol cameras {list(protocol.cameras)})")
+            raise DataError(f"{root}: no frames of camera {camera!r} (protocol cameras {list(protocol.cameras)})")
         if tuple(feature["shape"][:2]) != (protocol.image_size, protocol.image_size):
-            raise ValueError(f"{root}: {camera} frames are {feature['shape'][:2]} but the protocol renders rollouts at "
+            raise DataError(f"{root}: {camera} frames are {feature['shape'][:2]} but the protocol renders rollouts at "
                              f"{protocol.image_size} px; collect demos at that size or --set image_size={feature['shape'][0]}")
 
 
@@ -182,7 +181,7 @@ def train_bc(
     optimizer = torch.optim.Adam(parameters)
     n = actions.shape[0]
     if n < 2:
-        raise ValueError(f"BC needs at least 2 demo frames, got {n}")
+        raise DataError(f"BC needs at least 2 demo frames, got {n}")
     steps = max(1, n // batch_size)
     generator = torch.Generator().manual_seed(seed)
     device = next(policy.parameters()).device
@@ -242,7 +241,7 @@ def run_task(
     records: list[dict[str, Any]] = []
     with EnvPool(spec, config.workers) as pool:
         if pool.action_dim != demos.actions.shape[1]:
-            raise ValueError(f"{root}: actions have {demos.actions.shape[1]} dims, the {task} env has {pool.action_dim}")
+            raise DataError(f"{root}: actions have {demos.actions.shape[1]} dims, the {task} env has {pool.action_dim}")
         for seed in pending:
             records += _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results,
                                  mode, proto, run_id(encoder_info, task, seed, mode, config.profile, proto, demos_hash), device, out)

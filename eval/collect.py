@@ -36,7 +36,7 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -44,9 +44,14 @@ import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.episode import rollout_expert
 from eval.suites.base import RenderConfig, Suite, get_suite
 from stp.data.lerobot import is_dataset, write_dataset
+from stp.errors import ConfigError, DataError
 from stp.io import atomic_write
 
 log = logging.getLogger("stp.demos")
+
+class DatasetExists(DataError, FileExistsError):
+    """The target root already holds something (a user's mistake unless `overwrite`)."""
+
 
 IMAGE_DTYPE_MAX_SIZE = 128  # at or below: PNG frames (`image`); above: video
 SPEC_FILE = "collection.json"
@@ -70,7 +75,10 @@ class CollectionSpec:
 
 
 class _Worker:
-    def __init__(self, spec: CollectionSpec, episodes_dir: Path, keep_failed: bool):
+    """One env + expert per task; `run` rolls an episode out and, with an `episodes_dir`, stores it
+    (without one, e.g. `stp experts`, only the episode's info is returned)."""
+
+    def __init__(self, spec: CollectionSpec, episodes_dir: Path | None, keep_failed: bool):
         self.spec = spec
         self.episodes_dir = episodes_dir
         self.keep_failed = keep_failed
@@ -87,9 +95,12 @@ class _Worker:
     def run(self, task: str, seed: int) -> dict[str, Any]:
         env, expert = self._env(task)
         start = time.perf_counter()
-        frames, info = rollout_expert(env, expert, seed, self.spec.horizon, self.spec.stop_after_success)
+        frames, info = rollout_expert(env, expert, seed, self.spec.horizon, self.spec.stop_after_success,
+                                      record=self.episodes_dir is not None)
         info.update(task=task, seed=int(seed), seconds=time.perf_counter() - start, fps=int(getattr(env, "fps", 30)))
         info["kept"] = bool(info["success"] or self.keep_failed)
+        if self.episodes_dir is None:
+            return info
         folder = self.episodes_dir / _safe(task)
         folder.mkdir(parents=True, exist_ok=True)
         if info["kept"]:
@@ -106,10 +117,10 @@ class _Worker:
 _WORKER: _Worker | None = None
 
 
-def _init_worker(spec: CollectionSpec, episodes_dir: str, keep_failed: bool) -> None:
+def _init_worker(spec: CollectionSpec, episodes_dir: str | None, keep_failed: bool) -> None:
     global _WORKER
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _WORKER = _Worker(spec, Path(episodes_dir), keep_failed)
+    _WORKER = _Worker(spec, None if episodes_dir is None else Path(episodes_dir), keep_failed)
     # Runs at the worker's normal exit (pool.close + join): frees the GL contexts explicitly.
     multiprocessing.util.Finalize(None, _WORKER.close, exitpriority=10)
 
@@ -234,13 +245,13 @@ def collect_demos(
     protocol = suite.protocol(profile)
     tasks = [tasks] if isinstance(tasks, str) else list(tasks)
     if not tasks:
-        raise ValueError("no tasks given")
+        raise ConfigError("no tasks given")
     unknown = [t for t in tasks if t not in suite.available_tasks()]
     if unknown:
-        raise KeyError(f"unknown {suite_name} task(s) {unknown}; expected some of {sorted(suite.available_tasks())}")
+        raise ConfigError(f"unknown {suite_name} task(s) {unknown}; expected some of {sorted(suite.available_tasks())}")
     num_episodes = protocol.num_demos if num_episodes is None else int(num_episodes)
     if num_episodes < 1:
-        raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
+        raise ConfigError(f"num_episodes must be >= 1, got {num_episodes}")
     render = protocol.render if render is None else render
     spec = CollectionSpec(
         suite=suite_name,
@@ -253,18 +264,18 @@ def collect_demos(
         stop_after_success=stop_after_success,
     )
     if not spec.cameras:
-        raise ValueError("a demo dataset needs at least one camera")
+        raise ConfigError("a demo dataset needs at least one camera")
     max_attempts = 3 * num_episodes + 10 if max_attempts is None else int(max_attempts)
 
     root = Path(root).expanduser().resolve()
     partial = root.with_name(root.name + ".partial")
     with _lock(root.with_name(root.name + ".lock")):
         if is_dataset(root) and not overwrite:
-            raise FileExistsError(f"{root} already holds a dataset (pass overwrite=True / --overwrite to rebuild it)")
+            raise DatasetExists(f"{root} already holds a dataset (pass overwrite=True / --overwrite to rebuild it)")
         if root.is_dir() and not any(root.iterdir()):
             root.rmdir()  # an empty folder is no dataset; the finished one is renamed into its place
         elif root.exists() and not overwrite:
-            raise FileExistsError(f"{root} exists and is not a dataset; choose another root or pass --overwrite")
+            raise DatasetExists(f"{root} exists and is not a dataset; choose another root or pass --overwrite")
         episodes_dir = partial / "episodes"
         spec_path = partial / SPEC_FILE
         spec_json = json.dumps(dataclasses.asdict(spec), sort_keys=True)
@@ -285,7 +296,14 @@ def collect_demos(
             start = time.perf_counter()
             bar = tqdm(total=num_episodes * len(tasks), desc=f"demos {suite_name}", disable=not progress, unit="ep")
             bar.update(sum(scheduler.selected_count(t) for t in tasks))
-            _run_jobs(scheduler, spec, episodes_dir, keep_failed, workers, bar)
+            def report(info: dict[str, Any]) -> None:
+                before = scheduler.selected_count(info["task"])
+                scheduler.done(info)
+                bar.update(scheduler.selected_count(info["task"]) - before)
+                log.info("%s seed %d: success=%s first_success=%s length=%d %.1fs", info["task"], info["seed"],
+                         info["success"], info["first_success"], info["length"], info["seconds"])
+
+            run_episodes(spec, scheduler.next_job, report, workers, episodes_dir, keep_failed)
             bar.close()
             collect_seconds = time.perf_counter() - start
             target = partial / "dataset"
@@ -302,30 +320,32 @@ def collect_demos(
     return summary
 
 
-def _run_jobs(scheduler: _Scheduler, spec, episodes_dir: Path, keep_failed: bool, workers: int, bar) -> None:
-    def report(info: dict[str, Any]) -> None:
-        before = scheduler.selected_count(info["task"])
-        scheduler.done(info)
-        bar.update(scheduler.selected_count(info["task"]) - before)
-        log.info(
-            "%s seed %d: success=%s first_success=%s length=%d %.1fs",
-            info["task"], info["seed"], info["success"], info["first_success"], info["length"], info["seconds"],
-        )
-
+def run_episodes(
+    spec: CollectionSpec,
+    next_job: Callable[[], tuple[str, int] | None],
+    report: Callable[[dict[str, Any]], None],
+    workers: int = 1,
+    episodes_dir: Path | None = None,
+    keep_failed: bool = False,
+) -> None:
+    """The one pool of expert episodes: (task, seed) jobs from `next_job()` (None: no more for now) run in
+    `workers` spawned processes (1: this process), each finished episode's info goes to `report` in this
+    process. With `episodes_dir` the episodes are stored there (demos); without, only measured (experts)."""
     if workers <= 1:
         worker = _Worker(spec, episodes_dir, keep_failed)
         try:
-            while (job := scheduler.next_job()) is not None:
+            while (job := next_job()) is not None:
                 report(worker.run(*job))
         finally:
             worker.close()
         return
     context = multiprocessing.get_context("spawn")  # a fresh GL context per worker
-    with context.Pool(workers, initializer=_init_worker, initargs=(spec, str(episodes_dir), keep_failed)) as pool:
+    folder = None if episodes_dir is None else str(episodes_dir)
+    with context.Pool(workers, initializer=_init_worker, initargs=(spec, folder, keep_failed)) as pool:
         in_flight = []
         try:
             while True:
-                while len(in_flight) < 2 * workers and (job := scheduler.next_job()) is not None:
+                while len(in_flight) < 2 * workers and (job := next_job()) is not None:
                     in_flight.append(pool.apply_async(_run_in_worker, (job,)))
                 if not in_flight:
                     break
@@ -366,7 +386,7 @@ def _move_into_place(target: Path, root: Path, overwrite: bool) -> None:
         os.replace(target, root)
         return
     if not overwrite:
-        raise FileExistsError(f"{root} appeared while collecting; not replacing it")
+        raise DatasetExists(f"{root} appeared while collecting; not replacing it")
     old = root.with_name(root.name + ".old")
     shutil.rmtree(old, ignore_errors=True)
     os.replace(root, old)

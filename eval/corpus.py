@@ -16,6 +16,7 @@ from eval.collect import collect_demos
 from eval.suites.base import RenderConfig
 from stp.data.corpus import default_corpus_root
 from stp.data.lerobot import is_dataset
+from stp.errors import ConfigError
 
 log = logging.getLogger("stp.demos")
 
@@ -51,7 +52,7 @@ def corpus_tasks() -> tuple[str, ...]:
 
     overlap = set(CORPUS_TASKS) & held_out_tasks(EVALUATION_TASKS)
     if overlap:
-        raise ValueError(f"corpus tasks {sorted(overlap)} overlap the evaluation tasks")
+        raise ConfigError(f"corpus tasks {sorted(overlap)} overlap the evaluation tasks")
     return CORPUS_TASKS
 
 
@@ -72,7 +73,7 @@ def build_corpus(
     tasks = corpus_tasks() if tasks is None else tuple(tasks)
     overlap = set(tasks) & held_out_tasks(EVALUATION_TASKS)
     if overlap:
-        raise ValueError(f"the corpus must not contain evaluation tasks; got {sorted(overlap)}")
+        raise ConfigError(f"the corpus must not contain evaluation tasks; got {sorted(overlap)}")
     return collect_demos(
         "metaworld", tasks, default_corpus_root() if root is None else root, num_episodes=episodes,
         base_seed=CORPUS_SEED, cameras=("top_cap2",), image_size=image_size, render=RenderConfig(),

@@ -5,12 +5,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def rollout_expert(env, expert, seed: int, horizon: int, stop_after_success: int | None = None, record: bool = True):
+def rollout_expert(
+    env, expert, seed: int, horizon: int, stop_after_success: int | None = None, record: bool = True, keep_last: bool = False
+):
     """Roll the expert out from `env.reset(seed)` for up to `horizon` steps.
 
     Returns (frames, info): frames is a dict of stacked arrays (None when `record` is False),
     info has success (at the last step, the reference metric), ever_success, first_success,
     length and return. `stop_after_success=k` ends the episode k steps after the first success.
+    `keep_last=True` adds info["last_observation"], the Observation after the last step (frames hold
+    the observations before each action), e.g. a goal image: `stop_after_success=0, keep_last=True`.
     """
     obs = env.reset(seed)
     expert.reset(seed)
@@ -41,6 +45,8 @@ def rollout_expert(env, expert, seed: int, horizon: int, stop_after_success: int
         "length": steps,
         "return": total,
     }
+    if keep_last:
+        info["last_observation"] = obs
     if not record:
         return None, info
     frames = {f"image.{camera}": np.stack([images[camera] for images in buffers["images"]]) for camera in env.cameras}

@@ -105,16 +105,16 @@ def run_pipeline(cfg: PipelineConfig) -> str:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from stp.config import load_config
+    from stp.config import config_from_args
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    cfg = load_config(PipelineConfig, args.config, args.overrides)
-    run_pipeline(cfg)
+    run_pipeline(config_from_args(PipelineConfig, args))
     return 0
 
 
 def register(parser: argparse.ArgumentParser) -> None:
     """The default pipeline: corpus -> tiny STP -> demos -> BC vs random init -> table."""
-    parser.add_argument("--config", default="pipeline/demo", help="pipeline config (default configs/pipeline/demo.yaml)")
-    parser.add_argument("overrides", nargs="*", metavar="key=value", help="e.g. task=drawer-open out=runs/demo2")
+    from stp.config import add_config_arguments
+
+    add_config_arguments(parser, "pipeline/demo", example="task=drawer-open out=runs/demo2")
     parser.set_defaults(func=_main)

@@ -26,7 +26,7 @@ GROUP = "stp.commands"
 def command_help(register) -> str:
     """The first line of the register function's docstring, else of its module's."""
     text = register.__doc__ or inspect.getmodule(register).__doc__ or ""
-    return text.strip().splitlines()[0].strip("`. ") if text.strip() else ""
+    return text.strip().splitlines()[0].replace("`", "").rstrip(". ") if text.strip() else ""
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:

@@ -187,13 +187,14 @@ def save_config(config: Any, path: str | Path) -> None:
 # --------------------------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class Shortcut:
-    """A flag that stands for one config key: `--task reach` is `tasks=[reach]` (action "append"),
-    `--keep-failed` is `keep_failed=true` ("true"), `--no-progress` is `progress=false` ("false")."""
+    """A flag that stands for one config key: `--task a --task b` is `tasks=[a, b]` (action "append"),
+    `--frames 0 60` is `frames=[0, 60]` ("list"), `--keep-failed` is `keep_failed=true` ("true"),
+    `--no-progress` is `progress=false` ("false")."""
 
     flag: str
     key: str
     help: str = ""
-    action: str = "value"  # value | append | true | false
+    action: str = "value"  # value | append | list | true | false
     type: type = str
 
 
@@ -205,6 +206,8 @@ def add_config_arguments(parser: Any, default: str | None, shortcuts: Sequence[S
         if s.action in ("true", "false"):
             parser.add_argument(s.flag, dest=dest, action="store_const", const=s.action == "true", default=None,
                                 help=f"{s.help} (= {s.key}={s.action})")
+        elif s.action == "list":
+            parser.add_argument(s.flag, dest=dest, type=s.type, nargs="+", default=None, help=f"{s.help} (= {s.key}=[...])")
         else:
             parser.add_argument(s.flag, dest=dest, type=s.type, default=[] if s.action == "append" else None,
                                 action="append" if s.action == "append" else "store",

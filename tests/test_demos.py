@@ -236,3 +236,31 @@ def test_root_that_is_not_a_dataset_is_refused(tmp_path):
     collect_demos("metaworld", "reach", tmp_path / "empty", num_episodes=1, image_size=SIZE, horizon=4,
                   keep_failed=True, progress=False)
     assert open_dataset(tmp_path / "empty").num_frames == 4
+
+
+@pytest.mark.slow
+def test_experts_run_in_the_collection_pool():
+    """`stp experts` rolls its episodes out in the demo collection's pool: 2 workers measure what 1 does."""
+    from eval.experts.evaluate import evaluate_experts
+
+    def measured(workers):
+        (record,) = evaluate_experts("metaworld", ["reach"], episodes=3, base_seed=100, horizon=30, workers=workers,
+                                     progress=False)
+        return {k: v for k, v in record.items() if k != "seconds_per_episode"}
+
+    one = measured(1)
+    assert one == measured(2) and one["episodes"] == 3 and 0 <= one["success_rate"] <= 1
+
+
+def test_episode_loop_gives_a_goal_image():
+    """`stop_after_success=0, keep_last=True`: the episode ends at the first success and hands back the
+    observation after that step (what a goal image is), which the recorded frames do not hold."""
+    suite = get_suite("metaworld")
+    with suite.make_env("reach", cameras=("top_cap2",), image_size=SIZE) as env:
+        expert = suite.make_expert(env)
+        frames, info = rollout_expert(env, expert, 100, horizon=200, stop_after_success=0, keep_last=True)
+        last = info["last_observation"]
+        assert info["success"] and last.success and info["length"] == info["first_success"] + 1
+        assert frames["action"].shape[0] == info["length"] and not frames["success"][:-1].any() and frames["success"][-1]
+        assert last.images["top_cap2"].shape == (SIZE, SIZE, 3)
+        assert not np.array_equal(last.images["top_cap2"], frames["image.top_cap2"][-1])  # one step later

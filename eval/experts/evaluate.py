@@ -1,6 +1,6 @@
 """Measure a suite's experts: per task, over N seeds, success rate or return, and seconds per episode.
 
-    stp experts --suite metaworld --episodes 50 --profile gpu --json results/experts_metaworld.json
+    stp experts --suite metaworld --episodes 50 --profile gpu --json results/experts_metaworld.json [--workers 2]
 
 Generic over suites (only the Suite interface). With no camera no renderer is made, so the
 numbers are the experts' own cost; pass --camera to include rendering.
@@ -11,15 +11,16 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import time
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 
 import eval  # noqa: F401  (headless rendering)
-from eval.episode import rollout_expert
+from eval.collect import CollectionSpec, run_episodes
 from eval.suites.base import RenderConfig, get_suite
+from stp.config import Shortcut, add_config_arguments, config_from_args
+from stp.io import atomic_write
 
 log = logging.getLogger("stp.experts")
 
@@ -35,25 +36,34 @@ def evaluate_experts(
     image_size: int = 112,
     render: RenderConfig = RenderConfig(),
     action_noise: float = 0.0,
+    workers: int = 1,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    """One record per task: seeds base_seed .. base_seed + episodes - 1, the protocol's horizon and metric."""
+    """One record per task: seeds base_seed .. base_seed + episodes - 1, the protocol's horizon and metric.
+
+    Episodes run in the demo collection's worker pool (eval.collect.run_episodes, the one episode loop)."""
     from tqdm import tqdm
 
     suite = get_suite(suite_name)
     protocol = suite.protocol(profile)
     tasks = list(suite.evaluation_tasks if tasks is None else tasks)
     horizon = protocol.horizon if horizon is None else int(horizon)
+    spec = CollectionSpec(suite_name, tuple(cameras), int(image_size), bool(render.shadows), bool(render.reflections),
+                          float(action_noise), horizon, None)
+    jobs = iter([(task, seed) for task in tasks for seed in range(base_seed, base_seed + episodes)])
+    results: dict[tuple[str, int], dict[str, Any]] = {}
+    bar = tqdm(total=len(tasks) * episodes, desc=f"experts {suite_name}", disable=not progress, leave=False)
+
+    def report(info: dict[str, Any]) -> None:
+        results[info["task"], info["seed"]] = info
+        bar.update(1)
+
+    run_episodes(spec, lambda: next(jobs, None), report, workers)
+    bar.close()
     records = []
     for task in tasks:
-        with suite.make_env(task, cameras=tuple(cameras), image_size=image_size, render=render) as env:
-            expert = suite.make_expert(env, action_noise=action_noise)
-            infos, seconds = [], []
-            for seed in tqdm(range(base_seed, base_seed + episodes), desc=task, disable=not progress, leave=False):
-                start = time.perf_counter()
-                _, info = rollout_expert(env, expert, seed, horizon, record=False)
-                seconds.append(time.perf_counter() - start)
-                infos.append(info)
+        infos = [results[task, seed] for seed in range(base_seed, base_seed + episodes)]
+        seconds = [i["seconds"] for i in infos]
         returns = np.array([i["return"] for i in infos])
         firsts = [i["first_success"] for i in infos if i["first_success"] is not None]
         record = {
@@ -99,33 +109,52 @@ def markdown_table(records: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+@dataclass
+class ExpertsConfig:
+    """What `stp experts` measures (configs/experts/evaluate.yaml + overrides)."""
+
+    suite: str = "metaworld"
+    tasks: tuple[str, ...] = ()  # default: the suite's evaluation tasks
+    episodes: int = 50  # seeds per task
+    base_seed: int = 0
+    profile: str = "cpu"  # the protocol giving the horizon and metric
+    horizon: int | None = None
+    cameras: tuple[str, ...] = ()  # render these cameras too (none: the experts' own cost)
+    image_size: int = 112
+    shadows: bool = False
+    action_noise: float = 0.0
+    workers: int = 1  # episode worker processes (eval.collect.run_episodes)
+    json: str = ""  # write the records here
+
+
+SHORTCUTS = (
+    Shortcut("--suite", "suite", "suite name"),
+    Shortcut("--task", "tasks", "task (default: the suite's evaluation tasks)", "append"),
+    Shortcut("--episodes", "episodes", "seeds per task", type=int),
+    Shortcut("--base-seed", "base_seed", "first seed", type=int),
+    Shortcut("--profile", "profile", "protocol giving the horizon and metric"),
+    Shortcut("--camera", "cameras", "render this camera too", "append"),
+    Shortcut("--workers", "workers", "episode worker processes", type=int),
+    Shortcut("--json", "json", "write the records to this file"),
+)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Measure the experts of a suite (success / return, time)."""
-    parser.add_argument("--suite", default="metaworld")
-    parser.add_argument("--task", action="append", default=None, help="task (repeatable); default: the suite's evaluation tasks")
-    parser.add_argument("--episodes", type=int, default=50, help="seeds per task")
-    parser.add_argument("--base-seed", type=int, default=0)
-    parser.add_argument("--profile", default="cpu", help="protocol giving the horizon and metric")
-    parser.add_argument("--horizon", type=int, default=None)
-    parser.add_argument("--camera", action="append", default=[], help="render this camera too (repeatable)")
-    parser.add_argument("--image-size", type=int, default=112)
-    parser.add_argument("--shadows", action="store_true")
-    parser.add_argument("--action-noise", type=float, default=0.0)
-    parser.add_argument("--json", type=Path, default=None, help="write the records here")
+    add_config_arguments(parser, "experts/evaluate", SHORTCUTS, "horizon=500 action_noise=0.1 shadows=true")
     parser.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    cfg = config_from_args(ExpertsConfig, args)
     records = evaluate_experts(
-        args.suite, args.task, episodes=args.episodes, base_seed=args.base_seed, horizon=args.horizon,
-        profile=args.profile, cameras=tuple(args.camera), image_size=args.image_size,
-        render=RenderConfig(shadows=args.shadows), action_noise=args.action_noise,
+        cfg.suite, list(cfg.tasks) or None, episodes=cfg.episodes, base_seed=cfg.base_seed, horizon=cfg.horizon,
+        profile=cfg.profile, cameras=cfg.cameras, image_size=cfg.image_size, render=RenderConfig(shadows=cfg.shadows),
+        action_noise=cfg.action_noise, workers=cfg.workers,
     )
     print(markdown_table(records))
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.json.with_name(args.json.name + ".tmp")
-        tmp.write_text(json.dumps(records, indent=2))
-        tmp.replace(args.json)
+    if cfg.json:
+        with atomic_write(cfg.json) as tmp:
+            tmp.write_text(json.dumps(records, indent=2))
     return 0
