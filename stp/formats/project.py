@@ -7,6 +7,7 @@ from pathlib import Path
 from safetensors.torch import safe_open
 
 from stp.checkpoint import encoder_from_state, read_checkpoint
+from stp.errors import CheckpointError
 from stp.formats import EncoderFormat, register_format
 
 
@@ -24,7 +25,9 @@ def detect(path: Path) -> bool:
 
 def load(path, image_size=None, num_heads=None, mean=None, std=None, weights_only=True):
     state, config = read_checkpoint(path, weights_only=weights_only)
-    name = Path(path).stem if config is None else f"{config['model_name']}@{config.get('step', 0)}"
+    if config is None:
+        raise CheckpointError(f"{path}: not a project checkpoint (no stp_config metadata); name another format as FORMAT:PATH")
+    name = f"{config['model_name']}@{config.get('step', 0)}"
     return encoder_from_state(state, config, str(path), name, image_size, num_heads, mean, std)
 
 
