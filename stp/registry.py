@@ -18,6 +18,7 @@ Groups: stp.objectives, stp.encoder_formats, stp.suites, stp.commands, stp.corpu
 
 from __future__ import annotations
 
+import warnings
 from importlib.metadata import entry_points
 from typing import Any, Callable, Iterable, Iterator
 
@@ -63,7 +64,11 @@ class Registry:
         for point in entry_points(group=self.group):
             if point.name in self._items:
                 continue
-            loaded = point.load()
+            try:
+                loaded = point.load()
+            except Exception as error:  # one broken plug-in must not take the others down
+                warnings.warn(f"entry point {self.group}:{point.name} = {point.value} failed to load: {error!r}")
+                continue
             if point.name not in self._items and not isinstance(loaded, type(importlib)):
                 self.register(point.name, loaded)
 

@@ -21,7 +21,7 @@ def private_cache(tmp_path_factory):
     """STP_CACHE (embeddings, video indices, the default corpus) in a session tmp folder, never ~/.cache/stp;
     child processes (the CLI, workers) inherit it."""
     root = tmp_path_factory.mktemp("stp_cache")
-    previous = {key: os.environ.pop(key, None) for key in ("STP_CACHE", "STP_CACHE_DIR", "XDG_CACHE_HOME")}
+    previous = {key: os.environ.pop(key, None) for key in ("STP_CACHE", "STP_CACHE_DIR")}
     os.environ["STP_CACHE"] = str(root)
     yield root
     os.environ.pop("STP_CACHE", None)
