@@ -1,34 +1,45 @@
-"""The seeded evaluation loop: parallel env workers, one batched encoder call per step.
+"""The seeded evaluation loop: env worker processes with several envs each, all episodes at once.
 
 For a base seed `s` (MetaWorld 100, 200, 300), episode `ep` is reset with seed `s + ep` (and
-`np.random.seed(s + ep)` in its worker, as the reference code does), so every evaluation of a run
-sees the same scenes. Envs live in worker processes (each builds its env from the Suite
-interface); at every step the main process gathers the observations of all running episodes,
-encodes all their camera frames in ONE encoder call, updates the running `History` and queries the
-policy. Nothing here knows which suite it runs.
+`np.random.seed(s + ep)` for its env, as the reference code does), so every evaluation of a run
+sees the same scenes. Nothing here knows which suite it runs.
 
-Reruns are bit-for-bit reproducible on a CPU for the same `num_workers` (the batch composition is
-fixed by it; a different worker count can change float rounding in the encoder's matmuls).
-Metrics per episode: success at the last step (the reference metric), success at any step, and the
-return (score = return / 10 for reward suites).
+Scheduling. An evaluation of E episodes uses `min(E, max_envs)` env slots, so by default every
+episode runs at once (no rounds of `num_workers`, no idle last round); when there are more episodes
+than slots, a slot that finishes takes the next seed. Slot `i` is in group `i % groups` and lives
+in worker `(i // groups) % num_workers`, so each group spans every worker. Groups take turns: the
+main process encodes group A's frames in ONE encoder call and runs the policy while the workers
+step and render group B, so rendering and encoding overlap.
+
+Determinism. The encoder's and the policy's batches are "the running episodes of one group, in
+slot order": fixed by (episodes, max_envs, groups), not by the worker count or by timing (the main
+process receives groups in a fixed order; each env keeps its own np.random state). So reruns of a
+configuration are bit-for-bit identical, and so are runs with any `num_workers` that leave the
+main process the same torch thread count. `EnvPool.schedule(E)` states what the batches depend on;
+bc.py records it with the results. Metrics per episode: success at the last step (the reference
+metric), success at any step, and the return (score = return / 10 for reward suites).
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import multiprocessing as mp
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 from typing import Any, Sequence
 
 import numpy as np
 import torch
 
-from eval.features import History, policy_inputs
-from eval.rollout_worker import EnvSpec, handle, make_env, worker
+from eval.features import policy_inputs
+from eval.rollout_worker import EnvHost, EnvSpec, worker
 from eval.suites.base import Observation
 
 __all__ = ["EnvPool", "EnvSpec", "EpisodeResult", "PolicyAgent", "episode_seeds", "summarize"]
+
+MAX_ENVS = 32  # env slots of one evaluation (memory: one simulator + renderer each)
+GROUPS = 2  # env groups that take turns between the workers and the encoder
 
 
 @dataclass
@@ -38,27 +49,29 @@ class EpisodeResult:
     success_any: bool  # at any step
     episode_return: float
     length: int
+    # camera -> (T + 1, H, W, 3) uint8 frames (reset + every step), for `record_episodes` only.
+    frames: dict[str, np.ndarray] | None = field(default=None, compare=False, repr=False)
 
 
-class _LocalEnv:
-    """An env in the main process behind the worker protocol (num_workers=0: tests, profiling)."""
+class _LocalHost:
+    """The envs in the main process behind the worker protocol (num_workers=0: tests, profiling)."""
 
     def __init__(self, spec: EnvSpec):
-        self.env = make_env(spec)
-        self.info = (self.env.action_dim, self.env.horizon)
-        self._reply: Any = None
+        self.host = EnvHost(spec)
+        self.info = self.host.info
+        self._replies: collections.deque = collections.deque()
 
     def send(self, command: str, arg: Any = None) -> None:
-        self._reply = handle(self.env, command, arg)
+        self._replies.append(self.host.grow(arg) if command == "grow" else (arg[0], self.host.run(arg[1])))
 
     def recv(self) -> Any:
-        return self._reply
+        return self._replies.popleft()
 
     def close(self) -> None:
-        self.env.close()
+        self.host.close()
 
 
-class _RemoteEnv:
+class _RemoteHost:
     def __init__(self, spec: EnvSpec, context):
         self.conn, child = context.Pipe()
         self.process = context.Process(target=worker, args=(child, spec), daemon=True)
@@ -90,20 +103,23 @@ class PolicyAgent:
     """Frozen encoder + fused history + BC policy, acting for a batch of episodes at once."""
 
     def __init__(self, encoder: Any, policy: torch.nn.Module, cameras: Sequence[str], history_window: int, use_proprio: bool):
+        if history_window < 1:
+            raise ValueError(f"history window must be >= 1, got {history_window}")
         self.encoder, self.policy = encoder, policy
         self.cameras = tuple(cameras)
         self.use_proprio = use_proprio
-        self.history = History(history_window)
+        self.history_window = history_window
 
     @torch.inference_mode()
-    def _embed(self, observations: Sequence[Observation]) -> list[torch.Tensor]:
-        """One encoder call for every camera frame of every episode; split back per camera."""
+    def embed(self, observations: Sequence[Observation]) -> list[torch.Tensor]:
+        """One encoder call for every camera frame of every episode; (B, D) per camera."""
         frames = np.stack([obs.images[camera] for camera in self.cameras for obs in observations])
         embeddings = self.encoder(self.encoder.preprocess(frames)).float()
         return list(embeddings.split(len(observations)))
 
     @torch.inference_mode()
-    def _act(self, windows: list[torch.Tensor], observations: Sequence[Observation]) -> np.ndarray:
+    def act(self, windows: list[torch.Tensor], observations: Sequence[Observation]) -> np.ndarray:
+        """Actions (B, A) from the (B, k, D) history window of each camera."""
         proprio = None
         if self.use_proprio:
             proprio = torch.from_numpy(np.stack([obs.proprio for obs in observations]).astype(np.float32)).to(windows[0].device)
@@ -115,38 +131,72 @@ class PolicyAgent:
         self.policy.eval()
         return self.policy(x).double().cpu().numpy()
 
-    def start(self, observations: Sequence[Observation]) -> np.ndarray:
-        return self._act(self.history.reset(self._embed(observations)), observations)
 
-    def step(self, observations: Sequence[Observation], keep: np.ndarray | None = None) -> np.ndarray:
-        """Actions for the still-running episodes; `keep` marks which of the previous batch remain."""
-        if keep is not None and not keep.all():
-            self.history.select(torch.from_numpy(keep))
-        return self._act(self.history.push(self._embed(observations)), observations)
+class _Episode:
+    """One running episode: its slot, metrics, last observation and history window (k, D) per camera."""
+
+    def __init__(self, index: int, seed: int, record: bool):
+        self.index, self.seed = index, seed
+        self.episode_return, self.length = 0.0, 0
+        self.success_last = self.success_any = False
+        self.observation: Observation | None = None
+        self.windows: list[torch.Tensor] = []
+        self.frames: list[dict[str, np.ndarray]] | None = [] if record else None
+
+    def observe(self, observation: Observation) -> None:
+        self.observation = observation
+        self.success_last = bool(observation.success)
+        if self.frames is not None:
+            self.frames.append(observation.images)
+
+    def result(self) -> EpisodeResult:
+        frames = None
+        if self.frames is not None:
+            frames = {camera: np.stack([f[camera] for f in self.frames]) for camera in self.frames[0]}
+        return EpisodeResult(self.seed, self.success_last, self.success_any, self.episode_return, self.length, frames)
 
 
 class EnvPool:
-    """`num_workers` env processes (0: one env in this process) for seeded evaluation rounds."""
+    """`num_workers` env processes (0: the envs in this process) for seeded evaluations.
 
-    def __init__(self, spec: EnvSpec, num_workers: int = 2):
-        self.spec = spec
-        if num_workers <= 0:
-            self.envs: list[Any] = [_LocalEnv(spec)]
+    Envs are built on first need (`min(episodes, max_envs)` in all) and kept for later evaluations."""
+
+    def __init__(self, spec: EnvSpec, num_workers: int = 2, max_envs: int = MAX_ENVS, groups: int = GROUPS):
+        if max_envs < 1 or groups < 1:
+            raise ValueError(f"max_envs and groups must be >= 1, got {max_envs} and {groups}")
+        self.spec, self.max_envs, self.groups = spec, int(max_envs), int(groups)
+        self.remote = num_workers > 0
+        if not self.remote:
+            self.hosts: list[Any] = [_LocalHost(spec)]
         else:
             context = mp.get_context("spawn")  # fresh EGL contexts; no forked renderer state
-            self.envs = [_RemoteEnv(spec, context) for _ in range(num_workers)]
+            self.hosts = [_RemoteHost(spec, context) for _ in range(num_workers)]
             try:
-                for env in self.envs:
-                    env.info = env.recv()
+                for host in self.hosts:
+                    host.info = host.recv()
             except BaseException:
                 self.close()
                 raise
-        self.action_dim, self.env_horizon = self.envs[0].info
+        self.action_dim, self.env_horizon = self.hosts[0].info
+        self._envs_per_host = [1] * len(self.hosts)
 
-    def evaluate(self, agent: PolicyAgent, seeds: Sequence[int], horizon: int, progress: bool = False) -> list[EpisodeResult]:
-        """Run one episode per seed (up to `horizon` steps); results in seed order."""
+    def schedule(self, episodes: int) -> dict[str, Any]:
+        """What an evaluation's float rounding depends on (encoder / policy batch composition)."""
+        return {
+            "envs": min(episodes, self.max_envs),
+            "groups": self.groups,
+            "batches": "running episodes of env slot group (slot % groups), slot order; slot i runs episodes i, then the next free",
+            "torch_threads": self.main_threads,
+            "render": self.spec.render_version,
+        }
+
+    def evaluate(self, agent: PolicyAgent, seeds: Sequence[int], horizon: int, progress: bool = False,
+                 record_episodes: int = 0) -> list[EpisodeResult]:
+        """Run one episode per seed (up to `horizon` steps); results in seed order.
+
+        `record_episodes=k` also returns the camera frames of the first k episodes (results unchanged)."""
         with _torch_threads(self.main_threads):
-            return self._evaluate(agent, seeds, horizon, progress)
+            return self._evaluate(agent, [int(s) for s in seeds], horizon, progress, record_episodes)
 
     @property
     def main_threads(self) -> int:
@@ -154,58 +204,123 @@ class EnvPool:
 
         On the shared 2-core sandbox (other jobs holding the cores) a 2-thread ViT-tiny call on two
         64 px frames took 1.5 s against 37 ms with one thread (OpenMP threads waiting for cores)."""
-        workers = len(self.envs) if isinstance(self.envs[0], _RemoteEnv) else 0
+        workers = len(self.hosts) if self.remote else 0
         return max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) - workers))
 
-    def _evaluate(self, agent: PolicyAgent, seeds: Sequence[int], horizon: int, progress: bool) -> list[EpisodeResult]:
+    def _host(self, slot: int) -> int:
+        return (slot // self.groups) % len(self.hosts)
+
+    def _places(self, slots: int) -> list[tuple[int, int]]:
+        """(host, env index in that host) of each env slot."""
+        hosts = [self._host(s) for s in range(slots)]
+        return [(h, hosts[:s].count(h)) for s, h in enumerate(hosts)]
+
+    def _grow(self, slots: int) -> None:
+        need = [0] * len(self.hosts)
+        for slot in range(slots):
+            need[self._host(slot)] += 1
+        grown = [h for h, host in enumerate(self.hosts) if need[h] > self._envs_per_host[h]]
+        for h in grown:
+            self.hosts[h].send("grow", need[h])
+        for h in grown:
+            self.hosts[h].recv()
+            self._envs_per_host[h] = need[h]
+
+    def _evaluate(self, agent: PolicyAgent, seeds: list[int], horizon: int, progress: bool, record: int) -> list[EpisodeResult]:
         from tqdm import tqdm
 
-        results: list[EpisodeResult] = []
+        slots = min(len(seeds), self.max_envs)
+        self._grow(slots)
+        place = self._places(slots)
+        group_slots = [[s for s in range(slots) if s % self.groups == g] for g in range(self.groups)]
         bar = tqdm(total=len(seeds), desc=f"eval {self.spec.task}", unit="ep", disable=not progress, leave=False)
-        width = len(self.envs)
-        for start in range(0, len(seeds), width):
-            round_seeds = [int(s) for s in seeds[start : start + width]]
-            results.extend(self._round(agent, round_seeds, horizon))
-            bar.update(len(round_seeds))
+        results: list[EpisodeResult | None] = [None] * len(seeds)
+        running: dict[int, _Episode] = {}  # slot -> its episode
+        next_episode = 0
+        commands: list[dict[int, tuple[str, Any]]] = [{} for _ in range(self.groups)]  # group -> slot -> command
+        for slot in range(slots):
+            running[slot] = _Episode(next_episode, seeds[next_episode], next_episode < record)
+            commands[slot % self.groups][slot] = ("reset", seeds[next_episode])
+            next_episode += 1
+        in_flight: list[list[tuple[int, list[int]]]] = [[] for _ in range(self.groups)]
+        for group in range(self.groups):
+            in_flight[group] = self._send(group, commands[group], place)
+        while any(in_flight):
+            for group in range(self.groups):
+                if not in_flight[group]:
+                    continue
+                replies = self._receive(group, in_flight[group])
+                todo: dict[int, tuple[str, Any]] = {}
+                active, fresh = [], []
+                for slot in group_slots[group]:
+                    if slot not in replies:
+                        continue
+                    episode, reply = running[slot], replies[slot]
+                    if episode.observation is None:  # a reset reply
+                        episode.observe(reply)
+                        active.append(slot)
+                        fresh.append(True)
+                        continue
+                    observation, reward, done = reply
+                    episode.episode_return += reward
+                    episode.length += 1
+                    episode.observe(observation)
+                    episode.success_any = episode.success_any or episode.success_last
+                    if not done and episode.length < horizon:
+                        active.append(slot)
+                        fresh.append(False)
+                        continue
+                    results[episode.index] = episode.result()
+                    bar.update(1)
+                    del running[slot]
+                    if next_episode < len(seeds):
+                        running[slot] = _Episode(next_episode, seeds[next_episode], next_episode < record)
+                        todo[slot] = ("reset", seeds[next_episode])
+                        next_episode += 1
+                if active:
+                    episodes = [running[slot] for slot in active]
+                    actions = self._act(agent, episodes, fresh)
+                    for slot, action in zip(active, actions):
+                        todo[slot] = ("step", np.asarray(action, dtype=np.float64))
+                in_flight[group] = self._send(group, dict(sorted(todo.items())), place)
         bar.close()
-        return results
+        return results  # type: ignore[return-value]
 
-    def _round(self, agent: PolicyAgent, seeds: list[int], horizon: int) -> list[EpisodeResult]:
-        envs = self.envs[: len(seeds)]
-        for env, seed in zip(envs, seeds):
-            env.send("reset", seed)
-        observations = [env.recv() for env in envs]
-        actions = agent.start(observations)
-        active = list(range(len(seeds)))
-        returns = [0.0] * len(seeds)
-        success_any = [False] * len(seeds)
-        success_last = [bool(obs.success) for obs in observations]
-        lengths = [0] * len(seeds)
-        for t in range(horizon):
-            for i, action in zip(active, actions):
-                envs[i].send("step", np.asarray(action, dtype=np.float64))
-            still, keep, next_obs = [], [], []
-            for i in active:
-                obs, reward, done = envs[i].recv()
-                returns[i] += reward
-                lengths[i] += 1
-                success_last[i] = bool(obs.success)
-                success_any[i] = success_any[i] or bool(obs.success)
-                running = not done and t + 1 < horizon
-                keep.append(running)
-                if running:
-                    still.append(i)
-                    next_obs.append(obs)
-            active = still
-            if not active:
-                break
-            actions = agent.step(next_obs, np.asarray(keep))
-        return [EpisodeResult(s, success_last[i], success_any[i], returns[i], lengths[i]) for i, s in enumerate(seeds)]
+    @staticmethod
+    def _act(agent: PolicyAgent, episodes: list[_Episode], fresh: list[bool]) -> np.ndarray:
+        """One encoder call for the group's running episodes; new episodes start their window."""
+        observations = [e.observation for e in episodes]
+        embeddings = agent.embed(observations)
+        k = agent.history_window
+        for i, (episode, new) in enumerate(zip(episodes, fresh)):
+            if new:
+                episode.windows = [e[i][None].repeat(k, 1) for e in embeddings]
+            else:
+                episode.windows = [torch.cat([w[1:], e[i][None]]) for w, e in zip(episode.windows, embeddings)]
+        windows = [torch.stack([e.windows[c] for e in episodes]) for c in range(len(agent.cameras))]
+        return agent.act(windows, observations)
+
+    def _send(self, group: int, commands: dict[int, tuple[str, Any]], place) -> list[tuple[int, list[int]]]:
+        """One message per host holding commands of this group; returns (host, slots) awaiting replies."""
+        per_host: dict[int, list[int]] = {}
+        for slot in commands:
+            per_host.setdefault(place[slot][0], []).append(slot)
+        for host, slots in per_host.items():
+            self.hosts[host].send("run", (group, [(place[s][1], *commands[s]) for s in slots]))
+        return sorted(per_host.items())
+
+    def _receive(self, group: int, waiting: list[tuple[int, list[int]]]) -> dict[int, Any]:
+        replies = {}
+        for host, slots in waiting:
+            tag, payload = self.hosts[host].recv()
+            assert tag == group, f"host {host} answered group {tag}, expected {group}"
+            replies.update(zip(slots, payload))
+        return replies
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
-        self.envs = []
+        for host in self.hosts:
+            host.close()
+        self.hosts = []
 
     def __enter__(self) -> "EnvPool":
         return self
@@ -243,5 +358,5 @@ def summarize(results: Sequence[EpisodeResult], metric: str) -> dict[str, Any]:
         "return": mean_return,
         "score": score,
         "episode_length": float(np.mean([r.length for r in results])),
-        "episodes_detail": [asdict(r) for r in results],
+        "episodes_detail": [{f.name: getattr(r, f.name) for f in fields(r) if f.name != "frames"} for r in results],
     }

@@ -44,14 +44,46 @@ def test_seeds_are_reproducible_and_scenes_differ(pool):
         assert fresh.evaluate(agent(), seeds, horizon=12) == first
 
 
-def test_in_process_env_gives_the_same_episodes(pool):
+def test_results_do_not_depend_on_the_workers(pool):
+    """All episodes at once, batches fixed by (episodes, max_envs, groups): the envs in this process, in
+    one worker or spread over two give bit-identical episodes (5 seeds: groups of 3 and 2)."""
+    seeds = episode_seeds(300, 5)
+    remote = pool.evaluate(agent(), seeds, horizon=8)
     with EnvPool(SPEC, num_workers=0) as local_pool:
-        local = local_pool.evaluate(agent(), [100, 101], horizon=10)
-    remote = pool.evaluate(agent(), [100, 101], horizon=10)
-    # Batches of 1 vs 2 in the encoder: equal up to float rounding.
-    for a, b in zip(local, remote):
-        assert a.seed == b.seed and a.length == b.length
-        assert a.episode_return == pytest.approx(b.episode_return, rel=1e-4)
+        assert local_pool.evaluate(agent(), seeds, horizon=8) == remote
+        assert pool.schedule(5) == local_pool.schedule(5)
+    with EnvPool(SPEC, num_workers=1) as one:
+        assert one.evaluate(agent(), seeds, horizon=8) == remote
+    assert [r.seed for r in remote] == seeds and len({r.episode_return for r in remote}) == 5
+
+
+def test_fewer_env_slots_than_episodes():
+    """3 slots for 5 episodes: a finished slot takes the next seed; reruns and worker counts agree bit for bit,
+    and the episodes match the all-at-once run up to float rounding (other batches)."""
+    seeds = episode_seeds(100, 5)
+    with EnvPool(SPEC, num_workers=2, max_envs=3) as small:
+        first = small.evaluate(agent(), seeds, horizon=6)
+        assert small.evaluate(agent(), seeds, horizon=6) == first
+        assert small.schedule(5)["envs"] == 3
+    with EnvPool(SPEC, num_workers=0, max_envs=3) as local_pool:
+        assert local_pool.evaluate(agent(), seeds, horizon=6) == first
+    with EnvPool(SPEC, num_workers=0) as wide:
+        every = wide.evaluate(agent(), seeds, horizon=6)
+    assert [r.seed for r in first] == seeds and all(r.length == 6 for r in first)
+    for a, b in zip(first, every):
+        assert a.seed == b.seed and a.episode_return == pytest.approx(b.episode_return, rel=1e-4)
+
+
+def test_recorded_episodes_keep_the_results(pool):
+    seeds = episode_seeds(100, 3)
+    plain = pool.evaluate(agent(), seeds, horizon=5)
+    recorded = pool.evaluate(agent(), seeds, horizon=5, record_episodes=2)
+    assert recorded == plain  # frames are not compared; every metric is
+    assert [r.frames is None for r in recorded] == [False, False, True]
+    frames = recorded[0].frames["top_cap2"]
+    assert frames.shape == (6, 64, 64, 3) and frames.dtype == np.uint8  # the reset frame + 5 steps
+    assert not np.array_equal(frames[0], frames[-1])  # the arm moved
+    assert "frames" not in summarize(recorded, "success")["episodes_detail"][0]
 
 
 def test_summary_metrics_by_hand():

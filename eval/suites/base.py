@@ -15,12 +15,125 @@ from typing import Any
 import numpy as np
 
 
+RENDER_VERSION = 2  # bump when a suite applies a RenderConfig field differently (recorded with demos and results)
+
+
 @dataclass(frozen=True)
 class RenderConfig:
-    """Renderer settings; the same values must be used for demos and evaluation."""
+    """Renderer settings, shared by demos and rollouts (the same values must be used for both).
+
+    Each setting's cost and its effect on frames and on [CLS] embeddings is measured per suite by
+    benchmarks/render_settings.py (docs/evaluation.md, "Renderer settings").
+    multisamples: offscreen MSAA samples (`vis.quality.offsamples`); -1 keeps the model's own
+                  (MuJoCo's default 4, the kitchen's XML 8).
+    skybox:       draw the skybox (invisible from MetaWorld's and DMControl's cameras: same pixels).
+    textures:     draw material textures (off: flat material colours).
+    mesh_detail:  fraction of each large mesh's faces kept, by quadric decimation (fast-simplification),
+                  in a render-only copy of the model; physics keeps the full meshes. 1.0: no change.
+    """
 
     shadows: bool = False
     reflections: bool = False
+    multisamples: int = -1
+    skybox: bool = True
+    textures: bool = True
+    mesh_detail: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.mesh_detail <= 1.0:
+            raise ValueError(f"render.mesh_detail must be in (0, 1], got {self.mesh_detail}")
+        if self.multisamples < -1:
+            raise ValueError(f"render.multisamples must be -1 (the model's own) or >= 0, got {self.multisamples}")
+
+    @property
+    def version(self) -> str:
+        """e.g. 'render-v2 shadows=0 reflections=0 msaa=model skybox=1 textures=1 mesh=1': recorded with results."""
+        msaa = "model" if self.multisamples < 0 else str(self.multisamples)
+        return (f"render-v{RENDER_VERSION} shadows={int(self.shadows)} reflections={int(self.reflections)} msaa={msaa} "
+                f"skybox={int(self.skybox)} textures={int(self.textures)} mesh={self.mesh_detail:g}")
+
+
+MIN_DECIMATED_FACES = 2000  # meshes with fewer faces are drawn as they are
+
+
+def make_renderer(model: Any, image_size: int, render: RenderConfig) -> Any:
+    """A `mujoco.Renderer` of `model` with `render` applied; `update_scene` takes the physics' own data.
+
+    Textures off and decimated meshes go into a render-only copy of the model (same bodies and geoms,
+    so the physics' MjData drives it); MSAA is set before the GL context is made."""
+    import copy
+
+    import mujoco
+
+    draw = model
+    if not render.textures or render.mesh_detail < 1.0:
+        draw = copy.copy(model)
+        if not render.textures:
+            draw.mat_texid[:] = -1
+        if render.mesh_detail < 1.0:
+            _decimate_meshes(draw, render.mesh_detail)
+    saved = model.vis.quality.offsamples
+    if render.multisamples >= 0:
+        draw.vis.quality.offsamples = render.multisamples
+    renderer = mujoco.Renderer(draw, image_size, image_size)
+    if draw is model:
+        model.vis.quality.offsamples = saved  # only the GL context needed it
+    flags = renderer.scene.flags
+    flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(render.shadows)
+    flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(render.reflections)
+    flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = bool(render.skybox)
+    return renderer
+
+
+def _decimate_meshes(model: Any, detail: float) -> None:
+    """Replace every untextured mesh of more than MIN_DECIMATED_FACES faces by its quadric decimation
+    (in place, within the mesh's own slots), with area-weighted vertex normals. Cached on disk."""
+    for mesh in range(model.nmesh):
+        faces = int(model.mesh_facenum[mesh])
+        if faces <= MIN_DECIMATED_FACES or model.mesh_texcoordnum[mesh] > 0:
+            continue
+        v0, nv = int(model.mesh_vertadr[mesh]), int(model.mesh_vertnum[mesh])
+        f0, n0 = int(model.mesh_faceadr[mesh]), int(model.mesh_normaladr[mesh])
+        vertices = model.mesh_vert[v0 : v0 + nv].astype(np.float64)
+        triangles = model.mesh_face[f0 : f0 + faces].astype(np.int64)
+        vertices, triangles = _decimated(vertices, triangles, detail)
+        if len(vertices) > min(nv, int(model.mesh_normalnum[mesh])) or len(triangles) > faces:
+            continue  # cannot happen for a reduction; keep the original rather than overflow its slots
+        normals = np.zeros_like(vertices)
+        corners = vertices[triangles]
+        face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        for k in range(3):
+            np.add.at(normals, triangles[:, k], face_normals)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        model.mesh_vert[v0 : v0 + len(vertices)] = vertices
+        model.mesh_vertnum[mesh] = len(vertices)
+        model.mesh_normal[n0 : n0 + len(vertices)] = normals
+        model.mesh_normalnum[mesh] = len(vertices)
+        model.mesh_face[f0 : f0 + len(triangles)] = triangles
+        model.mesh_facenormal[f0 : f0 + len(triangles)] = triangles
+        model.mesh_facenum[mesh] = len(triangles)
+
+
+def _decimated(vertices: np.ndarray, triangles: np.ndarray, detail: float) -> tuple[np.ndarray, np.ndarray]:
+    """fast-simplification of one mesh, cached under $STP_CACHE_DIR/render by a hash of the input."""
+    import hashlib
+    import os
+    from pathlib import Path
+
+    from stp.io import atomic_write
+
+    key = hashlib.sha256(vertices.tobytes() + triangles.tobytes() + f"{detail!r}".encode()).hexdigest()[:24]
+    path = Path(os.environ.get("STP_CACHE_DIR", Path.home() / ".cache" / "stp")) / "render" / f"mesh-{key}.npz"
+    if path.exists():
+        with np.load(path) as cached:
+            return cached["vertices"], cached["triangles"]
+    import fast_simplification
+
+    vertices, triangles = fast_simplification.simplify(vertices, triangles, target_reduction=1.0 - detail)
+    vertices, triangles = np.asarray(vertices, np.float64), np.asarray(triangles, np.int64)
+    with atomic_write(path) as tmp:
+        np.savez(tmp, vertices=vertices, triangles=triangles)
+    return vertices, triangles
 
 
 @dataclass

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
+from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer
 
 TASKS: tuple[str, ...] = ("finger-spin", "reacher-easy", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
 # Returns of the state-based RL experts behind the reference demos (shared/reference/bc-protocols.md).
@@ -99,22 +99,15 @@ class DMControlEnv(TaskEnv):
         self.action_high = np.asarray(spec.maximum, dtype=np.float32)
         self._renderer = None
         if self.cameras and self.image_size > 0:
-            self._renderer = mujoco.Renderer(model, self.image_size, self.image_size)
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = render.shadows
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = render.reflections
+            self._renderer = make_renderer(model, self.image_size, render)
 
     def render(self) -> dict[str, np.ndarray]:
         """camera -> (H, W, 3) uint8 of the current physics state."""
-        import mujoco
-
         images = {}
         if self._renderer is None:
             return images
         for camera, camera_id in self._camera_ids.items():
-            self._renderer.update_scene(self.physics.data.ptr, camera=camera_id)
-            # update_scene keeps scene.flags, but set them again in case another user changed them.
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = self.render_config.shadows
-            self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = self.render_config.reflections
+            self._renderer.update_scene(self.physics.data.ptr, camera=camera_id)  # keeps make_renderer's scene.flags
             images[camera] = self._renderer.render().copy()
         return images
 

@@ -39,7 +39,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
+from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer
 
 # Suite task name -> FrankaKitchen-v1 task name.
 TASKS: dict[str, str] = {
@@ -139,9 +139,7 @@ class KitchenTaskEnv(TaskEnv):
             self.model.cam_fovy[cam.id] = CAMERA_FOVY
         self.renderer: mujoco.Renderer | None = None
         if self.cameras:
-            self.renderer = mujoco.Renderer(self.model, self.image_size, self.image_size)
-            self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = render.shadows
-            self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = render.reflections
+            self.renderer = make_renderer(self.model, self.image_size, render)
         self._env_obs: np.ndarray | None = None
         self._success_run = 0
         self._steps = 0

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 import eval  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
-from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv
+from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer
 
 # The STP paper's (and CortexBench's) five MetaWorld evaluation tasks.
 EVALUATION_TASKS: tuple[str, ...] = ("assembly", "bin-picking", "button-press-topdown", "drawer-open", "hammer")
@@ -114,10 +114,7 @@ class MetaWorldEnv(TaskEnv):
                     raise KeyError(f"unknown MetaWorld camera {camera!r}; expected one of {['top_cap2', *names]}")
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.image_size)
             model.vis.global_.offheight = max(model.vis.global_.offheight, self.image_size)
-            self._renderer = mujoco.Renderer(model, self.image_size, self.image_size)
-            flags = self._renderer.scene.flags
-            flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(render.shadows)
-            flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(render.reflections)
+            self._renderer = make_renderer(model, self.image_size, render)
 
     def render(self) -> dict[str, np.ndarray]:
         """Every camera's (H, W, 3) uint8 image of the current state, the right way up."""
