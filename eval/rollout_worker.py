@@ -28,7 +28,7 @@ class EnvSpec:
     @property
     def render_version(self) -> str:
         """The render settings' version string (recorded with results, like the demos')."""
-        return self.render.version
+        return self.render.version(self.suite)
 
 
 def make_env(spec: EnvSpec):

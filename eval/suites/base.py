@@ -9,7 +9,7 @@ interface, so no suite-specific branch appears in the shared loops.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -23,61 +23,75 @@ class RenderConfig:
     """Renderer settings, shared by demos and rollouts (the same values must be used for both).
 
     Each setting's cost and its effect on frames and on [CLS] embeddings is measured per suite by
-    benchmarks/render_settings.py (docs/evaluation.md, "Renderer settings").
+    benchmarks/render_settings.py (docs/evaluation.md, "Renderer settings"); a field left None takes
+    the suite's measured choice (SUITE_RENDER), resolved by `resolve(suite)` when an env is made.
     multisamples: offscreen MSAA samples (`vis.quality.offsamples`); -1 keeps the model's own
-                  (MuJoCo's default 4, the kitchen's XML 8).
+                  (MuJoCo's default 4, the kitchen's XML 8; Mesa llvmpipe draws any count > 0 as 4).
     skybox:       draw the skybox (invisible from MetaWorld's and DMControl's cameras: same pixels).
     textures:     draw material textures (off: flat material colours).
-    mesh_detail:  fraction of each large mesh's faces kept, by quadric decimation (fast-simplification),
-                  in a render-only copy of the model; physics keeps the full meshes. 1.0: no change.
+    mesh_detail:  fraction of the faces kept in each large render-only mesh, by quadric decimation
+                  (fast-simplification); physics keeps the full meshes. 1.0: no change.
     """
 
     shadows: bool = False
     reflections: bool = False
-    multisamples: int = -1
-    skybox: bool = True
+    multisamples: int | None = None
+    skybox: bool | None = None
     textures: bool = True
-    mesh_detail: float = 1.0
+    mesh_detail: float | None = None
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.mesh_detail <= 1.0:
+        if self.mesh_detail is not None and not 0.0 < self.mesh_detail <= 1.0:
             raise ValueError(f"render.mesh_detail must be in (0, 1], got {self.mesh_detail}")
-        if self.multisamples < -1:
+        if self.multisamples is not None and self.multisamples < -1:
             raise ValueError(f"render.multisamples must be -1 (the model's own) or >= 0, got {self.multisamples}")
 
-    @property
-    def version(self) -> str:
-        """e.g. 'render-v2 shadows=0 reflections=0 msaa=model skybox=1 textures=1 mesh=1': recorded with results."""
-        msaa = "model" if self.multisamples < 0 else str(self.multisamples)
-        return (f"render-v{RENDER_VERSION} shadows={int(self.shadows)} reflections={int(self.reflections)} msaa={msaa} "
-                f"skybox={int(self.skybox)} textures={int(self.textures)} mesh={self.mesh_detail:g}")
+    def resolve(self, suite: str) -> "RenderConfig":
+        """Every None field replaced by the suite's choice (SUITE_RENDER)."""
+        chosen = SUITE_RENDER.get(suite, BASELINE_RENDER)
+        return RenderConfig(**{f.name: getattr(chosen, f.name) if getattr(self, f.name) is None else getattr(self, f.name)
+                               for f in fields(self)})
+
+    def version(self, suite: str) -> str:
+        """e.g. 'render-v2 shadows=0 reflections=0 msaa=0 skybox=0 textures=1 mesh=0.1': recorded with results."""
+        r = self.resolve(suite)
+        msaa = "model" if r.multisamples < 0 else str(r.multisamples)
+        return (f"render-v{RENDER_VERSION} shadows={int(r.shadows)} reflections={int(r.reflections)} msaa={msaa} "
+                f"skybox={int(r.skybox)} textures={int(r.textures)} mesh={r.mesh_detail:g}")
+
+
+# render-v1: shadows and reflections off, everything else the model's own (the baseline of the measurements).
+BASELINE_RENDER = RenderConfig(multisamples=-1, skybox=True, textures=True, mesh_detail=1.0)
+# The measured choice per suite (docs/evaluation.md, "Renderer settings"): a setting is taken where its
+# embedding change (1 - cos) stays under 10% of what 5 control steps change, and it saves time.
+SUITE_RENDER = {
+    "metaworld": RenderConfig(multisamples=0, skybox=False, textures=True, mesh_detail=0.1),
+    "dmcontrol": RenderConfig(multisamples=0, skybox=False, textures=True, mesh_detail=1.0),
+    "kitchen": RenderConfig(multisamples=-1, skybox=True, textures=True, mesh_detail=0.25),
+}
 
 
 MIN_DECIMATED_FACES = 2000  # meshes with fewer faces are drawn as they are
 
 
-def make_renderer(model: Any, image_size: int, render: RenderConfig) -> Any:
-    """A `mujoco.Renderer` of `model` with `render` applied; `update_scene` takes the physics' own data.
+def make_renderer(model: Any, image_size: int, render: RenderConfig, suite: str) -> Any:
+    """A `mujoco.Renderer` of `model` with `render` (resolved for `suite`) applied.
 
-    Textures off and decimated meshes go into a render-only copy of the model (same bodies and geoms,
-    so the physics' MjData drives it); MSAA is set before the GL context is made."""
-    import copy
-
+    Textures off and decimated meshes change the model in place, but only what physics never reads:
+    material texture ids, and meshes that no colliding geom uses (inertias were computed at compile
+    time). A copy of the model would go stale: tasks change geom sizes and colours at reset."""
     import mujoco
 
-    draw = model
-    if not render.textures or render.mesh_detail < 1.0:
-        draw = copy.copy(model)
-        if not render.textures:
-            draw.mat_texid[:] = -1
-        if render.mesh_detail < 1.0:
-            _decimate_meshes(draw, render.mesh_detail)
+    render = render.resolve(suite)
+    if not render.textures:
+        model.mat_texid[:] = -1
+    if render.mesh_detail < 1.0:
+        _decimate_meshes(model, render.mesh_detail)
     saved = model.vis.quality.offsamples
     if render.multisamples >= 0:
-        draw.vis.quality.offsamples = render.multisamples
-    renderer = mujoco.Renderer(draw, image_size, image_size)
-    if draw is model:
-        model.vis.quality.offsamples = saved  # only the GL context needed it
+        model.vis.quality.offsamples = render.multisamples
+    renderer = mujoco.Renderer(model, image_size, image_size)
+    model.vis.quality.offsamples = saved  # only the GL context needed it
     flags = renderer.scene.flags
     flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(render.shadows)
     flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(render.reflections)
@@ -86,11 +100,16 @@ def make_renderer(model: Any, image_size: int, render: RenderConfig) -> Any:
 
 
 def _decimate_meshes(model: Any, detail: float) -> None:
-    """Replace every untextured mesh of more than MIN_DECIMATED_FACES faces by its quadric decimation
-    (in place, within the mesh's own slots), with area-weighted vertex normals. Cached on disk."""
+    """Replace every render-only (no colliding geom uses it), untextured mesh of more than
+    MIN_DECIMATED_FACES faces by its quadric decimation, in its own slots, with area-weighted vertex
+    normals."""
+    import mujoco
+
+    colliding = {int(model.geom_dataid[g]) for g in range(model.ngeom)
+                 if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and (model.geom_contype[g] or model.geom_conaffinity[g])}
     for mesh in range(model.nmesh):
         faces = int(model.mesh_facenum[mesh])
-        if faces <= MIN_DECIMATED_FACES or model.mesh_texcoordnum[mesh] > 0:
+        if faces <= MIN_DECIMATED_FACES or model.mesh_texcoordnum[mesh] > 0 or mesh in colliding:
             continue
         v0, nv = int(model.mesh_vertadr[mesh]), int(model.mesh_vertnum[mesh])
         f0, n0 = int(model.mesh_faceadr[mesh]), int(model.mesh_normaladr[mesh])

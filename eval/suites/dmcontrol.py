@@ -99,7 +99,7 @@ class DMControlEnv(TaskEnv):
         self.action_high = np.asarray(spec.maximum, dtype=np.float32)
         self._renderer = None
         if self.cameras and self.image_size > 0:
-            self._renderer = make_renderer(model, self.image_size, render)
+            self._renderer = make_renderer(model, self.image_size, render, "dmcontrol")
 
     def render(self) -> dict[str, np.ndarray]:
         """camera -> (H, W, 3) uint8 of the current physics state."""

@@ -139,7 +139,7 @@ class KitchenTaskEnv(TaskEnv):
             self.model.cam_fovy[cam.id] = CAMERA_FOVY
         self.renderer: mujoco.Renderer | None = None
         if self.cameras:
-            self.renderer = make_renderer(self.model, self.image_size, render)
+            self.renderer = make_renderer(self.model, self.image_size, render, "kitchen")
         self._env_obs: np.ndarray | None = None
         self._success_run = 0
         self._steps = 0

@@ -114,7 +114,7 @@ class MetaWorldEnv(TaskEnv):
                     raise KeyError(f"unknown MetaWorld camera {camera!r}; expected one of {['top_cap2', *names]}")
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.image_size)
             model.vis.global_.offheight = max(model.vis.global_.offheight, self.image_size)
-            self._renderer = make_renderer(model, self.image_size, render)
+            self._renderer = make_renderer(model, self.image_size, render, "metaworld")
 
     def render(self) -> dict[str, np.ndarray]:
         """Every camera's (H, W, 3) uint8 image of the current state, the right way up."""
