@@ -1,23 +1,28 @@
-"""Environment steps per second of the evaluation loop vs a reference-style loop, same run.
+"""Environment steps per second: reference-style loop, the machine's limit, and the toolkit's loop.
 
-reference: one env in this process, shadows and reflections on (MuJoCo's defaults, as the
-           reference benchmarks render), one encoder call per step (batch of 1), history fusion
-           and policy per step: the CortexBench / R3M evaluation loop.
-ours:      eval.rollout.EnvPool: `--workers` env processes, every running episode's frame encoded
-           in ONE batch per step, shadows and reflections off (the protocol's render settings).
-Also shown: each loop with the other render setting, to separate the renderer's share of the
-speed-up from the loop's.
-Same encoder (random-init ViT, or --checkpoint), same policy, task, image size and seeds.
-Torch runs with one thread in both loops (more threads are slower on a shared 2-core machine).
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/rollout.py [--suites metaworld dmcontrol kitchen]
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/rollout.py [--episodes 4 --horizon 50 --workers 2]
+Per suite, in one run, with the suite's `cpu` protocol (task below, its cameras at its image size,
+history, proprio and policy; a random-init ViT-tiny/16 at 112 px; torch 1 thread):
+reference: one env in this process, shadows and reflections on (the reference's render setting,
+           MSAA and the rest the model's own), one encoder call per camera per step (batch of 1),
+           history fusion and policy per step: the CortexBench / R3M evaluation loop.
+limit:     one process per CPU, each stepping one env with uniform random actions and rendering its
+           cameras with the toolkit's render settings (RenderConfig()), no encoder, no policy: what
+           the cores can simulate and render (env start-up excluded).
+toolkit:   eval.rollout.EnvPool with one worker per CPU, the protocol's episodes all at once in two
+           groups that alternate between the workers and the batched encoder (worker start-up
+           reported apart: it is paid once per task).
+Ratios: toolkit / reference (target >= 10x) and toolkit / limit (target >= 70%).
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -26,38 +31,83 @@ import eval  # noqa: F401  (headless rendering)
 from eval.features import History, policy_inputs
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds
-from eval.suites.base import RenderConfig, get_suite
+from eval.suites.base import BASELINE_RENDER, RenderConfig, get_suite
+
+TASKS = {"metaworld": "drawer-open", "dmcontrol": "reacher-hard", "kitchen": "microwave"}
 
 
-def reference_loop(encoder, policy, spec: EnvSpec, seeds, horizon: int, k: int) -> tuple[int, float]:
-    """One env, one encoder call per step: (env steps, seconds)."""
+def reference_loop(encoder, policy, spec: EnvSpec, seeds, steps: int, k: int, use_proprio: bool) -> tuple[int, float]:
+    """One env, one encoder call per camera and step: (env steps, seconds) for `steps` steps over `seeds`."""
     env = get_suite(spec.suite).make_env(spec.task, cameras=spec.cameras, image_size=spec.image_size, render=spec.render)
-    steps, start = 0, time.perf_counter()
+    done_steps, start = 0, time.perf_counter()
+
+    def embed(obs):
+        return [encoder(encoder.preprocess(obs.images[c])) for c in spec.cameras]
+
     try:
         with torch.inference_mode():
             for seed in seeds:
                 np.random.seed(seed)
                 obs = env.reset(seed)
                 history = History(k)
-                windows = history.reset([encoder(encoder.preprocess(obs.images[c])) for c in spec.cameras])
-                for _ in range(horizon):
-                    action = policy(policy_inputs(windows, torch.from_numpy(obs.proprio)[None])).numpy()[0]
+                windows = history.reset(embed(obs))
+                while done_steps < steps:
+                    proprio = torch.from_numpy(obs.proprio)[None] if use_proprio else None
+                    action = policy(policy_inputs(windows, proprio)).double().numpy()[0]
                     obs, _, done, _ = env.step(action)
-                    steps += 1
+                    done_steps += 1
                     if done:
                         break
-                    windows = history.push([encoder(encoder.preprocess(obs.images[c])) for c in spec.cameras])
+                    windows = history.push(embed(obs))
+                if done_steps >= steps:
+                    break
     finally:
         env.close()
-    return steps, time.perf_counter() - start
+    return done_steps, time.perf_counter() - start
 
 
-def pool_loop(encoder, policy, spec: EnvSpec, seeds, horizon: int, k: int, workers: int) -> tuple[int, float, float]:
-    """Our loop: (env steps, seconds of the evaluation, seconds to start the workers)."""
+def _limit_worker(spec: EnvSpec, steps: int, seed: int, ready, go, out) -> None:
+    env = get_suite(spec.suite).make_env(spec.task, cameras=spec.cameras, image_size=spec.image_size, render=spec.render)
+    rng = np.random.default_rng(seed)
+    env.reset(seed)
+    ready.put(True)
+    go.wait()
+    done_steps = 0
+    while done_steps < steps:
+        _, _, done, _ = env.step(rng.uniform(env.action_low, env.action_high))
+        done_steps += 1
+        if done:
+            env.reset(seed)
+    env.close()
+    out.put(done_steps)
+
+
+def limit_loop(spec: EnvSpec, steps_per_process: int, processes: int) -> tuple[int, float]:
+    """`processes` env-only loops at once: (env steps of all, seconds from the start signal to the last one done)."""
+    context = mp.get_context("spawn")
+    ready, out, go = context.Queue(), context.Queue(), context.Event()
+    workers = [context.Process(target=_limit_worker, args=(spec, steps_per_process, 100 + i, ready, go, out), daemon=True)
+               for i in range(processes)]
+    for w in workers:
+        w.start()
+    for _ in workers:
+        ready.get()
+    start = time.perf_counter()
+    go.set()
+    total = sum(out.get() for _ in workers)
+    seconds = time.perf_counter() - start
+    for w in workers:
+        w.join()
+    return total, seconds
+
+
+def pool_loop(encoder, policy, spec: EnvSpec, seeds, horizon: int, k: int, use_proprio: bool, workers: int):
+    """The toolkit's loop: (env steps, seconds of the evaluation, seconds to start the workers)."""
     start = time.perf_counter()
     with EnvPool(spec, workers) as pool:
+        pool.evaluate(PolicyAgent(encoder, policy, spec.cameras, k, use_proprio), seeds, 1)  # builds every env
         startup = time.perf_counter() - start
-        agent = PolicyAgent(encoder, policy, spec.cameras, k, use_proprio=True)
+        agent = PolicyAgent(encoder, policy, spec.cameras, k, use_proprio)
         start = time.perf_counter()
         results = pool.evaluate(agent, seeds, horizon)
         seconds = time.perf_counter() - start
@@ -66,43 +116,45 @@ def pool_loop(encoder, policy, spec: EnvSpec, seeds, horizon: int, k: int, worke
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", default="drawer-open")
-    parser.add_argument("--episodes", type=int, default=4)
-    parser.add_argument("--horizon", type=int, default=50)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--image-size", type=int, default=112, help="render size (the CPU profile's)")
-    parser.add_argument("--arch", default="vit_tiny_patch16")
-    parser.add_argument("--encoder-size", type=int, default=112, help="random-init encoder input size")
-    parser.add_argument("--checkpoint", default=None, help="an encoder checkpoint instead of a random-init one")
+    parser.add_argument("--suites", nargs="+", default=list(TASKS), choices=list(TASKS))
+    parser.add_argument("--horizon", type=int, default=50, help="steps per episode of the toolkit's loop")
+    parser.add_argument("--reference-steps", type=int, default=20, help="env steps of the reference loop")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="env processes (limit and toolkit)")
     args = parser.parse_args()
-
-    from stp.checkpoint import load_encoder, random_encoder
+    from stp.checkpoint import random_encoder
 
     torch.set_num_threads(1)
-    encoder = load_encoder(args.checkpoint) if args.checkpoint else random_encoder(args.arch, args.encoder_size)
-    k = 3
-    torch.manual_seed(0)
-    policy = make_policy("mlp3_relu", k * encoder.embed_dim + 4, 4).eval()
-    seeds = episode_seeds(100, args.episodes)
-    shadows = RenderConfig(shadows=True, reflections=True)
-    reference = EnvSpec("metaworld", args.task, ("top_cap2",), args.image_size, shadows)
-    ours = EnvSpec("metaworld", args.task, ("top_cap2",), args.image_size, RenderConfig())
-
-    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f}; torch {torch.__version__}, 1 thread")
-    print(f"task {args.task}, {args.episodes} episodes x {args.horizon} steps, {args.image_size} px top_cap2, "
-          f"encoder {encoder.name} at {encoder.image_size} px (D={encoder.embed_dim}), history 3, mlp3_relu")
-    ref_steps, ref_seconds = reference_loop(encoder, policy, reference, seeds, args.horizon, k)
-    ref_rate = ref_steps / ref_seconds
-    print(f"reference loop, shadows on  (1 env, 1 encoder call/step): {ref_rate:7.1f} steps/s  ({ref_steps} steps, {ref_seconds:.1f} s)")
-    steps, seconds = reference_loop(encoder, policy, ours, seeds, args.horizon, k)
-    ref_off_rate = steps / seconds
-    print(f"reference loop, shadows off (1 env, 1 encoder call/step): {ref_off_rate:7.1f} steps/s  ({steps} steps, {seconds:.1f} s)"
-          f"  ratio {ref_off_rate / ref_rate:.2f}x")
-    for label, spec, same_render in (("shadows on ", reference, ref_rate), ("shadows off", ours, ref_off_rate)):
-        steps, seconds, startup = pool_loop(encoder, policy, spec, seeds, args.horizon, k, args.workers)
+    encoder = random_encoder("vit_tiny_patch16", 112)
+    print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start; torch {torch.__version__}, "
+          f"1 thread; encoder {encoder.name} at {encoder.image_size} px (D={encoder.embed_dim})")
+    for suite in args.suites:
+        protocol = get_suite(suite).protocol("cpu")
+        task, cameras, k = TASKS[suite], tuple(protocol.cameras), protocol.history_window
+        reference = EnvSpec(suite, task, cameras, protocol.image_size, replace(BASELINE_RENDER, shadows=True, reflections=True))
+        ours = EnvSpec(suite, task, cameras, protocol.image_size, RenderConfig())
+        seeds = episode_seeds(100, protocol.episodes)
+        with get_suite(suite).make_env(task, cameras=(), image_size=protocol.image_size) as env:
+            action_dim = env.action_dim
+            proprio_dim = len(env.reset(100).proprio) if protocol.use_proprio else 0
+        torch.manual_seed(0)
+        policy = make_policy(protocol.bc_policy, k * encoder.embed_dim * len(cameras) + proprio_dim, action_dim).eval()
+        print(f"\n{suite} {task}: {len(cameras)} camera(s) {','.join(cameras)} at {protocol.image_size} px, history {k}, "
+              f"proprio {proprio_dim}, {protocol.bc_policy}; toolkit render {ours.render_version}")
+        ref_steps, ref_seconds = reference_loop(encoder, policy, reference, seeds, args.reference_steps, k, protocol.use_proprio)
+        ref_rate = ref_steps / ref_seconds
+        print(f"  reference (1 env, shadows on, 1 encoder call/step) : {ref_rate:7.1f} steps/s  ({ref_steps} steps, {ref_seconds:.1f} s)")
+        total = len(seeds) * args.horizon
+        lim_steps, lim_seconds = limit_loop(ours, -(-total // args.workers), args.workers)
+        lim_rate = lim_steps / lim_seconds
+        print(f"  limit     ({args.workers} env processes, no encoder)          : {lim_rate:7.1f} steps/s  "
+              f"({lim_steps} steps, {lim_seconds:.1f} s)")
+        steps, seconds, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
         rate = steps / seconds
-        print(f"ours, {label} ({args.workers} workers, batched encoder): {rate:7.1f} steps/s  ({steps} steps, {seconds:.1f} s; "
-              f"worker start {startup:.1f} s)  ratio {rate / ref_rate:.2f}x (loop alone, same render: {rate / same_render:.2f}x)")
+        print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
+              f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference, "
+              f"{100 * rate / lim_rate:.0f}% of the limit")
+    print(f"\nload average {os.getloadavg()[0]:.1f} at the end")
+
 
 if __name__ == "__main__":
     main()
