@@ -38,7 +38,7 @@ from eval.suites.base import Observation
 
 __all__ = ["EnvPool", "EnvSpec", "EpisodeResult", "PolicyAgent", "episode_seeds", "summarize"]
 
-MAX_ENVS = 32  # env slots of one evaluation (memory: one simulator + renderer each)
+MAX_ENVS = 10  # env slots of one evaluation (memory: ~140 MB per MetaWorld env, ~350 MB per kitchen env)
 GROUPS = 2  # env groups that take turns between the workers and the encoder
 
 

@@ -87,11 +87,15 @@ def make_renderer(model: Any, image_size: int, render: RenderConfig, suite: str)
         model.mat_texid[:] = -1
     if render.mesh_detail < 1.0:
         _decimate_meshes(model, render.mesh_detail)
-    saved = model.vis.quality.offsamples
+    # The GL context's offscreen buffer: the frame's size (the kitchen's XML asks 2560x1920 at 8x MSAA,
+    # ~0.5 GB per env; the pixels are the same) and the MSAA setting; the model keeps its own values.
+    quality, size = model.vis.quality, model.vis.global_
+    saved = quality.offsamples, size.offwidth, size.offheight
     if render.multisamples >= 0:
-        model.vis.quality.offsamples = render.multisamples
+        quality.offsamples = render.multisamples
+    size.offwidth = size.offheight = image_size
     renderer = mujoco.Renderer(model, image_size, image_size)
-    model.vis.quality.offsamples = saved  # only the GL context needed it
+    quality.offsamples, size.offwidth, size.offheight = saved
     flags = renderer.scene.flags
     flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(render.shadows)
     flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(render.reflections)
