@@ -1,9 +1,10 @@
-"""Franka-Kitchen rendering cost: ms per frame with shadows and reflections off (the default) vs on.
+"""Franka-Kitchen rendering cost: ms per frame of render-v1 (shadows and reflections off), the kitchen's render-v2 choice, and shadows on.
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/kitchen_render.py [--size 112] [--frames 10]
 
 Both suite views (left_cap, right_cap) of one env, the same state rendered again (physics
-excluded); the ratio is against the shadows-off baseline run in the same process.
+excluded); ratios are against the render-v1 baseline run in the same process. Every setting
+separately: benchmarks/render_settings.py.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from eval.suites import RenderConfig  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+from eval.suites.base import BASELINE_RENDER, RenderConfig  # noqa: E402
 from eval.suites.kitchen import CAMERAS, KitchenTaskEnv  # noqa: E402
 
 
@@ -33,11 +36,12 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=112)
     parser.add_argument("--frames", type=int, default=10)
     args = parser.parse_args()
-    base = ms_per_frame(args.size, args.frames, RenderConfig())
-    full = ms_per_frame(args.size, args.frames, RenderConfig(shadows=True, reflections=True))
-    print(f"kitchen {args.size}px, one view: {base:.0f} ms/frame without shadows and reflections, "
-          f"{full:.0f} ms/frame with them ({full / base:.1f}x)")
-
+    base = ms_per_frame(args.size, args.frames, BASELINE_RENDER)
+    chosen = ms_per_frame(args.size, args.frames, RenderConfig())
+    full = ms_per_frame(args.size, args.frames, replace(BASELINE_RENDER, shadows=True, reflections=True))
+    print(f"kitchen {args.size}px, one view: {base:.0f} ms/frame render-v1 (no shadows, no reflections), "
+          f"{chosen:.0f} ms/frame with {RenderConfig().version('kitchen')} ({base / chosen:.2f}x faster), "
+          f"{full:.0f} ms/frame with shadows and reflections ({full / base:.1f}x slower)")
 
 if __name__ == "__main__":
     main()
