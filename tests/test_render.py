@@ -29,20 +29,17 @@ def frames(render, steps=3, camera="top_cap2"):
     return np.stack(out)
 
 
-def test_each_metaworld_setting_takes_effect(tmp_path, monkeypatch):
-    monkeypatch.setenv("STP_CACHE_DIR", str(tmp_path))
+def test_each_metaworld_setting_takes_effect():
     base = frames(BASELINE_RENDER)
     assert np.array_equal(frames(replace(BASELINE_RENDER, skybox=False)), base)  # no sky in top_cap2's view
     for change in ({"multisamples": 0}, {"textures": False}, {"mesh_detail": 0.1}):
         assert not np.array_equal(frames(replace(BASELINE_RENDER, **change)), base), change
-    assert list((tmp_path / "render").glob("mesh-*.npz"))  # decimated meshes are cached
 
 
-def test_kitchen_meshes_are_decimated_for_rendering_only(tmp_path, monkeypatch):
+def test_kitchen_meshes_are_decimated_for_rendering_only():
     """Render-only meshes lose faces, colliding ones keep theirs, and the physics is bit-identical."""
     from eval.suites.kitchen import KitchenTaskEnv
 
-    monkeypatch.setenv("STP_CACHE_DIR", str(tmp_path))
     runs = {}
     for detail in (1.0, 0.25):
         with KitchenTaskEnv("microwave", cameras=("left_cap",), image_size=32, render=replace(BASELINE_RENDER, mesh_detail=detail)) as env:
@@ -59,3 +56,17 @@ def test_kitchen_meshes_are_decimated_for_rendering_only(tmp_path, monkeypatch):
     assert len(decimated) >= 9 and not set(decimated) & colliding  # the arm's visual meshes
     assert less.sum() < 0.5 * full.sum()
     assert np.array_equal(runs[1.0][1], runs[0.25][1])
+
+
+def test_decimation_is_the_same_in_another_process():
+    """Demos and rollouts are rendered by different processes: they must draw the same meshes."""
+    import subprocess
+    import sys
+
+    code = ("import hashlib, eval; from dataclasses import replace; from eval.suites.base import BASELINE_RENDER, get_suite; "
+            "e = get_suite('metaworld').make_env('drawer-open', cameras=('top_cap2',), image_size=32, "
+            "render=replace(BASELINE_RENDER, mesh_detail=0.1)); m = e._renderer.model; "
+            "print(hashlib.sha256(m.mesh_vert.tobytes() + m.mesh_face.tobytes() + m.mesh_facenum.tobytes()).hexdigest()); e.close()")
+    digests = {subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()[-1]
+               for _ in range(2)}
+    assert len(digests) == 1
