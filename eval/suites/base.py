@@ -142,8 +142,8 @@ def _decimate_meshes(model: Any, detail: float) -> None:
 def _decimated_bytes(vertices: bytes, triangles: bytes, detail: float) -> tuple[np.ndarray, np.ndarray]:
     import fast_simplification
 
-    points = np.frombuffer(vertices, np.float64).reshape(-1, 3)
-    faces = np.frombuffer(triangles, np.int64).reshape(-1, 3)
+    points = np.frombuffer(vertices, np.float64).reshape(-1, 3).copy()  # writable, as the binding needs
+    faces = np.frombuffer(triangles, np.int64).reshape(-1, 3).copy()
     points, faces = fast_simplification.simplify(points, faces, target_reduction=1.0 - detail)
     return np.asarray(points, np.float64), np.asarray(faces, np.int64)
 
@@ -152,3 +152,166 @@ def _decimated(vertices: np.ndarray, triangles: np.ndarray, detail: float) -> tu
     """fast-simplification of one mesh (deterministic), memoised per process: the envs of a worker
     decimate each mesh once (MetaWorld ~0.6 s, the kitchen ~1.4 s on the loaded 2-core sandbox)."""
     return _decimated_bytes(vertices.tobytes(), triangles.tobytes(), float(detail))
+
+
+@dataclass
+class SuiteProtocol:
+    """A suite's evaluation protocol (loaded from configs/suites/{suite}/{profile}.yaml).
+
+    `seeds` are base seeds: episode `ep` of base seed `s` uses seed `s + ep`.
+    `metric` is "success" (success at the last step, the reference metric) or
+    "score" (episode return / 10, DMControl).
+    """
+
+    suite: str
+    tasks: tuple[str, ...]
+    cameras: tuple[str, ...]
+    image_size: int
+    history_window: int
+    use_proprio: bool
+    seeds: tuple[int, ...]
+    episodes: int
+    horizon: int
+    metric: str
+    num_demos: int
+    render: RenderConfig = field(default_factory=RenderConfig)
+    # BC training (STP paper Table 6).
+    bc_epochs: int = 100
+    bc_batch_size: int = 256
+    bc_lr: float = 1e-3
+    bc_eval_every: int = 5
+    bc_policy: str = "mlp3_relu"
+    finetune_batch_size: int = 64
+    finetune_lr: float = 5e-5
+    # Post-pre-training (STP paper Table 5).
+    post_pretrain_epochs: int = 50
+    post_pretrain_warmup_epochs: int = 5
+    post_pretrain_batch_size: int = 1024
+    post_pretrain_frame_interval: int = 4
+
+    def validate(self) -> None:
+        if self.metric not in ("success", "score"):
+            raise ValueError(f"metric must be 'success' or 'score', got {self.metric!r}")
+        if self.history_window < 1 or self.episodes < 1 or self.horizon < 1:
+            raise ValueError("history_window, episodes and horizon must be >= 1")
+        if not self.cameras:
+            raise ValueError("at least one camera is required")
+
+
+@dataclass
+class Observation:
+    """One time step as the policy and the demo writer see it.
+
+    images:  camera name -> (H, W, 3) uint8, the right way up.
+    proprio: the suite's proprioception vector (float32; empty when the suite has none).
+    state:   the full low-dimensional observation (float32), stored in demos.
+    success: the task's success signal at this step.
+    """
+
+    images: dict[str, np.ndarray]
+    proprio: np.ndarray
+    state: np.ndarray
+    success: bool = False
+
+
+class TaskEnv(abc.ABC):
+    """A seeded single-task environment that renders its cameras at every step."""
+
+    task: str
+    cameras: tuple[str, ...]
+    image_size: int
+    horizon: int
+    action_low: np.ndarray
+    action_high: np.ndarray
+    fps: int = 30  # the control rate (actions per simulated second); demo datasets record it
+
+    @property
+    def action_dim(self) -> int:
+        return int(self.action_low.shape[0])
+
+    @abc.abstractmethod
+    def reset(self, seed: int) -> Observation:
+        """Reset to the initial scene fixed by `seed` (the same seed always gives the same scene)."""
+
+    @abc.abstractmethod
+    def step(self, action: np.ndarray) -> tuple[Observation, float, bool, dict[str, Any]]:
+        """Apply one action; returns (observation, reward, done, info). `done` ends the episode early."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release the renderer(s) explicitly (no EGL tracebacks at interpreter exit)."""
+
+    def snapshot(self) -> Any:
+        """The full simulator state, for planners that look ahead in the true simulator (`restore`)."""
+        raise NotImplementedError(f"{type(self).__name__} has no snapshot/restore (needed by simulator-oracle planning)")
+
+    def restore(self, snapshot: Any) -> Observation:
+        """Return to a `snapshot()`; the next `step` continues exactly as from the saved state."""
+        raise NotImplementedError(f"{type(self).__name__} has no snapshot/restore (needed by simulator-oracle planning)")
+
+    def __enter__(self) -> "TaskEnv":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class Expert(abc.ABC):
+    """A demonstrator bound to one env; closed-loop on the simulator state."""
+
+    @abc.abstractmethod
+    def reset(self, seed: int) -> None:
+        """Called after `env.reset(seed)`; seeds the expert's own noise."""
+
+    @abc.abstractmethod
+    def act(self, observation: Observation) -> np.ndarray:
+        """The action for the current step (may read the env's simulator state)."""
+
+
+class Suite(abc.ABC):
+    """One benchmark: its tasks, environments, experts and default protocol."""
+
+    name: str
+    # Tasks evaluated by default (the STP paper's five); any other task of the simulator by name.
+    evaluation_tasks: tuple[str, ...]
+
+    @abc.abstractmethod
+    def available_tasks(self) -> tuple[str, ...]:
+        """Every task name `make_env` accepts."""
+
+    @abc.abstractmethod
+    def make_env(
+        self,
+        task: str,
+        cameras: tuple[str, ...] | None = None,
+        image_size: int = 112,
+        render: RenderConfig = RenderConfig(),
+    ) -> TaskEnv:
+        """A single-task env; seeds are given at `reset(seed)`."""
+
+    @abc.abstractmethod
+    def make_expert(self, env: TaskEnv, action_noise: float = 0.0) -> Expert:
+        """The task's expert, bound to `env` (raises NotImplementedError where none exists)."""
+
+    def protocol(self, profile: str = "cpu") -> SuiteProtocol:
+        """The suite's evaluation protocol for a profile ('cpu' or 'gpu') from configs/suites/."""
+        from stp.config import load_config
+
+        return load_config(SuiteProtocol, f"suites/{self.name}/{profile}")
+
+
+_REGISTRY: dict[str, str] = {
+    "metaworld": "eval.suites.metaworld:MetaWorldSuite",
+    "dmcontrol": "eval.suites.dmcontrol:DMControlSuite",
+    "kitchen": "eval.suites.kitchen:KitchenSuite",
+}
+
+
+def get_suite(name: str) -> Suite:
+    """The suite called `name` (imports its simulator lazily)."""
+    import importlib
+
+    if name not in _REGISTRY:
+        raise KeyError(f"unknown suite {name!r}; expected one of {sorted(_REGISTRY)}")
+    module_name, class_name = _REGISTRY[name].split(":")
+    return getattr(importlib.import_module(module_name), class_name)()
