@@ -2,9 +2,10 @@
 
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/render_settings.py [--suites metaworld dmcontrol kitchen] [--states 6]
 
-For each suite and setting an env is built with that RenderConfig, reset (seed 100) and driven by
-the same seeded random actions (5 steps between states); the suite's first camera is drawn at
-`--states` states at 112 px (the CPU profile), so all settings see the same states. Per setting:
+For each suite, one env per setting is built with that RenderConfig, reset (seed 100) and driven by
+the same seeded random actions (5 steps between states); at each of `--states` states every env
+draws the suite's first camera at 112 px (the CPU profile) in turn, so all settings see the same
+states and the same machine load. Per setting:
 ms per frame (mean over the states of the fastest of `--repeats` draws of the state, after a
 warm-up frame), speed-up against the baseline (render-v1: shadows and reflections off, everything
 else the model's own), the worst state's PSNR and the max |diff| of the frames against the
@@ -45,44 +46,55 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * np.log10(255.0**2 / mse)
 
 
-def rendered(suite: str, render: RenderConfig, states: int, image_size: int, repeats: int) -> tuple[list[np.ndarray], float]:
-    """The first camera's frames at `states` states of a seeded random-action episode, and ms per frame."""
+def rendered(suite: str, states: int, image_size: int, repeats: int) -> tuple[dict, dict]:
+    """Per setting: the first camera's frames at `states` states of a seeded random-action episode, and ms
+    per frame. One env per setting, all alive at once and drawn in turn at each state, so the machine's
+    load changes every setting's timing alike."""
     task, camera = SUITES[suite]
-    frames, seconds = [], 0.0
+    suite_ = get_suite(suite)
+    envs = {name: suite_.make_env(task, cameras=(camera,), image_size=image_size, render=render) for name, render in SETTINGS.items()}
+    frames = {name: [] for name in SETTINGS}
+    seconds = {name: 0.0 for name in SETTINGS}
     rng = np.random.default_rng(0)
-    np.random.seed(100)
-    with get_suite(suite).make_env(task, cameras=(camera,), image_size=image_size, render=render) as env:
-        env.reset(100)
-        env.render()  # warm-up: GL context, shaders, mesh upload
+    try:
+        for env in envs.values():
+            np.random.seed(100)
+            env.reset(100)
+            env.render()  # warm-up: GL context, shaders, mesh upload
         for _ in range(states):
-            times = []
-            for _ in range(repeats):  # the same state drawn again: the least time is the least disturbed
-                start = time.perf_counter()
-                frame = env.render()[camera]
-                times.append(time.perf_counter() - start)
-            frames.append(frame)
-            seconds += min(times)
+            for name, env in envs.items():
+                times = []
+                for _ in range(repeats):  # the same state drawn again: the least time is the least disturbed
+                    start = time.perf_counter()
+                    frame = env.render()[camera]
+                    times.append(time.perf_counter() - start)
+                frames[name].append(frame)
+                seconds[name] += min(times)
             for _ in range(5):
-                env.step(rng.uniform(env.action_low, env.action_high))
-    return frames, seconds / states * 1e3
+                action = rng.uniform(envs[name].action_low, envs[name].action_high)
+                for env in envs.values():
+                    env.step(action)
+    finally:
+        for env in envs.values():
+            env.close()
+    return frames, {name: seconds[name] / states * 1e3 for name in SETTINGS}
 
 
 def suite_table(suite: str, states: int, image_size: int, repeats: int, encoder) -> None:
-    runs = {name: rendered(suite, render, states, image_size, repeats) for name, render in SETTINGS.items()}
-    frames = {name: run[0] for name, run in runs.items()}
+    frames, ms_per_frame = rendered(suite, states, image_size, repeats)
 
     def embed(images):
         with torch.inference_mode():
             return encoder(encoder.preprocess(np.stack(images))).float()
 
     base_name = next(iter(SETTINGS))
-    base_ms = runs[base_name][1]
+    base_ms = ms_per_frame[base_name]
     base = embed(frames[base_name])
     task, camera = SUITES[suite]
     print(f"\n{suite} {task}, camera {camera}, {image_size} px, {states} states; baseline {base_ms:.1f} ms/frame")
     print(f"  {'setting':42s} {'ms/frame':>8s} {'speed-up':>8s} {'PSNR dB':>8s} {'max|d|':>6s} {'cos mean':>9s} {'cos min':>8s}")
     for name in SETTINGS:
-        ms = runs[name][1]
+        ms = ms_per_frame[name]
         p = min(psnr(a, b) for a, b in zip(frames[name], frames[base_name]))
         diff = max(int(np.abs(a.astype(int) - b.astype(int)).max()) for a, b in zip(frames[name], frames[base_name]))
         cos = torch.nn.functional.cosine_similarity(embed(frames[name]), base, dim=1)
