@@ -9,7 +9,8 @@ interface, so no suite-specific branch appears in the shared loops.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+import functools
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -17,12 +18,142 @@ import numpy as np
 from stp.registry import Registry
 
 
+RENDER_VERSION = 2  # bump when a suite applies a RenderConfig field differently (recorded with demos and results)
+
+
 @dataclass(frozen=True)
 class RenderConfig:
-    """Renderer settings; the same values must be used for demos and evaluation."""
+    """Renderer settings, shared by demos and rollouts (the same values must be used for both).
+
+    Each setting's cost and its effect on frames and on [CLS] embeddings is measured per suite by
+    benchmarks/render_settings.py (docs/evaluation.md, "Renderer settings"); a field left None takes
+    the suite's measured choice (SUITE_RENDER), resolved by `resolve(suite)` when an env is made.
+    multisamples: offscreen MSAA samples (`vis.quality.offsamples`); -1 keeps the model's own
+                  (MuJoCo's default 4, the kitchen's XML 8; Mesa llvmpipe draws any count > 0 as 4).
+    skybox:       draw the skybox (invisible from MetaWorld's and DMControl's cameras: same pixels).
+    textures:     draw material textures (off: flat material colours).
+    mesh_detail:  fraction of the faces kept in each large render-only mesh, by quadric decimation
+                  (fast-simplification); physics keeps the full meshes. 1.0: no change.
+    """
 
     shadows: bool = False
     reflections: bool = False
+    multisamples: int | None = None
+    skybox: bool | None = None
+    textures: bool = True
+    mesh_detail: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.mesh_detail is not None and not 0.0 < self.mesh_detail <= 1.0:
+            raise ValueError(f"render.mesh_detail must be in (0, 1], got {self.mesh_detail}")
+        if self.multisamples is not None and self.multisamples < -1:
+            raise ValueError(f"render.multisamples must be -1 (the model's own) or >= 0, got {self.multisamples}")
+
+    def resolve(self, suite: str) -> "RenderConfig":
+        """Every None field replaced by the suite's choice (SUITE_RENDER)."""
+        chosen = SUITE_RENDER.get(suite, BASELINE_RENDER)
+        return RenderConfig(**{f.name: getattr(chosen, f.name) if getattr(self, f.name) is None else getattr(self, f.name)
+                               for f in fields(self)})
+
+    def version(self, suite: str) -> str:
+        """e.g. 'render-v2 shadows=0 reflections=0 msaa=0 skybox=0 textures=1 mesh=0.1': recorded with results."""
+        r = self.resolve(suite)
+        msaa = "model" if r.multisamples < 0 else str(r.multisamples)
+        return (f"render-v{RENDER_VERSION} shadows={int(r.shadows)} reflections={int(r.reflections)} msaa={msaa} "
+                f"skybox={int(r.skybox)} textures={int(r.textures)} mesh={r.mesh_detail:g}")
+
+
+# render-v1: shadows and reflections off, everything else the model's own (the baseline of the measurements).
+BASELINE_RENDER = RenderConfig(multisamples=-1, skybox=True, textures=True, mesh_detail=1.0)
+# The measured choice per suite (docs/evaluation.md, "Renderer settings"): a setting is taken where its
+# embedding change (1 - cos) stays under 10% of what 5 control steps change, and it saves time.
+SUITE_RENDER = {
+    "metaworld": RenderConfig(multisamples=0, skybox=False, textures=True, mesh_detail=0.1),
+    "dmcontrol": RenderConfig(multisamples=0, skybox=False, textures=True, mesh_detail=1.0),
+    "kitchen": RenderConfig(multisamples=-1, skybox=True, textures=True, mesh_detail=0.25),
+}
+
+
+MIN_DECIMATED_FACES = 2000  # meshes with fewer faces are drawn as they are
+
+
+def make_renderer(model: Any, image_size: int, render: RenderConfig, suite: str) -> Any:
+    """A `mujoco.Renderer` of `model` with `render` (resolved for `suite`) applied.
+
+    Textures off and decimated meshes change the model in place, but only what physics never reads:
+    material texture ids, and meshes that no colliding geom uses (inertias were computed at compile
+    time). A copy of the model would go stale: tasks change geom sizes and colours at reset."""
+    import mujoco
+
+    render = render.resolve(suite)
+    if not render.textures:
+        model.mat_texid[:] = -1
+    if render.mesh_detail < 1.0:
+        _decimate_meshes(model, render.mesh_detail)
+    # The GL context's offscreen buffer: the frame's size (the kitchen's XML asks 2560x1920 at 8x MSAA,
+    # ~0.5 GB per env; the pixels are the same) and the MSAA setting; the model keeps its own values.
+    quality, size = model.vis.quality, model.vis.global_
+    saved = quality.offsamples, size.offwidth, size.offheight
+    if render.multisamples >= 0:
+        quality.offsamples = render.multisamples
+    size.offwidth = size.offheight = image_size
+    renderer = mujoco.Renderer(model, image_size, image_size)
+    quality.offsamples, size.offwidth, size.offheight = saved
+    flags = renderer.scene.flags
+    flags[mujoco.mjtRndFlag.mjRND_SHADOW] = bool(render.shadows)
+    flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = bool(render.reflections)
+    flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = bool(render.skybox)
+    return renderer
+
+
+def _decimate_meshes(model: Any, detail: float) -> None:
+    """Replace every render-only (no colliding geom uses it), untextured mesh of more than
+    MIN_DECIMATED_FACES faces by its quadric decimation, in its own slots, with area-weighted vertex
+    normals."""
+    import mujoco
+
+    colliding = {int(model.geom_dataid[g]) for g in range(model.ngeom)
+                 if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and (model.geom_contype[g] or model.geom_conaffinity[g])}
+    for mesh in range(model.nmesh):
+        faces = int(model.mesh_facenum[mesh])
+        if faces <= MIN_DECIMATED_FACES or model.mesh_texcoordnum[mesh] > 0 or mesh in colliding:
+            continue
+        v0, nv = int(model.mesh_vertadr[mesh]), int(model.mesh_vertnum[mesh])
+        f0, n0 = int(model.mesh_faceadr[mesh]), int(model.mesh_normaladr[mesh])
+        vertices = model.mesh_vert[v0 : v0 + nv].astype(np.float64)
+        triangles = model.mesh_face[f0 : f0 + faces].astype(np.int64)
+        vertices, triangles = _decimated(vertices, triangles, detail)
+        if len(vertices) > min(nv, int(model.mesh_normalnum[mesh])) or len(triangles) > faces:
+            continue  # cannot happen for a reduction; keep the original rather than overflow its slots
+        normals = np.zeros_like(vertices)
+        corners = vertices[triangles]
+        face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        for k in range(3):
+            np.add.at(normals, triangles[:, k], face_normals)
+        normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+        model.mesh_vert[v0 : v0 + len(vertices)] = vertices
+        model.mesh_vertnum[mesh] = len(vertices)
+        model.mesh_normal[n0 : n0 + len(vertices)] = normals
+        model.mesh_normalnum[mesh] = len(vertices)
+        model.mesh_face[f0 : f0 + len(triangles)] = triangles
+        model.mesh_facenormal[f0 : f0 + len(triangles)] = triangles
+        model.mesh_facenum[mesh] = len(triangles)
+
+
+@functools.lru_cache(maxsize=64)
+def _decimated_bytes(vertices: bytes, triangles: bytes, detail: float) -> tuple[np.ndarray, np.ndarray]:
+    import fast_simplification
+
+    points = np.frombuffer(vertices, np.float64).reshape(-1, 3).copy()  # writable, as the binding needs
+    faces = np.frombuffer(triangles, np.int64).reshape(-1, 3).copy()
+    points, faces = fast_simplification.simplify(points, faces, target_reduction=1.0 - detail)
+    return np.asarray(points, np.float64), np.asarray(faces, np.int64)
+
+
+def _decimated(vertices: np.ndarray, triangles: np.ndarray, detail: float) -> tuple[np.ndarray, np.ndarray]:
+    """fast-simplification of one mesh (deterministic), memoised per process: the envs of a worker
+    decimate each mesh once (MetaWorld ~0.6 s, the kitchen ~1.4 s on the loaded 2-core sandbox)."""
+    return _decimated_bytes(vertices.tobytes(), triangles.tobytes(), float(detail))
 
 
 @dataclass
