@@ -21,8 +21,12 @@ class Encoder(nn.Module):
     """A frozen image encoder with its preprocessing.
 
     `encoder(images)` maps normalised (B, 3, H, W) floats at `image_size` to (B, D) features
-    ([CLS] after the final norm). `encoder.preprocess(frames)` turns uint8 (B, H, W, 3) frames
-    (numpy or torch) into such inputs: resize (antialiased bilinear) and mean/std normalisation.
+    ([CLS] after the final norm for the project's ViTs; foreign formats pool as `settings["pool"]`
+    says). `encoder.preprocess(frames)` turns uint8 (B, H, W, 3) frames (numpy or torch) into such
+    inputs: resize (antialiased bilinear; with `crop_pct` < 1, frames of another size are resized
+    to image_size / crop_pct and centre-cropped, as timm's and R3M's eval transforms do) and
+    mean/std normalisation. `settings` (format, pooling, architecture) enter the fingerprint, so
+    the embedding cache keys on them.
     """
 
     def __init__(
@@ -34,6 +38,8 @@ class Encoder(nn.Module):
         name: str = "encoder",
         source: str = "",
         embed_dim: int | None = None,
+        crop_pct: float = 1.0,
+        settings: dict | None = None,
     ):
         super().__init__()
         self.backbone = backbone
@@ -43,6 +49,8 @@ class Encoder(nn.Module):
         self.name = name
         self.source = source
         self.embed_dim = int(embed_dim or backbone.embed_dim)
+        self.crop_pct = float(crop_pct)
+        self.settings = dict(settings or {})
         self.register_buffer("_mean", torch.tensor(self.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("_std", torch.tensor(self.std).view(1, 3, 1, 1), persistent=False)
         self._fingerprint: str | None = None
@@ -63,7 +71,11 @@ class Encoder(nn.Module):
             raise ValueError(f"expected uint8 frames (B, H, W, 3), got shape {tuple(x.shape)}")
         x = x.to(self._mean.device).permute(0, 3, 1, 2).float().div_(255.0)
         if tuple(x.shape[-2:]) != (self.image_size, self.image_size):
-            x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
+            size = self.image_size if self.crop_pct >= 1.0 else int(self.image_size / self.crop_pct)
+            x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
+            if size != self.image_size:
+                top = (size - self.image_size) // 2
+                x = x[..., top : top + self.image_size, top : top + self.image_size]
         return (x - self._mean) / self._std
 
     @property
@@ -71,7 +83,10 @@ class Encoder(nn.Module):
         """A hash of the weights and preprocessing: the key for embedding caches."""
         if self._fingerprint is None:
             digest = hashlib.sha256()
-            digest.update(json.dumps([self.image_size, self.mean, self.std, type(self.backbone).__name__]).encode())
+            identity = [self.image_size, self.mean, self.std, type(self.backbone).__name__]
+            if self.crop_pct != 1.0 or self.settings:  # absent for the project's encoders: their caches stay valid
+                identity += [self.crop_pct, self.settings]
+            digest.update(json.dumps(identity, sort_keys=True, default=str).encode())
             for name, tensor in sorted(self.backbone.state_dict().items()):
                 digest.update(name.encode())
                 digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())

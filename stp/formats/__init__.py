@@ -3,7 +3,9 @@
 A format is one registered `EncoderFormat` (name, `detect(path) -> bool`, `load(path, **options)
 -> Encoder`) in its own file. Built in: `project` (stp checkpoint folders), `stp-pth` (the released
 STP .pth), `mae-pth` (MAE .pth), `timm` (bare timm-layout state dicts) and `random` (a seeded
-random init, `random:ARCH[:IMAGE_SIZE]`); other packages add theirs on the `stp.encoder_formats`
+random init, `random:ARCH[:IMAGE_SIZE]`), and the foreign encoders of docs/encoders.md: `timm-model`
+(any timm architecture + a weights file), `r3m`, `vc1`, `mvp` and `python` (your own nn.Module,
+stp/formats/module.py); other packages add theirs on the `stp.encoder_formats`
 entry point (maskvit/registration.py: `maskvit`). A spec is a path (the format is detected) or
 `FORMAT:PATH` (the format is named).
 """
@@ -30,7 +32,8 @@ class EncoderFormat:
 
 ENCODER_FORMATS = Registry(
     "encoder format", group="stp.encoder_formats",
-    modules=("stp.formats.project", "stp.formats.stp_pth", "stp.formats.mae_pth", "stp.formats.timm", "stp.formats.random_init"),
+    modules=("stp.formats.project", "stp.formats.stp_pth", "stp.formats.mae_pth", "stp.formats.timm", "stp.formats.random_init",
+             "stp.formats.timm_model", "stp.formats.r3m", "stp.formats.mae_vit", "stp.formats.module"),
 )
 
 
