@@ -24,7 +24,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -48,7 +48,7 @@ log = logging.getLogger("stp.bc")
 class BCConfig:
     """What `stp bc` runs (configs/bc/default.yaml + overrides); saved as {out}/config.yaml next to the resolved protocol."""
 
-    encoder: str  # checkpoint path, or random:<arch>[:<image_size>]
+    encoder: str  # checkpoint path, FORMAT:PATH or random:<arch>[:<image_size>] (docs/encoders.md)
     demos: str  # a LeRobot dataset, or a folder of them named by task (demos/{suite}/{task})
     out: str = "runs/bc"
     suite: str = "metaworld"
@@ -58,6 +58,8 @@ class BCConfig:
     tasks: tuple[str, ...] = ()  # default: the protocol's tasks
     seeds: tuple[int, ...] = ()  # default: the protocol's seeds
     name: str = ""  # encoder name in results (default: from the checkpoint)
+    encoder_options: dict[str, Any] = field(default_factory=dict)  # the format's load options, e.g. {model: ..., pool: mean}
+    videos: int = 0  # MP4s of the first k episodes of the final evaluation + a PNG grid, under {out}/videos/ (first seed)
     finetune: bool = False
     workers: int = 2  # env worker processes (0: envs in this process)
     cache_dir: str = ""  # embedding cache (default: $STP_CACHE/embeddings, see stp.io.cache_root)
@@ -79,18 +81,22 @@ def resolve_device(device: str) -> torch.device:
     return torch.device(device)
 
 
-def build_encoder(spec: str, image_size: int, name: str = "") -> tuple[Any, dict[str, Any]]:
-    """(encoder, {"name", "path", "hash"}) for a checkpoint path or `random:<arch>[:<image_size>]`."""
+def build_encoder(spec: str, image_size: int, name: str = "", options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+    """(encoder, {"name", "path", "hash"[, "settings"]}) for a checkpoint path, `FORMAT:PATH` or
+    `random:<arch>[:<image_size>]`; `settings` (format, pooling, architecture) of foreign encoders."""
     from stp.formats import load_encoder, split_spec
 
     fmt, path = split_spec(spec)
     if fmt is not None and fmt.name == "random":
-        encoder = load_encoder(spec, image_size=image_size)  # random:ARCH[:IMAGE_SIZE], the protocol's size by default
+        encoder = load_encoder(spec, image_size=image_size, **(options or {}))  # the protocol's size by default
         path = None
     else:
-        encoder = load_encoder(spec)
-        path = str(Path(path).resolve())
-    return encoder, {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint}
+        encoder = load_encoder(spec, **(options or {}))
+        path = str(Path(path).resolve()) if Path(path).exists() else str(path)
+    info = {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint}
+    if getattr(encoder, "settings", None):
+        info["settings"] = encoder.settings
+    return encoder, info
 
 
 def demo_root(demos: str | Path, task: str) -> Path:
@@ -245,11 +251,13 @@ def run_task(
             raise ValueError(f"{root}: actions have {demos.actions.shape[1]} dims, the {task} env has {pool.action_dim}")
         for seed in pending:
             records += _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results,
-                                 mode, proto, run_id(encoder_info, task, seed, mode, config.profile, proto, demos_hash), device, out)
+                                 mode, proto, run_id(encoder_info, task, seed, mode, config.profile, proto, demos_hash), device, out,
+                                 first_seed=seeds[0])
     return records
 
 
-def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out):
+def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out,
+              first_seed=None):
     start = time.perf_counter()
     torch.manual_seed(seed)
     np.random.seed(seed)
@@ -278,7 +286,12 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
         eval_start = time.perf_counter()
         policy.eval()
         run_encoder.eval()
-        summary = summarize(pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress), protocol.metric)
+        record_videos = config.videos if epoch == protocol.bc_epochs and seed == first_seed else 0
+        episodes = pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress,
+                                 **({"record_episodes": record_videos} if record_videos else {}))
+        summary = summarize(episodes, protocol.metric)
+        if record_videos:
+            save_videos(episodes, out / "videos", encoder_info["name"], task)
         if config.finetune:
             run_encoder.train()
         record = {
@@ -320,6 +333,16 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
     return records
 
 
+def save_videos(episodes: Sequence[Any], folder: Path, encoder_name: str, task: str) -> list[Path]:
+    """`{folder}/{encoder}/{task}/`: an MP4 per recorded episode and grid.png (eval/videos.py)."""
+    from eval.videos import write_videos
+
+    safe = "".join(c if c.isalnum() or c in "._-" else "_" for c in encoder_name)
+    paths = write_videos(episodes, folder, safe, task)
+    log.info("%s: %d rollout videos and a grid in %s", task, len(paths) - 1, folder / safe / task)
+    return paths
+
+
 def save_policy(path: Path, policy: torch.nn.Module, meta: dict[str, Any]) -> None:
     """The trained policy's state dict (safetensors, written to a temp file and renamed)."""
     from safetensors.torch import save_file
@@ -342,7 +365,7 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
         save_config(config, out / "config.yaml")
         save_config(protocol, out / "protocol.yaml")
         device = resolve_device(config.device)
-        encoder, info = build_encoder(config.encoder, protocol.image_size, config.name)
+        encoder, info = build_encoder(config.encoder, protocol.image_size, config.name, config.encoder_options)
         tasks = list(config.tasks or protocol.tasks)
         seeds = [int(s) for s in (config.seeds or protocol.seeds)]
         log.info("bc: encoder %s (%s), %s tasks %s, seeds %s, mode %s, device %s", info["name"], info["hash"], config.suite,
@@ -367,6 +390,7 @@ SHORTCUTS = (
     Shortcut("--set", "protocol_overrides", "protocol override KEY=VALUE, e.g. --set bc_epochs=10", "append"),
     Shortcut("--name", "name", "encoder name in the results"),
     Shortcut("--finetune", "finetune", "train the encoder end to end (protocol finetune_lr / finetune_batch_size)", "true"),
+    Shortcut("--videos", "videos", "save the first K episodes of the final evaluation as MP4 + a PNG grid", type=int),
     Shortcut("--workers", "workers", "env worker processes for the rollouts (0: in this process)", type=int),
     Shortcut("--no-progress", "progress", "no progress bars", "false"),
 )

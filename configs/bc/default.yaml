@@ -9,6 +9,8 @@ protocol_overrides: []       # SuiteProtocol key=value, e.g. [bc_epochs=10, epis
 tasks: []                    # default: the protocol's
 seeds: []                    # base seeds; default: the protocol's
 name: ""                     # encoder name in the results (default: from the checkpoint)
+encoder_options: {}          # the encoder format's options (docs/encoders.md), e.g. {model: vit_small_patch14_reg4_dinov2, pool: cls}
+videos: 0                    # save the first k episodes of the final evaluation as MP4 + a PNG grid under {out}/videos/
 finetune: false
 workers: 2                   # env worker processes for the rollouts (0: in this process)
 cache_dir: ""                # embedding cache (default: $STP_CACHE/embeddings)
