@@ -41,6 +41,7 @@ class SweepEncoder:
 @dataclass
 class LocalConfig:
     parallel: int = 1  # jobs running at once on this machine
+    threads: int = 0  # torch threads per job (0: torch's default, all cores; set cores / parallel to avoid oversubscription)
     timeout_min: int = 600
 
 
@@ -125,8 +126,12 @@ def is_complete(run: BCConfig, protocol: dict[str, Any]) -> bool:
                for r in read_jsonl(Path(run.out) / "results.jsonl"))
 
 
-def run_job(run: BCConfig) -> int:
+def run_job(run: BCConfig, threads: int = 0) -> int:
     """One job: `stp bc` of one (encoder, task, seed); the number of new records."""
+    if threads > 0:
+        import torch
+
+        torch.set_num_threads(threads)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     return len(run_bc(run))
 
@@ -165,7 +170,7 @@ def submit(executor, runs: list[BCConfig], config: SweepConfig) -> list[tuple[BC
     while queue or any(not job.done() for _, job in pairs):
         while queue and sum(not job.done() for _, job in pairs) < max(1, config.local.parallel):
             run = queue.pop(0)
-            pairs.append((run, executor.submit(run_job, run)))
+            pairs.append((run, executor.submit(run_job, run, config.local.threads)))
             log.info("sweep: %s %s seed %d -> job %s", run.name, run.tasks[0], run.seeds[0], pairs[-1][1].job_id)
         time.sleep(config.poll_s if any(not job.done() for _, job in pairs) else 0)
     return pairs

@@ -54,13 +54,13 @@ def test_sweep_is_a_registered_command():
 @pytest.mark.slow
 def test_local_sweep_runs_bc_resumes_and_reports(tmp_path_factory, tmp_path, capsys):
     demos = shared_demos(tmp_path_factory)
-    torch.manual_seed(0)
+    torch.manual_seed(1)
     torch.save({"model": create_model("mae_vit_tiny_patch16", img_size=64).state_dict()}, tmp_path / "vc1_tiny.pth")
     out, cache = tmp_path / "sweep", tmp_path / "cache"
     encoders = json.dumps([{"spec": "random:vit_tiny_patch16:64", "name": "random"},
                            {"spec": f"vc1:{tmp_path / 'vc1_tiny.pth'}", "name": "vc1", "options": {"pool": "mean"}}])
     argv = ["--demos", str(demos), "--out", str(out), "--task", "drawer-open", "--seed", "100",
-            *[f"--set={o}" for o in PROTOCOL], f"encoders={encoders}", "workers=0", "local.parallel=2", "poll_s=0.5",
+            *[f"--set={o}" for o in PROTOCOL], f"encoders={encoders}", "workers=0", "local.parallel=2", "local.threads=1", "poll_s=0.5",
             f"cache_dir={cache}"]
     assert sweep(argv) == 0
     printed = capsys.readouterr().out

@@ -14,6 +14,7 @@ cache_dir: ""                # shared embedding cache (default $STP_CACHE/embedd
 executor: local              # local (submitit LocalExecutor) | slurm
 local:
   parallel: 1                # runs at once on this machine
+  threads: 0                 # torch threads per run (0: torch's default; cores / parallel avoids oversubscription)
   timeout_min: 600
 slurm:
   partition: ""              # required with executor: slurm
