@@ -23,6 +23,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from eval.bc import SHORTCUTS as BC_SHORTCUTS
 from eval.bc import BCConfig, load_protocol, protocol_record, run_bc
 from stp.config import Shortcut, add_config_arguments, config_from_args, save_config
 from stp.errors import ConfigError
@@ -209,14 +210,9 @@ def run_sweep(config: SweepConfig) -> dict[str, Any]:
             "complete": len(complete), "report": report}
 
 
-SHORTCUTS = (
-    Shortcut("--demos", "demos", "a LeRobot demo dataset, or a folder of them per task"),
+SHORTCUTS = (  # stp bc's flags for the keys a sweep shares with it, plus its own
+    *(s for s in BC_SHORTCUTS if s.key in ("demos", "suite", "profile", "tasks", "seeds", "protocol_overrides", "videos", "workers")),
     Shortcut("--out", "out", "sweep folder: runs/, submitit/, report/"),
-    Shortcut("--suite", "suite", "suite name"),
-    Shortcut("--profile", "profile", "protocol configs/suites/{suite}/{profile}.yaml"),
-    Shortcut("--task", "tasks", "task (default: the protocol's)", "append"),
-    Shortcut("--seed", "seeds", "base seed (default: the protocol's)", "append", int),
-    Shortcut("--set", "protocol_overrides", "protocol override KEY=VALUE, e.g. --set bc_epochs=10", "append"),
     Shortcut("--executor", "executor", "local | slurm"),
 )
 
