@@ -50,6 +50,26 @@ def test_timm_dinov2_registers_patch14_all_pools(tmp_path):
 
 
 @torch.no_grad()
+def test_dinov2_original_layout_of_the_hub_checkpoints(tmp_path):
+    """facebookresearch/dinov2 saves DinoVisionTransformer.state_dict(): mask_token, register_tokens and a
+    pos_embed with the [CLS] position; timm's filter converts it (cls_token + pos_embed[:, 0])."""
+    torch.manual_seed(0)
+    arch = "vit_small_patch14_reg4_dinov2"
+    model = timm.create_model(arch, pretrained=False, num_classes=0, img_size=28, **TINY_VIT).eval()
+    model.cls_token.normal_(std=0.02)  # (timm inits it at 1e-6: the split below would be all rounding)
+    state = dict(model.state_dict())
+    cls_position = torch.randn(1, 1, 48) * 0.02
+    state["register_tokens"] = state.pop("reg_token")
+    state["cls_token"] = state["cls_token"] - cls_position
+    state["pos_embed"] = torch.cat([cls_position, state["pos_embed"]], dim=1)
+    state["mask_token"] = torch.zeros(1, 48)
+    torch.save(state, tmp_path / "dinov2_vits14_reg4_pretrain.pth")
+    encoder = load_encoder(f"timm-model:{tmp_path / 'dinov2_vits14_reg4_pretrain.pth'}", model=arch, image_size=28, model_kwargs=TINY_VIT)
+    x = images(28)
+    torch.testing.assert_close(encoder(x), model.forward_features(x)[:, 0], atol=1e-5, rtol=1e-5)
+
+
+@torch.no_grad()
 def test_timm_clip_vit_has_clip_preprocessing(tmp_path):
     torch.manual_seed(0)
     arch = "vit_base_patch16_clip_224"
