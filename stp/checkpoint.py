@@ -236,6 +236,11 @@ def encoder_from_state(
     the position embedding (regenerated if it is the fixed sin-cos, interpolated otherwise);
     `num_heads` is needed only for non-standard widths.
     """
+    variant = [k for k in state if k.startswith(("reg_token", "norm_pre.")) or ".ls1." in k or ".ls2." in k]
+    if variant:  # DINOv2, CLIP, ... in timm names: the project's ViT would silently drop these tensors
+        raise CheckpointError(f"{source}: a timm ViT variant (tensors such as {variant[:3]}: register tokens, layer scale or "
+                              "pre-norm, which the project's ViT lacks); load it as timm-model:PATH with model=<timm architecture> "
+                              "(docs/encoders.md)")
     arguments = infer_vit_arguments(state, source, num_heads)
     if config is not None:
         mean = mean or tuple(config.get("mean", IMAGENET_MEAN))

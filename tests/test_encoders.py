@@ -102,6 +102,10 @@ def test_timm_resnet_head_pool_only(tmp_path):
 
 
 def test_timm_model_errors_name_file_layout_and_found(tmp_path):
+    dinov2 = timm.create_model("vit_small_patch14_reg4_dinov2", pretrained=False, num_classes=0, img_size=28, **TINY_VIT)
+    save_file({k: v.contiguous() for k, v in dinov2.state_dict().items()}, str(tmp_path / "dinov2.safetensors"))
+    with pytest.raises(CheckpointError, match=r"dinov2.safetensors: a timm ViT variant .*ls1.gamma.*load it as timm-model:PATH"):
+        load_encoder(tmp_path / "dinov2.safetensors")  # detected as a plain timm ViT, which would drop registers / layer scale
     path = tmp_path / "wrong.safetensors"
     save_file({"conv.weight": torch.zeros(2, 3, 1, 1)}, str(path))
     with pytest.raises(CheckpointError, match=r"wrong.safetensors: expected the timm 'resnet18' layout .*found missing \['conv1.weight'"):
