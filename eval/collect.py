@@ -3,7 +3,8 @@
 Generic over suites: only the Suite interface is used, so `stp demos --suite dmcontrol
 --task walker-walk` works like MetaWorld. One dataset holds one or more tasks:
 
-    observation.images.{camera}     (H, W, 3) uint8 frames (`image` dtype at <= 128 px, else video)
+    observation.images.{camera}     (H, W, 3) uint8 frames: PNG (`image` dtype, lossless, the frames the
+                                    rollouts see) at every size; lossy AV1 video only with `video=True`
     observation.state               the suite's proprio vector (the low-dim state if it has none)
     observation.environment_state   the full low-dim observation
     action, next.reward, next.success, episode_seed (the reset seed), task (the task name)
@@ -18,7 +19,8 @@ skips the finished episodes. Only when every task has its episodes is the LeRobo
 written, into `<root>.partial/dataset`, and renamed to `<root>`; the partial folder is then
 removed. So `<root>/meta/info.json` exists only for a complete dataset.
 
-For BC only successful episodes are kept (seeds base_seed, base_seed+1, ... until
+Seeds start at the protocol's `demo_base_seed` (100000: far from every evaluation seed) unless
+`base_seed` is given. For BC only successful episodes are kept (seeds base_seed, base_seed+1, ... until
 `num_episodes` successes per task; the kept seeds are the first successes in seed order,
 whatever the worker timing); `keep_failed=True` keeps every episode.
 """
@@ -48,7 +50,6 @@ from stp.io import atomic_write
 
 log = logging.getLogger("stp.demos")
 
-IMAGE_DTYPE_MAX_SIZE = 128  # at or below: PNG frames (`image`); above: video
 SPEC_FILE = "collection.json"
 
 
@@ -208,7 +209,7 @@ def collect_demos(
     tasks: str | Sequence[str],
     root: str | Path,
     num_episodes: int | None = None,
-    base_seed: int = 0,
+    base_seed: int | None = None,
     cameras: Sequence[str] | None = None,
     image_size: int | None = None,
     render: RenderConfig | None = None,
@@ -221,12 +222,15 @@ def collect_demos(
     profile: str = "cpu",
     overwrite: bool = False,
     progress: bool = True,
+    video: bool = False,
 ) -> dict[str, Any]:
     """Roll out the suite's expert and write one LeRobot dataset at `root`; returns a summary.
 
     Unset arguments come from the suite's protocol (`configs/suites/{suite}/{profile}.yaml`):
-    num_demos, cameras, image_size, render settings, horizon. Episode seeds are base_seed,
-    base_seed + 1, ... per task (at most `max_attempts`, default 3 * num_episodes + 10).
+    num_demos, cameras, image_size, render settings, horizon, demo_base_seed. Episode seeds are
+    base_seed, base_seed + 1, ... per task (at most `max_attempts`, default 3 * num_episodes + 10).
+    Frames are stored losslessly (PNG); `video=True` stores lossy AV1 video (smaller, but the
+    embeddings of decoded frames differ from those of the rendered ones: docs/evaluation.md).
     """
     from tqdm import tqdm
 
@@ -242,6 +246,7 @@ def collect_demos(
     if num_episodes < 1:
         raise ValueError(f"num_episodes must be >= 1, got {num_episodes}")
     render = protocol.render if render is None else render
+    base_seed = protocol.demo_base_seed if base_seed is None else int(base_seed)
     spec = CollectionSpec(
         suite=suite_name,
         cameras=tuple(protocol.cameras if cameras is None else cameras),
@@ -289,7 +294,7 @@ def collect_demos(
             bar.close()
             collect_seconds = time.perf_counter() - start
             target = partial / "dataset"
-            summary = _write_dataset(suite_name, tasks, scheduler, episodes_dir, partial, target, root.name, spec)
+            summary = _write_dataset(suite_name, tasks, scheduler, episodes_dir, partial, target, root.name, spec, video)
             summary.update(root=str(root), collect_seconds=collect_seconds, workers=workers, resumed_episodes=resumed)
             log.info("wrote %s: %s", root, json.dumps(summary["tasks"]))
             _atomic_text(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
@@ -340,8 +345,8 @@ def _run_jobs(scheduler: _Scheduler, spec, episodes_dir: Path, keep_failed: bool
             pool.join()
 
 
-def _features(spec: CollectionSpec, sample: dict[str, np.ndarray]) -> dict[str, dict]:
-    image_dtype = "image" if spec.image_size <= IMAGE_DTYPE_MAX_SIZE else "video"
+def _features(spec: CollectionSpec, sample: dict[str, np.ndarray], video: bool = False) -> dict[str, dict]:
+    image_dtype = "video" if video else "image"
     features = {
         f"observation.images.{camera}": {
             "dtype": image_dtype,
@@ -374,7 +379,8 @@ def _move_into_place(target: Path, root: Path, overwrite: bool) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path, partial: Path, target: Path, name: str, spec):
+def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path, partial: Path, target: Path, name: str, spec,
+                   video: bool = False):
     """Write the kept episodes (task order, then seed order) as one LeRobot dataset at `target`."""
     selected = [(task, seed) for task in tasks for seed in scheduler.selected(task)]
     if not selected:
@@ -413,12 +419,13 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
             })
             yield frame
 
-    frames_total = write_dataset(target, name, fps, _features(spec, first), (episode_frames(t, s) for t, s in selected))
+    frames_total = write_dataset(target, name, fps, _features(spec, first, video), (episode_frames(t, s) for t, s in selected))
     return {
         "suite": suite_name,
         "episodes": len(selected),
         "frames": frames_total,
         "fps": fps,
+        "storage": "video" if video else "png",
         "spec": dataclasses.asdict(spec),
         "tasks": per_task,
     }

@@ -30,7 +30,7 @@ class DemosConfig:
     root: str = ""  # with several tasks one dataset per task under it, unless one_dataset (default demos/{suite})
     profile: str = "cpu"
     episodes: int | None = None  # kept episodes per task (default: the protocol's num_demos)
-    base_seed: int = 0  # episode seeds are base_seed, base_seed + 1, ...
+    base_seed: int | None = None  # episode seeds base_seed, +1, ... (default: the protocol's demo_base_seed)
     cameras: tuple[str, ...] = ()
     image_size: int | None = None
     horizon: int | None = None
@@ -39,6 +39,7 @@ class DemosConfig:
     action_noise: float = 0.0  # std of Gaussian noise added to expert actions
     stop_after_success: int | None = None  # end an episode this many steps after the first success
     keep_failed: bool = False
+    video: bool = False  # store frames as lossy AV1 video instead of lossless PNG (docs/evaluation.md)
     one_dataset: bool = False  # all tasks in one dataset at root
     workers: int = 1  # worker processes rendering in parallel
     overwrite: bool = False
@@ -55,7 +56,7 @@ SHORTCUTS = (
     Shortcut("--root", "root", "dataset folder (default demos/{suite})"),
     Shortcut("--profile", "profile", "protocol giving the defaults (configs/suites/{suite}/{profile}.yaml)"),
     Shortcut("--episodes", "episodes", "kept episodes per task", type=int),
-    Shortcut("--base-seed", "base_seed", "first episode seed", type=int),
+    Shortcut("--base-seed", "base_seed", "first episode seed (default: the protocol's demo_base_seed)", type=int),
     Shortcut("--camera", "cameras", "camera (default: the protocol's)", "append"),
     Shortcut("--image-size", "image_size", "image size", type=int),
     Shortcut("--horizon", "horizon", "steps per episode at most", type=int),
@@ -96,7 +97,7 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
             cfg.suite, group, root, num_episodes=cfg.episodes, base_seed=cfg.base_seed,
             cameras=cfg.cameras or None, image_size=cfg.image_size, render=render, action_noise=cfg.action_noise,
             horizon=cfg.horizon, stop_after_success=cfg.stop_after_success, workers=cfg.workers,
-            keep_failed=cfg.keep_failed, profile=cfg.profile, overwrite=cfg.overwrite,
+            keep_failed=cfg.keep_failed, profile=cfg.profile, overwrite=cfg.overwrite, video=cfg.video,
         )
         rates = ", ".join(f"{t}: {v['expert_success_rate']:.2f} ({v['kept']} kept)" for t, v in summary["tasks"].items())
         print(f"{summary['root']}: {summary['episodes']} episodes, {summary['frames']} frames; expert success {rates}")

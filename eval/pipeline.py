@@ -30,7 +30,7 @@ class PipelineConfig:
     pretrain_config: str = "pretrain/cpu_stp"
     pretrain_overrides: list[str] = field(default_factory=list)
     random_arch: str = "vit_tiny_patch16"
-    demo_base_seed: int = 1000  # demo scenes disjoint from the evaluation seeds (100-124, 200-224, 300-324)
+    demo_base_seed: int | None = None  # default: the protocol's (far from every evaluation seed)
     protocol_overrides: list[str] = field(default_factory=list)  # SuiteProtocol key=value, for demos and BC
     pretrain_data: list[str] = field(default_factory=list)  # pre-train on these sources instead of the corpus
     seeds: list[int] = field(default_factory=list)  # default: the protocol's
@@ -87,7 +87,8 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     demos = out / "demos" / cfg.task
     protocol = load_protocol(bc_config("", ""))
     if not is_dataset(demos):
-        summary = collect_demos(cfg.suite, cfg.task, demos, num_episodes=protocol.num_demos, base_seed=cfg.demo_base_seed,
+        base_seed = protocol.demo_base_seed if cfg.demo_base_seed is None else cfg.demo_base_seed
+        summary = collect_demos(cfg.suite, cfg.task, demos, num_episodes=protocol.num_demos, base_seed=base_seed,
                                 cameras=protocol.cameras, image_size=protocol.image_size, render=protocol.render,
                                 horizon=protocol.horizon, workers=cfg.workers, profile=cfg.profile)
         print(f"demos: {summary}")

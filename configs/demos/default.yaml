@@ -5,7 +5,7 @@ tasks: []                 # default: the suite's evaluation tasks
 root: ""                  # default demos/{suite}; one dataset per task under it unless one_dataset
 profile: cpu
 episodes: null            # kept episodes per task (default: the protocol's num_demos)
-base_seed: 0
+base_seed: null           # first episode seed (default: the protocol's demo_base_seed, far from the evaluation seeds)
 cameras: []
 image_size: null
 horizon: null
@@ -14,6 +14,7 @@ reflections: null
 action_noise: 0.0
 stop_after_success: null
 keep_failed: false
+video: false              # true: lossy AV1 video instead of lossless PNG frames (docs/evaluation.md)
 one_dataset: false
 workers: 1
 overwrite: false

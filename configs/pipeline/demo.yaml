@@ -6,7 +6,7 @@ profile: cpu                    # configs/suites/metaworld/cpu.yaml: 112 px, 10 
 pretrain_config: pretrain/cpu_stp
 pretrain_overrides: []
 random_arch: vit_tiny_patch16
-demo_base_seed: 1000
+demo_base_seed: null            # the protocol's demo_base_seed (far from the evaluation seeds)
 protocol_overrides: []         # SuiteProtocol key=value for the demos and BC, e.g. [episodes=10]
 pretrain_data: []              # empty: the embedded default corpus
 seeds: []                       # the protocol's base seeds

@@ -17,6 +17,12 @@ import numpy as np
 from stp.registry import Registry
 
 
+# Demo seeds start here: above every protocol's evaluation seeds (100-324 MetaWorld / DMControl, 123-174
+# kitchen), the default corpus' (10_000 + attempts) and MaskViT's videos (1000 + episodes).
+DEMO_BASE_SEED = 100_000
+VIEW_MODES = ("per_view", "concat")
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     """Renderer settings; the same values must be used for demos and evaluation."""
@@ -32,6 +38,14 @@ class SuiteProtocol:
     `seeds` are base seeds: episode `ep` of base seed `s` uses seed `s + ep`.
     `metric` is "success" (success at the last step, the reference metric) or
     "score" (episode return / 10, DMControl).
+    `image_size` is the render size of demos and rollouts; `encoder_image_size` the input size that
+    every encoder of a comparison is loaded at (checkpoints' position embeddings resampled, random
+    inits built at it), so all see the same pixels and the same number of tokens.
+    `demo_base_seed`: demos use seeds demo_base_seed, +1, ... (failures skipped), far from every
+    evaluation seed; `stp bc` refuses demos whose episode seeds are evaluation seeds.
+    `views`: "per_view" trains one policy per camera and reports the mean over the views (R3M's
+    kitchen protocol); "concat" concatenates the views' features into one policy.
+    `bc_small_init`: the policy's "make weights small" rule (eval/policy.py); "" = its reference's.
     """
 
     suite: str
@@ -46,22 +60,40 @@ class SuiteProtocol:
     metric: str
     num_demos: int
     render: RenderConfig = field(default_factory=RenderConfig)
+    encoder_image_size: int = 224
+    demo_base_seed: int = DEMO_BASE_SEED
+    views: str = "concat"
     # BC training (STP paper Table 6).
     bc_epochs: int = 100
     bc_batch_size: int = 256
     bc_lr: float = 1e-3
     bc_eval_every: int = 5
     bc_policy: str = "mlp3_relu"
+    bc_small_init: str = ""
     finetune_batch_size: int = 64
     finetune_lr: float = 5e-5
 
     def validate(self) -> None:
         if self.metric not in ("success", "score"):
             raise ValueError(f"metric must be 'success' or 'score', got {self.metric!r}")
-        if self.history_window < 1 or self.episodes < 1 or self.horizon < 1:
-            raise ValueError("history_window, episodes and horizon must be >= 1")
+        if self.history_window < 1 or self.episodes < 1 or self.horizon < 1 or self.encoder_image_size < 1:
+            raise ValueError("history_window, episodes, horizon and encoder_image_size must be >= 1")
         if not self.cameras:
             raise ValueError("at least one camera is required")
+        if self.views not in VIEW_MODES:
+            raise ValueError(f"views must be one of {list(VIEW_MODES)}, got {self.views!r}")
+        overlap = sorted(set(self.evaluation_seeds()) & set(self.demo_seed_range()))
+        if overlap:
+            raise ValueError(f"demo_base_seed {self.demo_base_seed}: demo seeds {self.demo_seed_range().start}.."
+                             f"{self.demo_seed_range().stop - 1} include evaluation seeds {overlap[:5]}")
+
+    def evaluation_seeds(self, base_seeds: tuple[int, ...] | None = None) -> list[int]:
+        """Every episode seed of the evaluations (`base + ep` for each base seed)."""
+        return [int(s) + ep for s in (self.seeds if base_seeds is None else base_seeds) for ep in range(self.episodes)]
+
+    def demo_seed_range(self) -> range:
+        """The seeds `stp demos` may try by default (collect_demos' default max_attempts)."""
+        return range(self.demo_base_seed, self.demo_base_seed + 3 * self.num_demos + 10)
 
 
 @dataclass

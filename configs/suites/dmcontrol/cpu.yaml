@@ -4,6 +4,7 @@
 # (docs/dmcontrol.md).
 _base_: gpu.yaml
 image_size: 112
+encoder_image_size: 112   # every encoder (random init, checkpoints) sees 112 px: 7x7 tokens at patch 16
 seeds: [100]
 episodes: 5
 num_demos: 10
