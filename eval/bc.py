@@ -38,6 +38,7 @@ from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
 from eval.suites.base import SuiteProtocol
 from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
+from stp.data.lerobot import open_dataset
 from stp.errors import ConfigError, DataError
 from stp.io import append_jsonl, atomic_write, read_jsonl
 
@@ -80,17 +81,23 @@ def resolve_device(device: str) -> torch.device:
 
 
 def build_encoder(spec: str, image_size: int, name: str = "") -> tuple[Any, dict[str, Any]]:
-    """(encoder, {"name", "path", "hash"}) for a checkpoint path or `random:<arch>[:<image_size>]`."""
+    """(encoder, {"name", "path", "hash", "image_size", "patch_size", "num_tokens"}) for a checkpoint
+    path or `random:<arch>[:<image_size>]`, loaded at `image_size` (the protocol's encoder_image_size),
+    whatever the size a checkpoint was trained at, so every encoder of a comparison sees the same
+    pixels and tokens. Formats with a fixed input (MaskViT's tokenizer) and an explicit
+    `random:ARCH:SIZE` keep theirs; the record says what each encoder saw."""
     from stp.formats import load_encoder, split_spec
 
     fmt, path = split_spec(spec)
-    if fmt is not None and fmt.name == "random":
-        encoder = load_encoder(spec, image_size=image_size)  # random:ARCH[:IMAGE_SIZE], the protocol's size by default
-        path = None
-    else:
-        encoder = load_encoder(spec)
-        path = str(Path(path).resolve())
-    return encoder, {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint}
+    encoder = load_encoder(spec, image_size=image_size)
+    path = None if fmt is not None and fmt.name == "random" else str(Path(path).resolve())
+    grid = tuple(getattr(encoder.backbone, "grid_size", (0, 0)))
+    info = {"name": name or encoder.name, "path": path, "hash": encoder.fingerprint, "image_size": encoder.image_size,
+            "patch_size": encoder.image_size // grid[0] if grid[0] else None, "num_tokens": grid[0] * grid[1] or None}
+    if encoder.image_size != image_size:
+        log.warning("encoder %s takes %d px, not the protocol's encoder_image_size %d: its results are not comparable "
+                    "pixel for pixel with encoders at %d px", info["name"], encoder.image_size, image_size, image_size)
+    return encoder, info
 
 
 def demo_root(demos: str | Path, task: str) -> Path:
@@ -115,6 +122,24 @@ def check_demos(root: Path, protocol: SuiteProtocol) -> None:
         if tuple(feature["shape"][:2]) != (protocol.image_size, protocol.image_size):
             raise ValueError(f"{root}: {camera} frames are {feature['shape'][:2]} but the protocol renders rollouts at "
                              f"{protocol.image_size} px; collect demos at that size or --set image_size={feature['shape'][0]}")
+
+
+def check_demo_seeds(root: Path, task: str, protocol: SuiteProtocol, seeds: Sequence[int]) -> None:
+    """Demos must not show the evaluation scenes: no `episode_seed` of `task`'s demos may be one of the
+    evaluation episode seeds (`base + ep` for each base seed in `seeds`)."""
+    from eval.features import read_columns, task_rows
+
+    dataset = open_dataset(root)
+    columns = read_columns(dataset, ["episode_seed", "task_index"])
+    demo_seeds = columns["episode_seed"].reshape(-1)
+    if task in dataset.meta.tasks.index:  # a multi-task dataset: this task's scenes
+        demo_seeds = demo_seeds[task_rows(dataset, task, columns["task_index"])]
+    overlap = sorted(set(demo_seeds.tolist()) & set(protocol.evaluation_seeds(tuple(seeds))))
+    if overlap:
+        shown = ", ".join(map(str, overlap[:10])) + (f", ... ({len(overlap)} seeds)" if len(overlap) > 10 else "")
+        raise DataError(f"{root}: {task} demos use evaluation episode seeds {shown} (base seeds {list(seeds)} x "
+                        f"{protocol.episodes} episodes); collect demos from other seeds, e.g. `stp demos` with its "
+                        f"default base_seed (the protocol's demo_base_seed {protocol.demo_base_seed})")
 
 
 def protocol_record(protocol: SuiteProtocol) -> dict[str, Any]:
@@ -230,6 +255,7 @@ def run_task(
     if not pending:
         return []
     check_demos(root, protocol)
+    check_demo_seeds(root, task, protocol, seeds)
     cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
     demos = load_demos(encoder, root, protocol.cameras, cache_dir, encoder_info["hash"], progress=config.progress, task=task)
     if demos.num_episodes < protocol.num_demos:
@@ -249,38 +275,31 @@ def run_task(
     return records
 
 
+SUMMARY_KEYS = ("value", "success", "success_any", "score", "return", "episode_length")
+
+
+def view_sets(protocol: SuiteProtocol) -> list[tuple[str, ...]]:
+    """The camera sets that get a policy each: every camera alone ("per_view", R3M) or all together ("concat")."""
+    return [(camera,) for camera in protocol.cameras] if protocol.views == "per_view" else [tuple(protocol.cameras)]
+
+
 def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out):
+    """Train and evaluate one policy per view set (`view_sets`); one record per evaluation epoch, its
+    numbers the mean over the view sets (per view in `view_results` when there are several)."""
     start = time.perf_counter()
-    torch.manual_seed(seed)
-    np.random.seed(seed)
-    inputs = None if config.finetune else demos.inputs(protocol.cameras, protocol.history_window, protocol.use_proprio)
-    if config.finetune:
-        run_encoder = copy.deepcopy(encoder).to(device).requires_grad_(True).train()
-        features = FineTuneFeatures(run_encoder, frames, demos, protocol.cameras, protocol.history_window, protocol.use_proprio)
-        with torch.no_grad():
-            input_dim = features(torch.arange(2)).shape[1]
-        lr, batch_size = protocol.finetune_lr, protocol.finetune_batch_size
-    else:
-        run_encoder = encoder.to(device)
-        features = inputs.__getitem__
-        input_dim = inputs.shape[1]
-        lr, batch_size = protocol.bc_lr, protocol.bc_batch_size
-    policy = make_policy(protocol.bc_policy, input_dim, demos.actions.shape[1]).to(device)
-    parameters = [{"params": policy.parameters(), "lr": lr}]
-    if config.finetune:
-        parameters.append({"params": run_encoder.parameters(), "lr": lr})
-    agent = PolicyAgent(run_encoder, policy, protocol.cameras, protocol.history_window, protocol.use_proprio)
+    views = view_sets(protocol)
     seeds = episode_seeds(seed, protocol.episodes)
     marks = evaluation_epochs(protocol.bc_epochs, protocol.bc_eval_every)
+    evaluations: dict[int, dict[str, tuple[dict[str, Any], float, float]]] = {}
     records = []
 
-    def on_evaluate(epoch: int, train_loss: float) -> None:
-        eval_start = time.perf_counter()
-        policy.eval()
-        run_encoder.eval()
-        summary = summarize(pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress), protocol.metric)
-        if config.finetune:
-            run_encoder.train()
+    def write_record(epoch: int) -> None:
+        done = evaluations[epoch]
+        summaries = [summary for summary, _, _ in done.values()]
+        mean = {k: float(np.mean([summary[k] for summary in summaries])) for k in SUMMARY_KEYS}
+        details = [summary["episodes_detail"] for summary in summaries]  # per view, episodes in seed order
+        episode_results = [[d[0]["seed"], float(np.mean([v["success"] for v in d])), float(np.mean([v["success_any"] for v in d])),
+                            round(float(np.mean([v["episode_return"] for v in d])), 4)] for d in zip(*details)]
         record = {
             "run_id": rid,
             "encoder": encoder_info,
@@ -288,16 +307,18 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             "suite": config.suite,
             "task": task,
             "seed": seed,
+            "views": protocol.views,
+            "cameras": list(protocol.cameras),
             "episodes": protocol.episodes,
             "episode_seeds": [seeds[0], seeds[-1]],
             "epoch": epoch,
             "epochs": protocol.bc_epochs,
             "final": epoch == protocol.bc_epochs,
             "metric": protocol.metric,
-            **{k: summary[k] for k in ("value", "success", "success_any", "score", "return", "episode_length")},
-            "train_loss": train_loss,
+            **mean,
+            "train_loss": float(np.mean([loss for _, loss, _ in done.values()])),
             "wall_time": time.perf_counter() - start,
-            "eval_time": time.perf_counter() - eval_start,
+            "eval_time": float(sum(seconds for _, _, seconds in done.values())),
             "profile": config.profile,
             "demos": {"root": str(demos.root), "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
             "lr": lr,
@@ -305,18 +326,55 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             "workers": config.workers,
             "protocol": proto,
             "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "episode_results": [[r["seed"], r["success"], r["success_any"], round(r["episode_return"], 4)] for r in summary["episodes_detail"]],
+            "episode_results": episode_results,
         }
+        if len(views) > 1:
+            record["view_results"] = {view: {k: summary[k] for k in SUMMARY_KEYS} for view, (summary, _, _) in done.items()}
         append_jsonl(results, record)
         records.append(record)
-        log.info("%s seed %d epoch %d: %s %.1f (success_any %.1f, return %.1f), loss %.5f, eval %.1fs",
-                 task, seed, epoch, protocol.metric, summary["value"], summary["success_any"], summary["return"], train_loss,
-                 record["eval_time"])
+        log.info("%s seed %d epoch %d: %s %.1f (success_any %.1f, return %.1f), loss %.5f, eval %.1fs%s",
+                 task, seed, epoch, protocol.metric, record["value"], record["success_any"], record["return"],
+                 record["train_loss"], record["eval_time"], f" (mean of views {list(done)})" if len(views) > 1 else "")
 
-    losses = train_bc(features, demos.actions, policy, parameters, protocol.bc_epochs, batch_size, seed, marks, on_evaluate,
-                      config.progress, desc=f"{task} seed {seed}")
-    save_policy(out / "policies" / task / f"seed{seed}.safetensors", policy, {"run_id": rid, "input_dim": input_dim,
-                "policy": protocol.bc_policy, "losses": losses})
+    for cameras in views:
+        torch.manual_seed(seed)
+        np.random.seed(seed)
+        if config.finetune:
+            run_encoder = copy.deepcopy(encoder).to(device).requires_grad_(True).train()
+            features = FineTuneFeatures(run_encoder, frames, demos, cameras, protocol.history_window, protocol.use_proprio)
+            with torch.no_grad():
+                input_dim = features(torch.arange(2)).shape[1]
+            lr, batch_size = protocol.finetune_lr, protocol.finetune_batch_size
+        else:
+            run_encoder = encoder.to(device)
+            inputs = demos.inputs(cameras, protocol.history_window, protocol.use_proprio)
+            features = inputs.__getitem__
+            input_dim = inputs.shape[1]
+            lr, batch_size = protocol.bc_lr, protocol.bc_batch_size
+        policy = make_policy(protocol.bc_policy, input_dim, demos.actions.shape[1], protocol.bc_small_init).to(device)
+        parameters = [{"params": policy.parameters(), "lr": lr}]
+        if config.finetune:
+            parameters.append({"params": run_encoder.parameters(), "lr": lr})
+        agent = PolicyAgent(run_encoder, policy, cameras, protocol.history_window, protocol.use_proprio)
+        view = "+".join(cameras)
+
+        def on_evaluate(epoch: int, train_loss: float) -> None:
+            eval_start = time.perf_counter()
+            policy.eval()
+            run_encoder.eval()
+            summary = summarize(pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress), protocol.metric)
+            if config.finetune:
+                run_encoder.train()
+            evaluations.setdefault(epoch, {})[view] = (summary, train_loss, time.perf_counter() - eval_start)
+            if len(evaluations[epoch]) == len(views):
+                write_record(epoch)
+
+        desc = f"{task} seed {seed}" + (f" view {view}" if len(views) > 1 else "")
+        losses = train_bc(features, demos.actions, policy, parameters, protocol.bc_epochs, batch_size, seed, marks, on_evaluate,
+                          config.progress, desc=desc)
+        name = f"seed{seed}.safetensors" if len(views) == 1 else f"seed{seed}_{view}.safetensors"
+        save_policy(out / "policies" / task / name, policy, {"run_id": rid, "input_dim": input_dim, "cameras": list(cameras),
+                    "policy": protocol.bc_policy, "small_init": policy.small_init, "losses": losses})
     return records
 
 
@@ -342,7 +400,7 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
         save_config(config, out / "config.yaml")
         save_config(protocol, out / "protocol.yaml")
         device = resolve_device(config.device)
-        encoder, info = build_encoder(config.encoder, protocol.image_size, config.name)
+        encoder, info = build_encoder(config.encoder, protocol.encoder_image_size, config.name)
         tasks = list(config.tasks or protocol.tasks)
         seeds = [int(s) for s in (config.seeds or protocol.seeds)]
         log.info("bc: encoder %s (%s), %s tasks %s, seeds %s, mode %s, device %s", info["name"], info["hash"], config.suite,

@@ -4,12 +4,14 @@ import json
 
 import pytest
 import torch
+from safetensors.torch import load_file
 
-from eval.bc import FineTuneFeatures, build_encoder, completed_runs, demo_root, evaluation_epochs, train_bc
+from eval.bc import BCConfig, FineTuneFeatures, build_encoder, completed_runs, demo_root, evaluation_epochs, run_bc, train_bc
+from eval.collect import collect_demos
 from eval.features import load_demos, load_frames
 from eval.policy import make_policy
 from stp.checkpoint import save_checkpoint
-from stp.errors import CheckpointError, DataError
+from stp.errors import CheckpointError, ConfigError, DataError
 from stp.formats.random_init import random_encoder
 from stp.cli import main
 from stp.models import create_model
@@ -74,6 +76,67 @@ def test_random_encoder_floor_and_bad_inputs(tmp_path):
         demo_root(tmp_path, "hammer")
 
 
+def test_every_encoder_is_loaded_at_the_protocol_input_size(tmp_path):
+    """A checkpoint trained at 64 px and a random init both run at the protocol's encoder_image_size,
+    so both see the same pixels and the same number of tokens; the record says which."""
+    checkpoint = save_checkpoint(tmp_path / "mae64", create_model("mae_vit_tiny_patch16", img_size=64), objective="mae")
+    trained, trained_info = build_encoder(str(checkpoint), 112)
+    floor, floor_info = build_encoder("random:vit_tiny_patch16", 112)
+    assert trained.image_size == floor.image_size == 112
+    for info in (trained_info, floor_info):
+        assert (info["image_size"], info["patch_size"], info["num_tokens"]) == (112, 16, 49)
+    explicit = build_encoder("random:vit_tiny_patch16:64", 112)[1]  # asked for: kept, and recorded
+    assert (explicit["image_size"], explicit["num_tokens"]) == (64, 16)
+
+
+def _protocol_overrides(size=32, **extra):
+    items = {"image_size": size, "encoder_image_size": size, "episodes": 2, "horizon": 8, "bc_epochs": 2, "bc_eval_every": 1,
+             "num_demos": 2, **extra}
+    return tuple(f"{k}={v}" for k, v in items.items())
+
+
+def test_demos_on_evaluation_seeds_are_refused(tmp_path):
+    root = tmp_path / "demos" / "drawer-open"
+    collect_demos("metaworld", "drawer-open", root, num_episodes=2, base_seed=100, image_size=32, horizon=8,
+                  keep_failed=True, progress=False)
+    config = BCConfig(encoder="random:vit_tiny_patch16", demos=str(tmp_path / "demos"), out=str(tmp_path / "run"),
+                      tasks=("drawer-open",), seeds=(100,), protocol_overrides=_protocol_overrides(), workers=0,
+                      cache_dir=str(tmp_path / "cache"), progress=False)
+    with pytest.raises(DataError, match=r"drawer-open demos use evaluation episode seeds 100, 101 \(base seeds \[100\] x 2"):
+        run_bc(config)
+    assert not (tmp_path / "run" / "results.jsonl").exists()
+    run_bc(BCConfig(**{**config.__dict__, "seeds": (300,)}))  # other evaluation scenes: accepted
+    assert (tmp_path / "run" / "results.jsonl").is_file()
+
+
+@pytest.mark.slow
+def test_per_view_policies_and_their_mean(tmp_path):
+    """views=per_view (R3M kitchen): one policy per camera, each record the mean over the views."""
+    root = tmp_path / "demos" / "drawer-open"
+    collect_demos("metaworld", "drawer-open", root, num_episodes=2, cameras=("top_cap2", "corner"), image_size=32,
+                  horizon=8, keep_failed=True, progress=False)
+    out = tmp_path / "run"
+    run_bc(BCConfig(encoder="random:vit_tiny_patch16", demos=str(tmp_path / "demos"), out=str(out), tasks=("drawer-open",),
+                    seeds=(100,), protocol_overrides=_protocol_overrides(views="per_view", cameras="[top_cap2,corner]"),
+                    workers=0, cache_dir=str(tmp_path / "cache"), progress=False))
+    records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in records] == [1, 2]
+    for record in records:
+        assert record["views"] == "per_view" and record["cameras"] == ["top_cap2", "corner"]
+        views = record["view_results"]
+        assert list(views) == ["top_cap2", "corner"]
+        for key in ("value", "success", "success_any", "return"):
+            assert record[key] == pytest.approx((views["top_cap2"][key] + views["corner"][key]) / 2)
+        assert [e[0] for e in record["episode_results"]] == [100, 101]
+    embed_dim = 192
+    for camera in ("top_cap2", "corner"):  # each policy sees one view: 3 fused frames + 4 proprio
+        path = out / "policies" / "drawer-open" / f"seed100_{camera}.safetensors"
+        assert load_file(path)["input_batchnorm.weight"].shape == (3 * embed_dim + 4,)
+    with pytest.raises(ConfigError, match="views must be one of"):
+        run_bc(BCConfig(encoder="random:vit_tiny_patch16", demos=str(tmp_path / "demos"), out=str(out),
+                        protocol_overrides=("views=each",)))
+
+
 RECORD_FIELDS = {
     "run_id": str, "encoder": dict, "mode": str, "suite": str, "task": str, "seed": int, "episodes": int, "epoch": int,
     "epochs": int, "final": bool, "metric": str, "value": float, "success": float, "success_any": float, "score": float,
@@ -99,6 +162,8 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
             assert isinstance(record[key], kind), (key, record[key])
         assert record["encoder"]["name"] == "mae-tiny" and record["encoder"]["path"] == str(checkpoint.resolve())
         assert len(record["encoder"]["hash"]) == 16 and record["mode"] == "frozen"
+        # Loaded at the cpu protocol's encoder_image_size, not its own 64 px.
+        assert (record["encoder"]["image_size"], record["encoder"]["patch_size"], record["encoder"]["num_tokens"]) == (112, 16, 49)
         assert (record["suite"], record["task"], record["seed"], record["episodes"]) == ("metaworld", "drawer-open", 100, 2)
         assert [e[0] for e in record["episode_results"]] == [100, 101]
         assert 0 <= record["success"] <= record["success_any"] <= 100 and record["value"] == record["success"]

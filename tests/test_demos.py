@@ -15,6 +15,7 @@ from eval import collect, corpus
 from eval.collect import collect_demos
 from eval.episode import rollout_expert
 from eval.suites import get_suite
+from eval.suites.base import DEMO_BASE_SEED
 from eval.suites.metaworld import EVALUATION_TASKS
 from stp.data.corpus import default_corpus_root
 from stp.data.lerobot import open_dataset
@@ -96,7 +97,8 @@ def test_keep_failed_keeps_every_episode(tmp_path):
                             keep_failed=True, progress=False)
     dataset, table = read(tmp_path / "d")
     assert dataset.num_episodes == 2 and summary["tasks"]["drawer-open"]["expert_success_rate"] == 0.0
-    assert sorted(set(table["episode_seed"].ravel().tolist())) == [0, 1]
+    # Default seeds: the protocol's demo_base_seed, far from every evaluation seed.
+    assert sorted(set(table["episode_seed"].ravel().tolist())) == [DEMO_BASE_SEED, DEMO_BASE_SEED + 1]
 
 
 def test_no_success_is_a_clear_error(tmp_path):
@@ -126,13 +128,13 @@ def test_interrupted_collection_resumes(tmp_path):
     episodes.mkdir(parents=True)
     (episodes.parent / collect.SPEC_FILE).write_text(json.dumps(__import__("dataclasses").asdict(spec), sort_keys=True))
     worker = collect._Worker(spec, episodes, keep_failed=True)
-    worker.run("reach", 0)  # what a killed run had finished
+    worker.run("reach", DEMO_BASE_SEED)  # what a killed run had finished
     worker.close()
-    (episodes / "reach" / "1.npz.tmp").write_bytes(b"half-written")  # and what it was writing
+    (episodes / "reach" / f"{DEMO_BASE_SEED + 1}.npz.tmp").write_bytes(b"half-written")  # and what it was writing
     assert not (root / "meta" / "info.json").exists()
     summary = collect_demos("metaworld", "reach", root, num_episodes=2, image_size=SIZE, horizon=12, keep_failed=True,
                             progress=False)
-    assert summary["resumed_episodes"] == 1 and summary["tasks"]["reach"]["seeds"] == [0, 1]
+    assert summary["resumed_episodes"] == 1 and summary["tasks"]["reach"]["seeds"] == [DEMO_BASE_SEED, DEMO_BASE_SEED + 1]
     fresh = collect_demos("metaworld", "reach", tmp_path / "fresh", num_episodes=2, image_size=SIZE, horizon=12,
                           keep_failed=True, progress=False)
     assert fresh["resumed_episodes"] == 0
@@ -211,19 +213,38 @@ def test_killed_run_leaves_no_dataset_and_resumes(tmp_path):
     assert summary["resumed_episodes"] == done and open_dataset(root).num_episodes == 6
 
 
-@pytest.mark.slow
-def test_large_images_are_stored_as_video(tmp_path):
-    """Above 128 px the frames go to a video (LeRobot's default codec) and decode with pyav."""
-    collect_demos("metaworld", "reach", tmp_path / "v", num_episodes=1, image_size=136, horizon=6, keep_failed=True,
+def test_frames_above_128_px_are_stored_losslessly_by_default(tmp_path):
+    """The frames BC embeds are the frames the rollouts render: PNG at any size, read back bit for bit."""
+    from eval.features import iter_frames
+
+    collect_demos("metaworld", "reach", tmp_path / "png", num_episodes=1, image_size=136, horizon=6, keep_failed=True,
                   progress=False)
+    dataset = open_dataset(tmp_path / "png")
+    assert dataset.meta.features["observation.images.top_cap2"]["dtype"] == "image"
+    seed = int(dataset.hf_dataset.with_format("numpy")[0]["episode_seed"].reshape(-1)[0])
+    suite = get_suite("metaworld")
+    with suite.make_env("reach", cameras=("top_cap2",), image_size=136) as env:
+        frames, _ = rollout_expert(env, suite.make_expert(env), seed, horizon=6)
+    stored = np.concatenate(list(iter_frames(dataset, "top_cap2")))
+    assert stored.shape == (6, 136, 136, 3)
+    np.testing.assert_array_equal(stored, frames["image.top_cap2"])
+    assert json.loads((tmp_path / "png" / "meta" / "stp_demos.json").read_text())["storage"] == "png"
+
+
+@pytest.mark.slow
+def test_video_storage_only_when_asked(tmp_path):
+    """`video=True`: frames go to a video (LeRobot's default codec, lossy) and decode with pyav."""
+    collect_demos("metaworld", "reach", tmp_path / "v", num_episodes=1, image_size=136, horizon=6, keep_failed=True,
+                  progress=False, video=True)
     dataset = open_dataset(tmp_path / "v")
     assert dataset.meta.features["observation.images.top_cap2"]["dtype"] == "video"
     suite = get_suite("metaworld")
     with suite.make_env("reach", cameras=("top_cap2",), image_size=136) as env:
-        frames, _ = rollout_expert(env, suite.make_expert(env), 0, horizon=6)
+        frames, _ = rollout_expert(env, suite.make_expert(env), DEMO_BASE_SEED, horizon=6)
     decoded = dataset[3]["observation.images.top_cap2"].permute(1, 2, 0).numpy() * 255
     assert decoded.shape == (136, 136, 3)
     assert np.abs(decoded - frames["image.top_cap2"][3]).mean() < 8  # lossy codec, same picture
+    assert json.loads((tmp_path / "v" / "meta" / "stp_demos.json").read_text())["storage"] == "video"
 
 
 def test_root_that_is_not_a_dataset_is_refused(tmp_path):

@@ -129,9 +129,10 @@ def test_first_episodes_and_missing_camera(demos, tmp_path):
 
 @pytest.mark.slow
 def test_video_stored_demos_embed_like_image_ones(tmp_path):
-    """Above 128 px demos are stored as video (AV1); frames decode to uint8 and go through the same cache."""
+    """Demos stored as video when asked (AV1); frames decode to uint8 and go through the same cache."""
     root = tmp_path / "drawer-open"
-    collect_demos("metaworld", ["drawer-open"], root, num_episodes=2, image_size=144, horizon=6, keep_failed=True, progress=False)
+    collect_demos("metaworld", ["drawer-open"], root, num_episodes=2, image_size=144, horizon=6, keep_failed=True, progress=False,
+                  video=True)
     dataset = open_dataset(root)
     assert dataset.meta.features[f"observation.images.{CAMERA}"]["dtype"] == "video"
     frames = np.concatenate(list(iter_frames(dataset, CAMERA)))
