@@ -1,14 +1,16 @@
 """`stp pretrain` / `stp post-pretrain`: a model and a dataset from a TrainConfig, then the one loop.
 
-`init_from` starts from any checkpoint `stp.load_encoder` reads: the encoder architecture comes from
-the checkpoint, the decoders' sizes from the objective's `adapt` (stp.models), so that a checkpoint's
-decoders load too (the released STP `.pth`). Without data sources the default corpus is used
+`init_from` starts from any checkpoint `stp.load_encoder` reads: the objective is the checkpoint's
+(an MAE checkpoint post-pre-trains as MAE) unless `model.name=...` is given on the command line, the
+encoder architecture comes from the checkpoint, the decoders' sizes from the objective's `adapt`
+(stp.models), so that a checkpoint's decoders load too (the released STP `.pth`). Without data sources the default corpus is used
 (stp/data/corpus.py).
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import logging
 from pathlib import Path
 from typing import Any
@@ -38,21 +40,41 @@ def build_model(cfg: TrainConfig) -> nn.Module:
         raise ConfigError(f"model: {error}") from None
 
 
-def init_model_from(path: str, cfg: TrainConfig) -> tuple[nn.Module, list[str]]:
-    """A model of `cfg.model.name`'s objective initialised from any ViT checkpoint.
+def checkpoint_objective(state: dict[str, torch.Tensor], config: dict[str, Any] | None) -> str | None:
+    """The objective a checkpoint was trained with: recorded in a project checkpoint, else read from its
+    decoder tensors (STP: decoder_blocks_2, MAE: decoder_blocks); None for an encoder alone."""
+    if config is not None:
+        return config.get("objective") or parse_model_name(config["model_name"])[0]
+    if any(k.startswith(("decoder_blocks_2.", "decoder_embed_2.")) for k in state):
+        return "stp"
+    if any(k.startswith("decoder_blocks.") for k in state):
+        return "mae"
+    return None
+
+
+def init_model_from(path: str, cfg: TrainConfig, objective: str | None = None) -> tuple[nn.Module, list[str]]:
+    """A model initialised from any ViT checkpoint, of `objective`, by default the checkpoint's own
+    (an MAE checkpoint stays MAE), else `cfg.model.name`'s (an encoder without decoders).
 
     Tensors present in the checkpoint with matching shapes are loaded (the released STP `.pth` brings
-    its decoders too); the rest stay freshly initialised and are reported. The encoder architecture
-    (width, depth, patch) is taken from the checkpoint, the decoder sizes from the objective's `adapt`.
+    its decoders too); the rest stay freshly initialised and are returned (top-level module names of
+    the trainable parameters not loaded). The encoder architecture (width, depth, patch) is taken from
+    the checkpoint, the decoder sizes from the objective's `adapt`; `cfg.model.kwargs` the objective's
+    constructor does not take (an STP config's mask ratios for MAE) are dropped, and logged.
     """
     state, config = read_checkpoint(path)
-    objective = OBJECTIVES.get(parse_model_name(cfg.model.name)[0])
+    configured = parse_model_name(cfg.model.name)[0]
+    objective = OBJECTIVES.get(objective or checkpoint_objective(state, config) or configured)
     arguments = infer_vit_arguments(state, path)
     size = next((name for name, (width, _, _) in VIT_SIZES.items() if width == arguments["embed_dim"]), None)
     if size is None:
         raise CheckpointError(f"{path}: encoder width {arguments['embed_dim']} is not a standard ViT width")
     name = f"{objective.name}_vit_{size}_patch{arguments['patch_size']}"
-    kwargs = dict(cfg.model.kwargs)
+    accepted = set(inspect.signature(objective.constructor.__init__).parameters) - {"self"}
+    kwargs = {k: v for k, v in cfg.model.kwargs.items() if k in accepted}
+    dropped = sorted(set(cfg.model.kwargs) - accepted)
+    if dropped:
+        log.info("init_from: %s takes no %s (model.kwargs of the config's %s); not used", name, dropped, cfg.model.name)
     if config is not None and config["model_name"] == name:
         kwargs = {**config["model_kwargs"], **kwargs}
     kwargs.update(depth=arguments["depth"], num_heads=arguments["num_heads"], mlp_ratio=arguments["mlp_ratio"])
@@ -67,23 +89,31 @@ def init_model_from(path: str, cfg: TrainConfig) -> tuple[nn.Module, list[str]]:
         state.pop("decoder_pos_embed", None)  # fixed sin-cos: the new model already has it for its grid
     loadable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
     model.load_state_dict(loadable, strict=False)
-    fresh = sorted({k.split(".")[0] for k in own if k not in loadable and own[k].requires_grad})
+    fresh = sorted({k.split(".")[0] for k, p in model.named_parameters() if k not in loadable and p.requires_grad})
     return model, fresh
 
 
-def run_training(cfg: TrainConfig, resume: bool = False) -> Path:
+def run_training(cfg: TrainConfig, resume: bool = False, objective: str | None = None) -> Path:
+    """Build (or `init_from`, of `objective`: default the checkpoint's) the model and train it."""
     if not cfg.data.sources:
         cfg.data.sources = default_sources()
     dataset = build_dataset(cfg.data, seed=cfg.seed)
     extra: dict[str, Any] = {}
     torch.manual_seed(cfg.seed)  # the same initial weights in every process and every rerun
     if cfg.init_from:
-        model, fresh = init_model_from(cfg.init_from, cfg)
+        model, fresh = init_model_from(cfg.init_from, cfg, objective)
         extra["init_from"] = cfg.init_from
-        log.info("initialised from %s; freshly initialised: %s", cfg.init_from, fresh or "nothing")
+        log.info("initialised %s from %s; freshly initialised: %s", model.model_name, cfg.init_from,
+                 ", ".join(fresh) if fresh else "nothing (every trainable tensor came from the checkpoint)")
     else:
         model = build_model(cfg)
     return train(model, dataset, cfg, resume=resume, checkpoint_extra=extra)
+
+
+def requested_objective(args: argparse.Namespace, cfg: TrainConfig) -> str | None:
+    """`model.name=...` on the command line picks the objective of an `init_from` run; else None (the checkpoint's)."""
+    named = any(o.split("=", 1)[0].strip() in ("model.name", "model") for o in getattr(args, "overrides", []))
+    return parse_model_name(cfg.model.name)[0] if named else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -118,7 +148,7 @@ def _load(args: argparse.Namespace, extra_overrides: list[str]) -> TrainConfig:
 
 def _pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [])
-    path = run_training(cfg, resume=args.resume)
+    path = run_training(cfg, resume=args.resume, objective=requested_objective(args, cfg))
     print(f"checkpoint: {path}")
     return 0
 
@@ -129,7 +159,7 @@ def _post_pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [f"init_from={args.init}"])
     if not args.data and not cfg.data.sources:
         raise ConfigError("post-pretrain needs demonstration datasets: --data PATH (LeRobot demos from `stp demos`)")
-    path = run_training(cfg, resume=args.resume)
+    path = run_training(cfg, resume=args.resume, objective=requested_objective(args, cfg))
     print(f"checkpoint: {path}")
     return 0
 

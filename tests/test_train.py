@@ -202,3 +202,52 @@ def test_post_pretrain_starts_from_a_released_style_pth_with_its_decoders(video_
     assert code == 0
     assert (tmp_path / "post" / "checkpoints" / "step_00000002" / "model.safetensors").is_file()
     assert len(read_metrics(tmp_path / "post")) == 2
+
+
+def test_post_pretrain_keeps_the_checkpoints_objective(video_folder, tmp_path, caplog):
+    """`stp post-pretrain --init <MAE checkpoint>` stays MAE (the config is STP's); `model.name=` picks
+    another objective without tripping over the config's STP kwargs; "freshly initialised" is true."""
+    import json
+    import logging
+
+    from stp.checkpoint import save_checkpoint
+    from stp.cli import main
+    from stp.config import load_config
+    from stp.models import create_model
+    from stp.pretrain import init_model_from
+
+    torch.manual_seed(0)
+    mae = create_model("mae_vit_tiny_patch16", img_size=32, depth=2, decoder_embed_dim=64, decoder_depth=1, decoder_num_heads=4)
+    checkpoint = save_checkpoint(tmp_path / "mae", mae, objective="mae")
+    overrides = ["data.image_size=32", "data.num_workers=0", "data.frames_per_sample=4", "max_steps=1", "batch_size=4",
+                 "log_every=1"]
+    cfg = load_config(TrainConfig, "post_pretrain/metaworld_cpu", overrides)
+    assert cfg.model.name.startswith("stp_")
+    model, fresh = init_model_from(str(checkpoint), cfg)
+    assert model.model_name == "mae_vit_tiny_patch16" and fresh == []
+    for name, tensor in mae.state_dict().items():
+        assert torch.equal(model.state_dict()[name], tensor), name
+    # Asked for STP: the encoder loads, the STP decoders are new, and are reported as such.
+    stp, fresh = init_model_from(str(checkpoint), cfg, objective="stp")
+    assert stp.model_name == "stp_vit_tiny_patch16" and {"decoder_blocks_2", "decoder_embed_2", "decoder_pred_2"} <= set(fresh)
+    assert "blocks" not in fresh and "patch_embed" not in fresh
+    # An encoder without decoders: everything but the encoder is fresh (the old check said "nothing").
+    torch.save(create_model("vit_tiny_patch16", img_size=32, depth=2).state_dict(), tmp_path / "encoder.pth")
+    _, fresh = init_model_from(str(tmp_path / "encoder.pth"), cfg)
+    assert "decoder_blocks_2" in fresh and "mask_token" in fresh
+
+    caplog.set_level(logging.INFO, logger="stp.train")
+    assert main(["post-pretrain", "--init", str(checkpoint), "--data", str(video_folder), *overrides,
+                 f"run_dir={tmp_path / 'post_mae'}"]) == 0
+    config = json.loads((tmp_path / "post_mae" / "checkpoints" / "step_00000001" / "config.json").read_text())
+    assert (config["objective"], config["model_name"]) == ("mae", "mae_vit_tiny_patch16")
+    assert "initialised mae_vit_tiny_patch16 from" in caplog.text and "freshly initialised: nothing" in caplog.text
+    # model.name=mae_... from an STP checkpoint: the inherited STP kwargs (mask ratios) are not passed to MAE.
+    released = create_model("stp_vit_tiny_patch16", img_size=32, depth=2, decoder_embed_dim=64, decoder_depth=1,
+                            decoder_num_heads=4)
+    torch.save({"model": released.state_dict()}, tmp_path / "stp.pth")
+    assert main(["post-pretrain", "--init", str(tmp_path / "stp.pth"), "--data", str(video_folder), *overrides,
+                 "model.name=mae_vit_tiny_patch16", f"run_dir={tmp_path / 'post_as_mae'}"]) == 0
+    config = json.loads((tmp_path / "post_as_mae" / "checkpoints" / "step_00000001" / "config.json").read_text())
+    assert config["objective"] == "mae"
+
