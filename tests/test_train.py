@@ -251,3 +251,16 @@ def test_post_pretrain_keeps_the_checkpoints_objective(video_folder, tmp_path, c
     config = json.loads((tmp_path / "post_as_mae" / "checkpoints" / "step_00000001" / "config.json").read_text())
     assert config["objective"] == "mae"
 
+
+
+def test_mae_profiles_crop_scale():
+    """MAE's reference RandomResizedCrop scale is (0.2, 1) (facebookresearch/mae); the paper profile follows
+    it, STP's stays (0.8, 1), and the CPU MAE profile states its choice in its own YAML."""
+    import yaml
+
+    from stp.config import CONFIG_ROOT, load_config
+
+    assert load_config(TrainConfig, "pretrain/gpu_mae").data.augment.scale == (0.2, 1.0)
+    assert load_config(TrainConfig, "pretrain/gpu_stp").data.augment.scale == (0.8, 1.0)
+    cpu = yaml.safe_load((CONFIG_ROOT / "pretrain" / "cpu_mae.yaml").read_text())
+    assert cpu["data"]["augment"]["scale"] == [0.8, 1.0]

@@ -1,4 +1,7 @@
 # MAE with the same encoder, data and schedule as cpu_stp: single frames, 75% masking, norm-pix loss.
+# Crop scale: STP's (0.8, 1), stated here, not MAE's reference (0.2, 1) (the gpu profile's): on the
+# 112 px corpus renders a 20% crop keeps ~50 px of a 112 px frame, and the CPU comparison changes one
+# thing between MAE and STP, the objective.
 model:
   name: mae_vit_tiny_patch16
   kwargs:
@@ -13,6 +16,8 @@ data:
   sampling: fixed
   frames_per_sample: 8
   num_workers: 2
+  augment:
+    scale: [0.8, 1.0]   # STP's, deliberately (see above); MAE's reference is [0.2, 1.0]
 optim:
   base_lr: 1.5e-3     # short runs on small batches want a larger lr than the paper's 1.5e-4
   warmup_steps: 30

@@ -1,4 +1,6 @@
-# MAE with the same encoder, data and schedule as gpu_stp: single frames, 75% masking, norm-pix loss.
+# MAE with the same encoder, data and schedule as gpu_stp: single frames, 75% masking, norm-pix loss,
+# and MAE's own augmentation (facebookresearch/mae main_pretrain.py: RandomResizedCrop(224,
+# scale=(0.2, 1.0), bicubic) + horizontal flip), not STP's (0.8, 1).
 model:
   name: mae_vit_base_patch16
   kwargs:
@@ -9,6 +11,8 @@ data:
   frame_interval: 16
   sampling: released
   num_workers: 10
+  augment:
+    scale: [0.2, 1.0]   # MAE's reference crop scale
 optim:
   base_lr: 1.5e-4
   min_lr: 0.0
