@@ -9,6 +9,10 @@ Training is the reference's: MSE on actions, Adam, `max(1, N // batch)` minibatc
 and each evaluation is appended to `{out}/results.jsonl` as it comes. A run whose final record is
 already in that file is skipped, so an interrupted sweep resumes where it stopped.
 
+Every encoder is loaded at the protocol's `encoder_image_size`, so all encoders of a comparison see
+the same pixels and tokens; demos whose episode seeds are evaluation seeds are refused. With
+`views: per_view` each camera gets its own policy and a record holds the mean over the views.
+
 The paper's other rows: `--finetune` trains the encoder end to end with the policy (its own lr and
 batch from the protocol: `finetune_lr`, `finetune_batch_size`), and `--encoder random:<arch>`
 (e.g. `random:vit_tiny_patch16`, optionally `:<image_size>`) is the random-init floor of the same

@@ -190,3 +190,28 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
     assert "| mae-tiny |" in report and "| mae-tiny (E2E FT) |" in report
     assert "- metaworld `cpu` (frozen): 2 episodes per evaluation x base seeds [100], horizon 20, 2 demos, 64 px, " \
            "history 3, 4 epochs evaluated at [2, 4]; encoders ['mae-tiny']" in report
+
+
+def test_default_demo_seeds_are_far_from_every_evaluation_seed():
+    """Every profile's demo seeds (the range `stp demos` may try) miss its evaluation seeds, the
+    default corpus' and MaskViT's video seeds; a protocol that lets them meet is refused."""
+    from eval.corpus import CORPUS_EPISODES, CORPUS_SEED
+    from eval.suites import get_suite
+    from eval.suites.base import SuiteProtocol
+    from maskvit.cli import MaskViTRunConfig
+    from stp.config import load_config
+
+    corpus = set(range(CORPUS_SEED, CORPUS_SEED + 3 * CORPUS_EPISODES + 10))
+    maskvit = set()
+    for profile in ("cpu", "gpu"):  # videos: train + held-out seeds; planning episodes
+        cfg = load_config(MaskViTRunConfig, f"maskvit/{profile}")
+        maskvit |= set(range(cfg.videos.seed, cfg.videos.seed + cfg.videos.episodes + cfg.held_out_episodes))
+        maskvit |= set(range(cfg.plan.seed, cfg.plan.seed + cfg.plan.episodes))
+    for suite in ("metaworld", "dmcontrol", "kitchen"):
+        for profile in ("cpu", "gpu"):
+            protocol = get_suite(suite).protocol(profile)
+            demos = set(protocol.demo_seed_range())
+            assert min(demos) > max(protocol.evaluation_seeds()), (suite, profile)
+            assert not demos & corpus and not demos & maskvit, (suite, profile)
+    with pytest.raises(ConfigError, match="demo_base_seed 100: demo seeds 100..139 include evaluation seeds"):
+        load_config(SuiteProtocol, "suites/metaworld/cpu", ["demo_base_seed=100"])
