@@ -134,6 +134,10 @@ def check_demo_seeds(root: Path, task: str, protocol: SuiteProtocol, seeds: Sequ
     from eval.features import read_columns, task_rows
 
     dataset = open_dataset(root)
+    if "episode_seed" not in dataset.meta.features:
+        log.warning("%s has no episode_seed column (not written by `stp demos`): cannot check that its scenes "
+                    "are not evaluation scenes", root)
+        return
     columns = read_columns(dataset, ["episode_seed", "task_index"])
     demo_seeds = columns["episode_seed"].reshape(-1)
     if task in dataset.meta.tasks.index:  # a multi-task dataset: this task's scenes
