@@ -305,9 +305,13 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
         done = evaluations[epoch]
         summaries = [summary for summary, _, _ in done.values()]
         mean = {k: float(np.mean([summary[k] for summary in summaries])) for k in SUMMARY_KEYS}
+        # Per episode [seed, success, success_any, return]; with several views the mean over them (fractions).
         details = [summary["episodes_detail"] for summary in summaries]  # per view, episodes in seed order
-        episode_results = [[d[0]["seed"], float(np.mean([v["success"] for v in d])), float(np.mean([v["success_any"] for v in d])),
-                            round(float(np.mean([v["episode_return"] for v in d])), 4)] for d in zip(*details)]
+        if len(details) == 1:
+            episode_results = [[r["seed"], r["success"], r["success_any"], round(r["episode_return"], 4)] for r in details[0]]
+        else:
+            episode_results = [[d[0]["seed"], float(np.mean([r["success"] for r in d])), float(np.mean([r["success_any"] for r in d])),
+                                round(float(np.mean([r["episode_return"] for r in d])), 4)] for d in zip(*details)]
         record = {
             "run_id": rid,
             "encoder": encoder_info,
