@@ -24,6 +24,8 @@ def test_suite_interface(suite):
     assert protocol.cameras == CAMERAS and protocol.history_window == 1 and protocol.use_proprio
     assert protocol.seeds == (123, 124, 125) and protocol.episodes == 50 and protocol.num_demos == 25
     assert (protocol.bc_epochs, protocol.bc_batch_size, protocol.bc_policy) == (480, 32, "mlp2_tanh")
+    # R3M: one policy per camera view, the views' results averaged (the paper profile); the cpu profile concatenates.
+    assert protocol.views == "per_view" and suite.protocol("cpu").views == "concat"
     post = load_config(TrainConfig, "post_pretrain/kitchen_gpu")  # STP paper Table 5
     assert (post.epochs, post.effective_batch_size, post.data.frame_interval) == (100, 128, 4)
     suite.protocol("cpu").validate()

@@ -176,6 +176,8 @@ def test_protocols(suite):
     cpu = suite.protocol("cpu")
     assert cpu.tasks == EVALUATION_TASKS and cpu.image_size <= 128 and cpu.horizon < gpu.horizon
     assert cpu.render == gpu.render  # identical rendering for demos and evaluation
+    # Every encoder of a comparison at one input size: 224 px (the paper's ViT input), 112 px on the CPU.
+    assert (gpu.encoder_image_size, cpu.encoder_image_size) == (224, 112)
 
 
 def test_env_is_a_task_env(suite):
