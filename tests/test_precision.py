@@ -46,8 +46,8 @@ def metaworld_frames():
 
 @pytest.mark.parametrize("arch,image_size", [("vit_tiny_patch16", 112), ("vit_base_patch16", 224)])
 def test_bf16_frozen_embeddings_are_within_tolerance_of_fp32(metaworld_frames, arch, image_size):
-    """The tolerance docs/models.md states: cosine >= 0.9999 per frame, and >= 0.99 after removing the
-    frames' fp32 mean (the part of an embedding that tells frames apart), >= 0.95 (measured 0.988 tiny, 0.971 base)."""
+    """The tolerance docs/models.md states: cosine >= 0.9999 per frame, and >= 0.95 after removing the
+    frames' fp32 mean (the part of an embedding that tells frames apart; measured 0.988 tiny, 0.971 base)."""
     encoder = random_encoder(arch, image_size)
     fp32 = encode_frames(encoder, metaworld_frames)
     fp32_hash = encoder.fingerprint

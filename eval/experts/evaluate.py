@@ -48,7 +48,7 @@ def evaluate_experts(
     protocol = suite.protocol(profile)
     tasks = list(suite.evaluation_tasks if tasks is None else tasks)
     horizon = protocol.horizon if horizon is None else int(horizon)
-    spec = CollectionSpec(suite_name, tuple(cameras), int(image_size), bool(render.shadows), bool(render.reflections),
+    spec = CollectionSpec(suite_name, tuple(cameras), int(image_size), render.resolve(suite_name), render.version(suite_name),
                           float(action_noise), horizon, None)
     jobs = iter([(task, seed) for task in tasks for seed in range(base_seed, base_seed + episodes)])
     results: dict[tuple[str, int], dict[str, Any]] = {}

@@ -305,7 +305,8 @@ def rerender_dataset(
             "dmcontrol", tasks, root, num_episodes=num_episodes, base_seed=base_seed,
             cameras=tuple(spec["cameras"]) if cameras is None else tuple(cameras),
             image_size=int(spec["image_size"]) if image_size is None else int(image_size),
-            render=RenderConfig(spec["shadows"], spec["reflections"]) if render is None else render,
+            render=(RenderConfig(**spec["render"]) if "render" in spec else RenderConfig(spec["shadows"], spec["reflections"]))
+            if render is None else render,
             action_noise=float(spec["action_noise"]), horizon=int(spec["horizon"]),
             stop_after_success=spec["stop_after_success"], workers=workers, keep_failed=keep_failed,
             max_attempts=max(seeds) - base_seed + 1, overwrite=overwrite,
