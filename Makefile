@@ -45,12 +45,12 @@ demo: setup
 RESULTS := runs/results_cpu
 results-cpu: setup
 	$(VENV)/bin/stp pretrain --config pretrain/cpu_stp --run-dir $(RESULTS)/pretrain --resume
-	$(VENV)/bin/stp demos --suite metaworld --root $(RESULTS)/demos --base-seed 1000 --workers 2
+	$(VENV)/bin/stp demos --suite metaworld --root $(RESULTS)/demos --workers 2
 	$(VENV)/bin/stp bc --encoder $(RESULTS)/pretrain/checkpoints/step_00000400 --name stp-tiny-corpus \
 		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/stp --no-progress
 	$(VENV)/bin/stp bc --encoder random:vit_tiny_patch16 --name random-init \
 		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/random --no-progress
-	$(VENV)/bin/stp report $(RESULTS)/bc/stp/results.jsonl $(RESULTS)/bc/random/results.jsonl --out $(RESULTS)/report
+	$(VENV)/bin/stp report $(RESULTS)/bc/stp/results.jsonl $(RESULTS)/bc/random/results.jsonl --baseline random-init --out $(RESULTS)/report
 	$(VENV)/bin/stp attention --encoder random:vit_tiny_patch16 --encoder $(RESULTS)/pretrain/checkpoints/step_00000400 \
 		--labels random-init stp-tiny-corpus --dataset $(RESULTS)/demos/hammer --frames 0 60 120 180 \
 		--encoder-image-size 112 --out $(RESULTS)/attention

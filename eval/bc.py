@@ -297,7 +297,7 @@ def run_task(
         for seed in pending:
             records += _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results,
                                  mode, proto, run_id(encoder_info, task, seed, mode, config.profile, proto, demos_hash), device, out,
-                                 first_seed=seeds[0])
+                                 first_seed=seeds[0], demos_hash=demos_hash)
     return records
 
 
@@ -310,7 +310,7 @@ def view_sets(protocol: SuiteProtocol) -> list[tuple[str, ...]]:
 
 
 def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out,
-              first_seed=None):
+              first_seed=None, demos_hash=None):
     """Train and evaluate one policy per view set (`view_sets`); one record per evaluation epoch, its
     numbers the mean over the view sets (per view in `view_results` when there are several)."""
     start = time.perf_counter()
@@ -351,7 +351,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             "wall_time": time.perf_counter() - start,
             "eval_time": float(sum(seconds for _, _, seconds in done.values())),
             "profile": config.profile,
-            "demos": {"root": str(demos.root), "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
+            "demos": {"root": str(demos.root), "hash": demos_hash, "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
             "lr": lr,
             "batch_size": batch_size,
             "workers": config.workers,

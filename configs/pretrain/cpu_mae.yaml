@@ -23,7 +23,7 @@ optim:
   warmup_steps: 30
 batch_size: 32
 max_steps: 400
-amp: none
+amp: auto           # bf16 autocast on CPUs with AMX / AVX512-BF16 (docs/models.md), fp32 elsewhere
 threads: 1          # with 2 loader workers on 2 cores, more main-process threads spin and slow everything down
 checkpoint_every: 100
 keep_last: 2
