@@ -74,6 +74,7 @@ class CollectionSpec:
     action_noise: float
     horizon: int
     stop_after_success: int | None
+    expert_options: tuple[tuple[str, Any], ...] = ()  # extra keyword arguments of Suite.make_expert (e.g. DMControl's replay_from)
 
 
 class _Worker:
@@ -90,7 +91,8 @@ class _Worker:
     def _env(self, task: str):
         if task not in self.envs:
             env = self.suite.make_env(task, cameras=self.spec.cameras, image_size=self.spec.image_size, render=self.spec.render)
-            self.envs[task] = (env, self.suite.make_expert(env, action_noise=self.spec.action_noise))
+            self.envs[task] = (env, self.suite.make_expert(env, action_noise=self.spec.action_noise,
+                                                                **dict(self.spec.expert_options)))
         return self.envs[task]
 
     def run(self, task: str, seed: int) -> dict[str, Any]:
@@ -234,6 +236,7 @@ def collect_demos(
     overwrite: bool = False,
     progress: bool = True,
     video: bool = False,
+    expert_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Roll out the suite's expert and write one LeRobot dataset at `root`; returns a summary.
 
@@ -267,6 +270,7 @@ def collect_demos(
         action_noise=float(action_noise),
         horizon=int(protocol.horizon if horizon is None else horizon),
         stop_after_success=stop_after_success,
+        expert_options=tuple(sorted((expert_options or {}).items())),
     )
     if not spec.cameras:
         raise ConfigError("a demo dataset needs at least one camera")

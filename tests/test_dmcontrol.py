@@ -19,7 +19,6 @@ from eval.experts.planner import (
 )
 from eval.suites import RenderConfig, get_suite
 from eval.suites.dmcontrol import (
-    REPLAY_FROM_ENV,
     TASKS,
     DMControlEnv,
     ReplayExpert,
@@ -234,7 +233,7 @@ def test_replay_reproduces_recorded_episode(task):
 
 
 @pytest.mark.slow
-def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path, monkeypatch):
+def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path):
     """`stp demos --suite dmcontrol` (eval/demos.py) writes a LeRobot dataset; its actions replayed
     from its episode seeds reproduce its recorded states and frames."""
     from eval.collect import collect_demos
@@ -261,14 +260,12 @@ def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path, monk
             frame = dataset[indices[t]]["observation.images.0"]  # (3, H, W) float in [0, 1]
             np.testing.assert_allclose(frame.permute(1, 2, 0).numpy(), replay["image.0"][t] / 255.0, atol=1e-6)
     # The whole dataset re-rendered at another size by replay (no planning): same episodes and states.
-    monkeypatch.setenv(REPLAY_FROM_ENV, str(root))
     with DMControlEnv("reacher-hard", cameras=(), image_size=0) as env:
-        replayer = get_suite("dmcontrol").make_expert(env)
+        replayer = get_suite("dmcontrol").make_expert(env, replay_from=str(root))
         assert isinstance(replayer, ReplayExpert)
         observation = env.reset(4)
         replayer.reset(4)
         np.testing.assert_array_equal(replayer.act(observation), np.asarray(episode[0]["action"]))  # seed 4's first
-    monkeypatch.delenv(REPLAY_FROM_ENV)
     rerendered = rerender_dataset(root, tmp_path / "reacher48", image_size=48)
     assert rerendered["tasks"]["reacher-hard"]["seeds"] == [3, 4]
     again = open_dataset(tmp_path / "reacher48")

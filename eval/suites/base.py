@@ -317,8 +317,9 @@ class Suite(abc.ABC):
         """A single-task env; seeds are given at `reset(seed)`."""
 
     @abc.abstractmethod
-    def make_expert(self, env: TaskEnv, action_noise: float = 0.0) -> Expert:
-        """The task's expert, bound to `env` (raises NotImplementedError where none exists)."""
+    def make_expert(self, env: TaskEnv, action_noise: float = 0.0, **options: Any) -> Expert:
+        """The task's expert, bound to `env` (raises NotImplementedError where none exists); `options` are
+        suite-specific (`collect_demos(expert_options=...)` passes them, e.g. DMControl's `replay_from`)."""
 
     def protocol(self, profile: str = "cpu") -> SuiteProtocol:
         """The suite's evaluation protocol for a profile ('cpu' or 'gpu') from configs/suites/."""

@@ -18,7 +18,7 @@ camera 0, no proprio, history 3, metric = episode return / 10 (max 100).
   collection keeps, drops expert episodes below that return (and counts them).
 - Replay: `replay_episode` re-simulates an episode from its seed and actions;
   `python -m eval.suites.dmcontrol --replay-from DATASET --root NEW --image-size 224` re-renders a
-  whole demo dataset through eval/demos.py (same episodes, no re-planning).
+  whole demo dataset through eval/collect.py (same episodes, no re-planning).
 - Rendering: `mujoco.Renderer` on the physics' own model/data, camera 0 (or a named camera) at the
   requested square size, with RenderConfig's shadow/reflection flags applied; closed explicitly.
 """
@@ -158,7 +158,7 @@ def replay_episode(
 ) -> dict[str, np.ndarray]:
     """Re-simulate an episode from its reset seed and recorded actions (the simulator is deterministic).
 
-    Returns arrays in the demo layout of eval/demos.py (frame t is the observation before action t):
+    Returns arrays in the demo layout of eval/collect.py (frame t is the observation before action t):
     `image.{camera}` (T, H, W, 3) uint8, `state` (T, D) flat observations, `action` (T, A), and the
     results of action t, `reward` (T,) and `success` (T,). So a dataset is re-rendered at another
     image size or camera without re-planning.
@@ -202,16 +202,14 @@ class DMControlSuite(Suite):
             raise KeyError(f"unknown dmcontrol task {task!r}; expected one of {list(TASKS)}")
         return DMControlEnv(task, cameras=("0",) if cameras is None else tuple(cameras), image_size=image_size, render=render)
 
-    def make_expert(self, env: TaskEnv, action_noise: float = 0.0) -> Expert:
-        """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml."""
+    def make_expert(self, env: TaskEnv, action_noise: float = 0.0, replay_from: str | None = None) -> Expert:
+        """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml;
+        with `replay_from` (a demo dataset, `rerender_dataset`), one that plays that dataset's actions."""
         from eval.experts.planner import PlanningExpert
-
-        import os
 
         if not isinstance(env, DMControlEnv):
             raise TypeError(f"the dmcontrol expert needs a DMControlEnv, got {type(env).__name__}")
         planner = PlanningExpert(env, action_noise=action_noise)
-        replay_from = os.environ.get(REPLAY_FROM_ENV)
         if replay_from:  # rerender_dataset: play the source dataset's actions
             return ReplayExpert(env, recorded_actions(replay_from), planner)
         return planner
@@ -220,7 +218,6 @@ class DMControlSuite(Suite):
 # --------------------------------------------------------------------------------------------
 # Re-rendering a demo dataset by replay (another image size or camera, no re-planning)
 # --------------------------------------------------------------------------------------------
-REPLAY_FROM_ENV = "STP_DMCONTROL_REPLAY_FROM"  # set by rerender_dataset; read by make_expert (also in workers)
 
 
 def recorded_actions(root: str | Path) -> dict[tuple[str, int], np.ndarray]:
@@ -278,7 +275,7 @@ def rerender_dataset(
     overwrite: bool = False,
 ) -> dict[str, Any]:
     """Write the demos of dataset `source` again at `root` with another image size / camera / render
-    settings, by replaying its recorded actions from its episode seeds through eval/demos.py."""
+    settings, by replaying its recorded actions from its episode seeds through eval/collect.py."""
     import json
     import os
 
@@ -298,24 +295,17 @@ def rerender_dataset(
     num_episodes = max(info["kept"] for info in summary["tasks"].values())
     base_seed = min(seeds)
     keep_failed = any(info["kept"] > round(info["expert_success_rate"] * info["attempted"]) for info in summary["tasks"].values())
-    previous = os.environ.get(REPLAY_FROM_ENV)
-    os.environ[REPLAY_FROM_ENV] = str(source)
-    try:
-        return collect_demos(
-            "dmcontrol", tasks, root, num_episodes=num_episodes, base_seed=base_seed,
-            cameras=tuple(spec["cameras"]) if cameras is None else tuple(cameras),
-            image_size=int(spec["image_size"]) if image_size is None else int(image_size),
-            render=(RenderConfig(**spec["render"]) if "render" in spec else RenderConfig(spec["shadows"], spec["reflections"]))
-            if render is None else render,
-            action_noise=float(spec["action_noise"]), horizon=int(spec["horizon"]),
-            stop_after_success=spec["stop_after_success"], workers=workers, keep_failed=keep_failed,
-            max_attempts=max(seeds) - base_seed + 1, overwrite=overwrite,
-        )
-    finally:
-        if previous is None:
-            os.environ.pop(REPLAY_FROM_ENV, None)
-        else:
-            os.environ[REPLAY_FROM_ENV] = previous
+    return collect_demos(
+        "dmcontrol", tasks, root, num_episodes=num_episodes, base_seed=base_seed,
+        cameras=tuple(spec["cameras"]) if cameras is None else tuple(cameras),
+        image_size=int(spec["image_size"]) if image_size is None else int(image_size),
+        render=(RenderConfig(**spec["render"]) if "render" in spec else RenderConfig(spec["shadows"], spec["reflections"]))
+        if render is None else render,
+        action_noise=float(spec["action_noise"]), horizon=int(spec["horizon"]),
+        stop_after_success=spec["stop_after_success"], workers=workers, keep_failed=keep_failed,
+        max_attempts=max(seeds) - base_seed + 1, overwrite=overwrite,
+        expert_options={"replay_from": str(Path(source).resolve())},
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
