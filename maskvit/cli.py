@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from maskvit.model import MaskViT, MaskViTConfig, load_maskvit, save_maskvit
+from maskvit.config import MaskViTRunConfig
+from maskvit.model import MaskViT, load_maskvit, save_maskvit
 from maskvit.metrics import LPIPS_NETS, fvd, i3d_features, i3d_frames, load_i3d, load_lpips, lpips_distance, psnr_ssim
 from maskvit.sim import VideoConfig, videos_or_collect
 from maskvit.tokenizer import (
@@ -35,90 +36,6 @@ from stp.data import DataConfig
 from stp.train import TrainConfig
 
 log = logging.getLogger("maskvit")
-
-
-@dataclass
-class DecodeConfig:
-    steps: int = 12
-    schedule: str = "cosine"
-    temperature: float = 4.5
-    top_p: float = 1.0
-
-
-@dataclass
-class PlanConfig:
-    """CEM visual MPC (MaskViT Table 6 values in gpu.yaml)."""
-
-    horizon: int = 10
-    samples: int = 256
-    iterations: int = 3
-    elite_fraction: float = 0.05
-    beta: float = 0.3  # noise correlation across time
-    last_step_weight: float = 10.0
-    replan_every: int = 3
-    decode_steps: int = 5
-    schedule: str = "cosine"  # Table 6
-    temperature: float = 0.0  # Gumbel noise while planning; 0 = deterministic predictions, so CEM ranks actions, not noise (Table 5 gives the planning model's RoboNet setting no temperature)
-    episode_steps: int = 15  # control steps per episode
-    episodes: int = 5
-    seed: int = 1000  # episode seeds seed, seed + 1, ...
-    init_std: float = 1.0  # initial action std (actions are in [-1, 1])
-    policies: list[str] = field(default_factory=lambda: ["maskvit_cem", "oracle_cem", "random"])  # see maskvit.plan.POLICIES
-    execute: str = "best"  # "best": the last CEM iteration's best sample (paper, A.2); "mean": the elites' mean
-    warm_start: bool = False  # start each replan from the previous plan shifted by replan_every (paper: no)
-
-    def validate(self) -> None:
-        if self.execute not in ("best", "mean"):
-            raise ValueError(f"plan.execute must be 'best' or 'mean', got {self.execute!r}")
-
-
-@dataclass
-class MetricsConfig:
-    """Weight files for LPIPS / FVD in `predict` (nothing is downloaded); unset -> "not computed"."""
-
-    lpips_weights: str | None = None  # torchvision backbone state dict, e.g. alexnet-owt-7be5be79.pth
-    lpips_net: str = "alex"  # alex | vgg | squeeze (the lpips package's bundled linear layers)
-    i3d_weights: str | None = None  # the I3D TorchScript file i3d_torchscript.pt
-
-    def validate(self) -> None:
-        if self.lpips_net not in LPIPS_NETS:
-            raise ValueError(f"metrics.lpips_net must be one of {sorted(LPIPS_NETS)}, got {self.lpips_net!r}")
-
-
-@dataclass
-class MaskViTRunConfig:
-    run_dir: str = "runs/maskvit_cpu"
-    frames_from: str = "videos"  # "videos" (random-action sim videos) or "data" (stp.data sources)
-    videos: VideoConfig = field(default_factory=VideoConfig)
-    held_out_episodes: int = 8  # evaluation videos, seeds after the training ones
-    data: DataConfig | None = None  # frames_from: data -> training clips (e.g. LeRobot demos with with_actions)
-    heldout_data: DataConfig | None = None  # frames_from: data -> held-out clips for predict
-    tokenizer: TokenizerConfig = field(default_factory=TokenizerConfig)
-    tokenizer_train: TrainConfig = field(default_factory=TrainConfig)  # the tokenizer's loop (settings in gpu.yaml)
-    model: MaskViTConfig = field(default_factory=MaskViTConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-    decode: DecodeConfig = field(default_factory=DecodeConfig)
-    plan: PlanConfig = field(default_factory=PlanConfig)
-    metrics: MetricsConfig = field(default_factory=MetricsConfig)
-    threads: int = 1  # intra-op threads (on a shared 2-core machine one thread is fastest)
-
-    def validate(self) -> None:
-        if self.frames_from not in ("videos", "data"):
-            raise ValueError(f"frames_from must be 'videos' or 'data', got {self.frames_from!r}")
-        if self.frames_from == "data" and self.data is None:
-            raise ValueError("frames_from: data needs a data: block (stp.data DataConfig)")
-        if self.tokenizer.image_size != self.videos.image_size and self.frames_from == "videos":
-            raise ValueError(f"tokenizer.image_size {self.tokenizer.image_size} != videos.image_size {self.videos.image_size}")
-        if self.model.codebook_size != self.tokenizer.codebook_size:
-            raise ValueError(f"model.codebook_size {self.model.codebook_size} != tokenizer.codebook_size {self.tokenizer.codebook_size}")
-        if self.model.grid != self.tokenizer.grid_size:
-            raise ValueError(f"model.grid {self.model.grid} != tokenizer grid {self.tokenizer.grid_size} (image_size / downsampling)")
-        if self.model.frames > self.videos.frames and self.frames_from == "videos":
-            raise ValueError(f"model.frames {self.model.frames} > videos.frames {self.videos.frames}")
-        self.tokenizer.validate()
-        self.model.validate()
-        self.metrics.validate()
-        self.plan.validate()
 
 
 # --------------------------------------------------------------------------------------------
@@ -303,8 +220,9 @@ def step_plan(cfg: MaskViTRunConfig, checkpoint: str | None) -> list[dict]:
     model = tokenizer = None
     if "maskvit_cem" in cfg.plan.policies:
         model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
-    return evaluate_planning(model, tokenizer, cfg.videos, cfg.plan, run_path(cfg, "plan_results.jsonl"),
-                             cfg.plan.schedule, cfg.plan.temperature)
+    elif "oracle_tokenizer_cem" in cfg.plan.policies:
+        tokenizer = step_tokenizer(cfg)
+    return evaluate_planning(model, tokenizer, cfg.videos, cfg.plan, run_path(cfg, "plan_results.jsonl"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -334,10 +252,12 @@ def _run(args: argparse.Namespace) -> int:
                                out=args.out, shuffle_actions=args.shuffle_actions)
         print(json.dumps({k: results[k] for k in ("maskvit", "copy_last_frame", "tokenizer_reconstruction", "lpips", "fvd")}, indent=2))
     elif args.step == "plan":
-        records = step_plan(cfg, args.checkpoint)
-        for policy in sorted({r["policy"] for r in records}):
-            rs = [r for r in records if r["policy"] == policy]
-            print(f"{policy}: success {sum(r['success'] for r in rs)}/{len(rs)}, mean final distance {np.mean([r['final_distance'] for r in rs]):.3f} m")
+        from maskvit.plan import summarize
+
+        for policy, row in summarize(step_plan(cfg, args.checkpoint)).items():
+            (s, s_lo, s_hi), (d, d_lo, d_hi) = row["success"], row["final_distance"]
+            print(f"{policy}: success {s:.0%} [{s_lo:.0%}, {s_hi:.0%}] of {row['episodes']} episodes, "
+                  f"mean final distance {d:.3f} m [{d_lo:.3f}, {d_hi:.3f}]")
     return 0
 
 
@@ -354,7 +274,8 @@ def register(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=text, description=text)
         p.add_argument("--config", default="maskvit/cpu", help="config under configs/ or a YAML path (default maskvit/cpu)")
         p.add_argument("overrides", nargs="*", help="dotted overrides, e.g. train.max_steps=100")
-        p.add_argument("--force", action="store_true", help="redo the step even if its output exists")
+        if name in ("tokenizer", "train"):
+            p.add_argument("--force", action="store_true", help="redo the step even if its output exists")
         if name in ("predict", "plan"):
             p.add_argument("--checkpoint", default=None, help="a MaskViT .safetensors (default: run_dir/maskvit.safetensors)")
         if name == "predict":

@@ -66,8 +66,19 @@ def top_p_filter(logits: torch.Tensor, top_p: float) -> torch.Tensor:
 
 
 def sample_tokens(logits: torch.Tensor, sample_temperature: float, top_p: float, generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sample one id per position; returns (ids, log-probability of each sampled id)."""
-    logits = top_p_filter(logits.float() / max(sample_temperature, 1e-6), top_p)
+    """One id per position; returns (ids, log-probability of each id under the unscaled softmax for argmax).
+
+    sample_temperature > 0: sampled from softmax(logits / sample_temperature) (top-p filtered);
+    sample_temperature = 0: the argmax id (deterministic; the planner's choice, so that CEM ranks
+    actions, not sampling noise).
+    """
+    if sample_temperature < 0:
+        raise ValueError(f"sample_temperature must be >= 0, got {sample_temperature}")
+    if sample_temperature == 0:
+        logp = logits.float().log_softmax(-1)
+        ids = logp.argmax(-1)
+        return ids, logp.gather(-1, ids.unsqueeze(-1)).squeeze(-1)
+    logits = top_p_filter(logits.float() / sample_temperature, top_p)
     logp = logits.log_softmax(-1)
     flat = logp.exp().reshape(-1, logp.shape[-1])
     ids = torch.multinomial(flat, 1, generator=generator).reshape(logp.shape[:-1])

@@ -252,8 +252,12 @@ class MaskViT(nn.Module):
         temperature: float = 4.5,
         top_p: float = 1.0,
         generator: torch.Generator | None = None,
+        sample_temperature: float = 1.0,
     ) -> tuple[torch.Tensor, dict]:
-        """Predict the non-context frames of `tokens` (B, T, h, w); context frames are read, the rest ignored."""
+        """Predict the non-context frames of `tokens` (B, T, h, w); context frames are read, the rest ignored.
+
+        `temperature` scales the Gumbel noise on confidences; `sample_temperature` the token draw
+        (0: argmax ids; with temperature 0 too, the prediction is deterministic)."""
         B, T, H, W = tokens.shape
         start = self._masked_video(tokens).reshape(B, -1)
 
@@ -261,9 +265,9 @@ class MaskViT(nn.Module):
             return self.logits(flat.reshape(B, T, H, W), actions).reshape(B, T * H * W, -1)
 
         if method == "iterative":
-            out, info = iterative_decode(logits_fn, start, self.mask_id, steps, schedule, temperature, top_p=top_p, generator=generator)
+            out, info = iterative_decode(logits_fn, start, self.mask_id, steps, schedule, temperature, sample_temperature, top_p, generator)
         elif method == "autoregressive":
-            out, info = autoregressive_decode(logits_fn, start, self.mask_id, top_p=top_p, generator=generator)
+            out, info = autoregressive_decode(logits_fn, start, self.mask_id, sample_temperature, top_p, generator)
         else:
             raise ValueError(f"unknown decoding method {method!r}; expected 'iterative' or 'autoregressive'")
         return out.reshape(B, T, H, W), info

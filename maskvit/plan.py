@@ -10,9 +10,12 @@ then it replans from the initial distribution (the paper's rule; `execute: mean`
 `warm_start: true` are the common alternative of executing the elites' mean and starting the
 next round from the shifted plan).
 
-The goal image is the camera image of the same seeded scene with the arm at the goal, obtained by
-running the suite's scripted expert until success. A random Gaussian policy (the paper's baseline)
-runs on the same seeds.
+The goal image is the camera image of the same seeded scene with the tool centre at the goal
+(within `goal_tolerance`, well inside the 5 cm success region). Policies run on the same seeds form
+an attribution ladder: `oracle_cem` (the same CEM and cost on true simulator rollouts: what planner
+and cost reach with a perfect model) -> `oracle_tokenizer_cem` (those rollouts' frames passed
+through the tokenizer: what the tokenizer alone loses) -> `maskvit_cem` (MaskViT's predictions),
+plus a random Gaussian policy (the paper's baseline).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from maskvit.sim import VideoConfig, frame_of, make_env, step_env
+from maskvit.sim import VideoConfig, approach_action, frame_of, goal_distance, make_env, step_env
 from maskvit.tokenizer import to_model_range
 
 
@@ -82,52 +85,77 @@ def pixel_cost(frames: torch.Tensor, goal: torch.Tensor, last_step_weight: float
     return (per_step * weights).sum(-1)
 
 
+def to_frames(images) -> torch.Tensor:
+    """uint8 (..., H, W, 3) numpy images -> float (..., 3, H, W) in [-1, 1]."""
+    return to_model_range(torch.from_numpy(np.ascontiguousarray(images)))
+
+
 class VisualCost:
-    """Predict H frames for (M, H, A) action sequences from the current frame; pixel L2 to the goal."""
+    """Predict H frames for (M, H, A) action sequences from the last context frames; pixel L2 to the goal.
+
+    With c = model.cfg.context_frames, the model sees the last c observed frames and the c - 1
+    actions taken between them, then the H = frames - c planned actions (action t is taken at frame
+    t). `sample_temperature` 0 decodes argmax ids (with `temperature` 0: deterministic predictions,
+    so CEM ranks actions, not sampling noise); above 0 token ids are sampled, and the cost is the
+    mean over `draws` predictions.
+    """
 
     def __init__(self, model, tokenizer, decode_steps: int, last_step_weight: float, generator: torch.Generator | None = None,
-                 schedule: str = "cosine", temperature: float = 4.5):
+                 schedule: str = "cosine", temperature: float = 0.0, sample_temperature: float = 0.0, draws: int = 1):
         self.model, self.tokenizer = model.eval(), tokenizer.eval()
-        self.schedule, self.temperature = schedule, temperature
+        self.schedule, self.temperature, self.sample_temperature, self.draws = schedule, temperature, sample_temperature, draws
         self.decode_steps, self.last_step_weight, self.generator = decode_steps, last_step_weight, generator
         self.context_tokens: torch.Tensor | None = None
+        self.context_actions: torch.Tensor | None = None
         self.goal: torch.Tensor | None = None
 
-    def set_state(self, frame: np.ndarray, goal: np.ndarray) -> None:
-        x = to_model_range(torch.from_numpy(np.ascontiguousarray(frame))[None])
-        self.context_tokens = self.tokenizer.encode(x)  # (1, h, w)
-        self.goal = to_model_range(torch.from_numpy(np.ascontiguousarray(goal)))
+    def set_state(self, frames: list[np.ndarray], actions: list[np.ndarray], goal: np.ndarray) -> None:
+        """The last c frames (oldest first), the c - 1 actions taken between them, and the goal image."""
+        c = self.model.cfg.context_frames
+        if len(frames) < c or len(actions) < c - 1:
+            raise ValueError(f"MaskViT planning needs the last {c} frames and {c - 1} actions, got {len(frames)} and {len(actions)}")
+        self.context_tokens = self.tokenizer.encode(to_frames(np.stack(frames[len(frames) - c :])))  # (c, h, w)
+        self.context_actions = torch.from_numpy(np.stack(actions[len(actions) - (c - 1) :])).float() if c > 1 else None
+        self.goal = to_frames(goal)
 
     @torch.no_grad()
     def __call__(self, actions: torch.Tensor) -> torch.Tensor:
         M, H, A = actions.shape
-        T = self.model.cfg.frames
-        if H != T - 1:
-            raise ValueError(f"plan horizon {H} must equal the model's frames - 1 = {T - 1} (one context frame)")
+        T, c = self.model.cfg.frames, self.model.cfg.context_frames
+        if H != T - c:
+            raise ValueError(f"plan horizon {H} must equal the model's frames - context_frames = {T} - {c} = {T - c}")
         tokens = torch.full((M, T, *self.context_tokens.shape[-2:]), self.model.mask_id, dtype=torch.long)
-        tokens[:, 0] = self.context_tokens
-        acts = torch.cat([actions, torch.zeros(M, 1, A)], dim=1)  # action t is taken at frame t; none after the last
-        pred, _ = self.model.predict(tokens, acts, steps=self.decode_steps, schedule=self.schedule,
-                                    temperature=self.temperature, generator=self.generator)
-        frames = self.tokenizer.decode(pred[:, 1:].flatten(0, 1)).reshape(M, H, 3, *self.goal.shape[-2:])
-        return pixel_cost(frames, self.goal, self.last_step_weight)
+        tokens[:, :c] = self.context_tokens
+        acts = [actions, torch.zeros(M, 1, A)]  # no action after the last frame
+        if self.context_actions is not None:
+            acts.insert(0, self.context_actions.expand(M, -1, -1))
+        acts = torch.cat(acts, dim=1)
+        costs = torch.zeros(M)
+        for _ in range(self.draws):
+            pred, _ = self.model.predict(tokens, acts, steps=self.decode_steps, schedule=self.schedule, temperature=self.temperature,
+                                        generator=self.generator, sample_temperature=self.sample_temperature)
+            frames = self.tokenizer.decode(pred[:, c:].flatten(0, 1)).reshape(M, H, 3, *self.goal.shape[-2:])
+            costs += pixel_cost(frames, self.goal, self.last_step_weight)
+        return costs / self.draws
 
 
 class SimulatorCost:
     """The same pixel cost with the true simulator in place of MaskViT (an oracle predictor).
 
     CEM with this cost shows what the planner, the cost and the budget can reach with perfect
-    predictions, which separates planner errors from model errors.
+    predictions, which separates planner errors from model errors. With a `tokenizer`, every
+    rollout frame is encoded and decoded first: the oracle sees what a perfect MaskViT would
+    predict through this tokenizer (the ladder's middle rung).
     """
 
-    def __init__(self, env, action_repeat: int, last_step_weight: float):
-        self.env, self.action_repeat, self.last_step_weight = env, action_repeat, last_step_weight
+    def __init__(self, env, action_repeat: int, last_step_weight: float, tokenizer=None):
+        self.env, self.action_repeat, self.last_step_weight, self.tokenizer = env, action_repeat, last_step_weight, tokenizer
         self.start = None
         self.goal: torch.Tensor | None = None
 
-    def set_state(self, frame: np.ndarray, goal: np.ndarray) -> None:
+    def set_state(self, frames: list[np.ndarray], actions: list[np.ndarray], goal: np.ndarray) -> None:
         self.start = self.env.snapshot()
-        self.goal = to_model_range(torch.from_numpy(np.ascontiguousarray(goal)))
+        self.goal = to_frames(goal)
 
     @torch.no_grad()
     def __call__(self, actions: torch.Tensor) -> torch.Tensor:
@@ -139,48 +167,53 @@ class SimulatorCost:
                 rollouts.append(np.stack(frames))
         finally:
             self.env.restore(self.start)
-        frames = to_model_range(torch.from_numpy(np.stack(rollouts)).flatten(0, 1)).reshape(*actions.shape[:2], *self.goal.shape)
-        return pixel_cost(frames, self.goal, self.last_step_weight)
+        frames = to_frames(np.stack(rollouts)).flatten(0, 1)
+        if self.tokenizer is not None:
+            frames = torch.cat([self.tokenizer.decode(self.tokenizer.encode(f)) for f in frames.split(256)])
+        return pixel_cost(frames.reshape(*actions.shape[:2], *self.goal.shape), self.goal, self.last_step_weight)
 
 
-def goal_image(env, suite_name: str, seed: int, repeat: int, max_steps: int = 300) -> tuple[np.ndarray, bool]:
-    """The camera image of scene `seed` with the arm at the goal (scripted expert until success)."""
-    from eval.suites import get_suite
+def goal_image(env, seed: int, repeat: int, tolerance: float = 0.01, max_steps: int = 100) -> tuple[np.ndarray, float]:
+    """The camera image of scene `seed` with the tool centre within `tolerance` of the target.
 
-    expert = get_suite(suite_name).make_expert(env)
-    obs = env.reset(seed)
-    expert.reset(seed)
-    for _ in range(max_steps):
-        obs, _, _, _ = env.step(expert.act(obs))
-        if obs.success:
-            break
-    frame = frame_of(obs)
-    return frame, bool(obs.success)
-
-
-def hand_goal_distance(env) -> float:
-    """MetaWorld reach: the distance its success test uses (gripper tool centre to target, success <= 5 cm).
-
-    Not the observation's hand position, which is the end-effector body about 4.5 cm above the tool centre.
+    MetaWorld reach: `approach_action` steers the tool centre, the point the success test measures
+    (the scripted expert steers the hand body, whose goal state leaves the tool centre 4.9-5.0 cm
+    from the target: on the success boundary). Returns (image, the goal state's distance).
     """
-    return float(np.linalg.norm(env.env.tcp_center - env.env._target_pos))
+    obs = env.reset(seed)
+    for _ in range(max_steps):
+        if goal_distance(env) <= tolerance:
+            break
+        obs, _ = step_env(env, approach_action(env), repeat)
+    distance = goal_distance(env)
+    if distance > tolerance:
+        raise RuntimeError(f"goal image of seed {seed}: the tool centre stays {distance:.3f} m from the target after {max_steps} steps")
+    return frame_of(obs), distance
+
+
+hand_goal_distance = goal_distance  # the name earlier versions used
 
 
 def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_cfg: VideoConfig,
                 cost: VisualCost | SimulatorCost | None, rng: np.random.Generator, generator) -> dict:
-    """One episode of `policy` ("random", or CEM with `cost`) from reset seed `seed`."""
+    """One episode of `policy` ("random", or CEM with `cost`) from reset seed `seed`.
+
+    The context history starts with the first frame repeated and zero actions (the paper executes
+    one fixed initial action instead, A.2).
+    """
     obs = env.reset(seed)
+    A = env.action_dim
+    frames, actions = [frame_of(obs)] * 2, [np.zeros(A, np.float32)]
     success_any = False
     plan: torch.Tensor | None = None
     t0 = time.perf_counter()
-    A = env.action_dim
     for step in range(plan_cfg.episode_steps):
         k = step % plan_cfg.replan_every
         if policy == "random":
             action = np.clip(rng.normal(0.0, plan_cfg.init_std, size=A), -1, 1).astype(np.float32)
         else:
             if k == 0:
-                cost.set_state(frame_of(obs), goal)
+                cost.set_state(frames, actions, goal)
                 start = None  # the initial distribution (mean 0, std init_std), as the paper
                 if plan_cfg.warm_start and plan is not None:
                     start = torch.cat([plan[plan_cfg.replan_every :], torch.zeros(plan_cfg.replan_every, A)])[: plan_cfg.horizon]
@@ -189,22 +222,37 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
                 plan = best if plan_cfg.execute == "best" else mean
             action = plan[k].numpy().astype(np.float32)
         obs, succ = step_env(env, action, video_cfg.action_repeat)
+        frames, actions = [*frames[-7:], frame_of(obs)], [*actions[-7:], action]
         success_any = success_any or succ
     return {
         "policy": policy, "seed": seed, "success": bool(obs.success), "success_any": success_any,
-        "final_distance": hand_goal_distance(env), "wall_s": time.perf_counter() - t0,
+        "final_distance": goal_distance(env), "wall_s": time.perf_counter() - t0,
     }
 
 
-POLICIES = ("maskvit_cem", "oracle_cem", "random")
+POLICIES = ("maskvit_cem", "oracle_tokenizer_cem", "oracle_cem", "random")
 
 
-def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, results_path: str | Path,
-                      schedule: str = "cosine", temperature: float = 4.5) -> list[dict]:
+def summarize(records: list[dict]) -> dict[str, dict]:
+    """Per policy: episodes, success and reached rates and mean final distance, each with a 95%
+    bootstrap interval over episodes (eval.report.bootstrap_mean)."""
+    from eval.report import bootstrap_mean
+
+    out = {}
+    for policy in [p for p in POLICIES if any(r["policy"] == p for r in records)]:
+        rs = sorted((r for r in records if r["policy"] == policy), key=lambda r: r["seed"])
+        row = {"episodes": len(rs), "seeds": [r["seed"] for r in rs]}
+        for key in ("success", "success_any", "final_distance"):
+            row[key] = bootstrap_mean([np.array([float(r[key]) for r in rs])])
+        out[policy] = row
+    return out
+
+
+def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, results_path: str | Path) -> list[dict]:
     """Each of `plan_cfg.policies` on `plan_cfg.episodes` seeds; results appended to JSONL (resumable).
 
-    maskvit_cem: CEM over MaskViT predictions; oracle_cem: the same CEM and cost over simulated
-    rollouts; random: Gaussian actions.
+    maskvit_cem: CEM over MaskViT predictions; oracle_tokenizer_cem: over simulated rollouts seen
+    through the tokenizer; oracle_cem: over simulated rollouts; random: Gaussian actions.
     """
     unknown = set(plan_cfg.policies) - set(POLICIES)
     if unknown:
@@ -212,10 +260,13 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
     results_path = Path(results_path)
     settings = {"task": f"{video_cfg.suite}/{video_cfg.task}", "camera": video_cfg.camera, "steps": plan_cfg.episode_steps,
                 "samples": plan_cfg.samples, "horizon": plan_cfg.horizon, "iterations": plan_cfg.iterations,
-                "execute": plan_cfg.execute, "warm_start": plan_cfg.warm_start}
-    model_settings = {"decode_steps": plan_cfg.decode_steps, "schedule": schedule, "temperature": temperature}
+                "execute": plan_cfg.execute, "warm_start": plan_cfg.warm_start, "goal_tolerance": plan_cfg.goal_tolerance}
+    model_settings = {"decode_steps": plan_cfg.decode_steps, "schedule": plan_cfg.schedule, "temperature": plan_cfg.temperature,
+                      "prediction": plan_cfg.prediction, "cost_draws": plan_cfg.cost_draws}
 
     def settings_of(policy: str) -> dict:
+        if policy == "random":
+            return {k: settings[k] for k in ("task", "camera", "steps", "goal_tolerance")}
         return {**settings, **model_settings} if policy == "maskvit_cem" else settings
 
     done = []
@@ -229,18 +280,22 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
     seen = {(r["policy"], r["seed"]) for r in done}
     env = make_env(video_cfg)
     costs = {"random": None, "oracle_cem": SimulatorCost(env, video_cfg.action_repeat, plan_cfg.last_step_weight)}
+    if "oracle_tokenizer_cem" in plan_cfg.policies:
+        costs["oracle_tokenizer_cem"] = SimulatorCost(env, video_cfg.action_repeat, plan_cfg.last_step_weight, tokenizer)
     if "maskvit_cem" in plan_cfg.policies:
-        costs["maskvit_cem"] = VisualCost(model, tokenizer, plan_cfg.decode_steps, plan_cfg.last_step_weight, None, schedule, temperature)
+        sample_temperature = 0.0 if plan_cfg.prediction == "argmax" else 1.0
+        costs["maskvit_cem"] = VisualCost(model, tokenizer, plan_cfg.decode_steps, plan_cfg.last_step_weight, None, plan_cfg.schedule,
+                                          plan_cfg.temperature, sample_temperature, plan_cfg.cost_draws)
     records = list(done)
     try:
         jobs = [(p, plan_cfg.seed + i) for i in range(plan_cfg.episodes) for p in plan_cfg.policies]
         for policy, seed in tqdm([j for j in jobs if j not in seen], desc="visual MPC"):
-            goal, reached = goal_image(env, video_cfg.suite, seed, video_cfg.action_repeat)
+            goal, goal_dist = goal_image(env, seed, video_cfg.action_repeat, plan_cfg.goal_tolerance)
             generator = torch.Generator().manual_seed(seed)  # each episode reproducible on its own (resume, policy subsets)
             if policy == "maskvit_cem":
                 costs[policy].generator = generator
             record = run_episode(env, policy, seed, goal, plan_cfg, video_cfg, costs[policy], np.random.default_rng(seed), generator)
-            record.update({"goal_reached_by_expert": reached, **settings_of(policy)})
+            record.update({"goal_distance": goal_dist, **settings_of(policy)})
             results_path.parent.mkdir(parents=True, exist_ok=True)
             with results_path.open("a") as f:
                 f.write(json.dumps(record) + "\n")

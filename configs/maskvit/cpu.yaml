@@ -11,6 +11,8 @@ videos:
   episodes: 256
   frames: 6
   warmup_steps: 10  # clips start anywhere in the first 10 of a 15-step planning episode's control steps
+  approach_fraction: 0.5  # half the videos are noisy approaches to the goal: states near it, where planning ends
+  approach_noise: 0.3
 held_out_episodes: 8
 tokenizer:
   channels: [16, 32, 32]
@@ -59,4 +61,5 @@ plan:
   # the simulator oracle 0/5 successes, executing the elites' mean with warm starts 2/5 (docs/maskvit.md).
   execute: mean
   warm_start: true
-  episodes: 5
+  prediction: argmax
+  episodes: 20
