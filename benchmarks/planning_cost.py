@@ -3,10 +3,10 @@
     OMP_NUM_THREADS=1 .venv/bin/python benchmarks/planning_cost.py [--cameras top_cap2 corner ...] [--seeds 4]
 
 For each reset seed of MetaWorld `reach` (the planning seeds 1000, 1001, ...), the goal image is
-rendered as `stp maskvit plan` renders it (the scripted expert's success state); then random-action
+rendered as `stp maskvit plan` renders it (the tool centre within 1 cm of the target); then random-action
 episodes (actions uniform in the box, held 8 physics steps, as the random videos) visit states
 whose pixel cost (mean squared error to the goal image in [-1, 1], the planner's per-frame cost)
-and true hand-goal distance are recorded every 4 physics steps (one control step). A camera whose
+and true tool-centre-to-goal distance are recorded every 4 physics steps (one control step). A camera whose
 Spearman correlation is not clearly positive gives a cost that a perfect planner cannot use.
 """
 
@@ -20,14 +20,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
-from maskvit.plan import goal_image, hand_goal_distance  # noqa: E402
-from maskvit.sim import VideoConfig, frame_of, make_env, step_env  # noqa: E402
+from maskvit.plan import goal_image  # noqa: E402
+from maskvit.sim import VideoConfig, frame_of, goal_distance, make_env, step_env  # noqa: E402
 
 
 def cost_distance_correlation(camera: str, seed: int, episodes: int, steps: int, image_size: int) -> float:
     env = make_env(VideoConfig(task="reach", camera=camera, image_size=image_size))
     try:
-        goal, _ = goal_image(env, "metaworld", seed, repeat=4)
+        goal, _ = goal_image(env, seed, repeat=4)
         goal = goal.astype(np.float32) / 127.5 - 1
         rng = np.random.default_rng(seed)
         distances, costs = [], []
@@ -38,7 +38,7 @@ def cost_distance_correlation(camera: str, seed: int, episodes: int, steps: int,
                     action = rng.uniform(env.action_low, env.action_high).astype(np.float32)
                 obs, _ = step_env(env, action, 4)
                 frame = frame_of(obs).astype(np.float32) / 127.5 - 1
-                distances.append(hand_goal_distance(env))
+                distances.append(goal_distance(env))
                 costs.append(float(((frame - goal) ** 2).mean()))
         return float(spearmanr(distances, costs)[0])
     finally:

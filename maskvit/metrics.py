@@ -173,3 +173,45 @@ def fvd(pred_features: np.ndarray, truth_features: np.ndarray) -> dict:
         record["warning"] = f"FVD from {n} videos (under {MIN_FVD_VIDEOS}): very noisy, not comparable to published values"
         log.warning(record["warning"])
     return record
+
+
+# --------------------------------------------------------------------------------------------
+# All metrics of a prediction run (what `stp maskvit predict` writes to metrics.json)
+# --------------------------------------------------------------------------------------------
+def prediction_metrics(truth_u8: np.ndarray, predictions: dict[str, np.ndarray], future: np.ndarray, lpips_model=None,
+                       i3d=None, lpips_net: str = "alex", lpips_weights: str | None = None, i3d_weights: str | None = None,
+                       device: str | torch.device = "cpu") -> dict:
+    """Metrics of each row of `predictions` (name -> uint8 (N, F, H, W, 3) frames at the clip's `future` indices)
+    against the true clips `truth_u8` (N, T, H, W, 3): PSNR / SSIM over all predicted frames, LPIPS with
+    `lpips_model`, FVD with `i3d` over whole clips (true context frames + the row's frames, the BAIR
+    protocol), per-step PSNR of the "maskvit" and "copy_last_frame" rows; LPIPS / FVD are "not
+    computed" without their weight files (never a proxy under their names)."""
+    flat = lambda a: a.reshape(-1, *a.shape[-3:])  # noqa: E731
+    truth_f = flat(truth_u8[:, future])
+    results: dict = {}
+    fvd_record: dict = {}
+    if i3d is not None:
+        truth_features = i3d_features(truth_u8, i3d, device=device)
+    for name, frames in predictions.items():
+        p, s = psnr_ssim(flat(frames), truth_f)
+        results[name] = {"psnr": p, "ssim": s}
+        if lpips_model is not None:
+            results[name]["lpips"] = lpips_distance(flat(frames), truth_f, lpips_model)
+        if i3d is not None:
+            clip = truth_u8.copy()
+            clip[:, future] = frames
+            fvd_record = fvd(i3d_features(clip, i3d, device=device), truth_features)
+            results[name]["fvd"] = fvd_record.pop("value")  # the rest (num_videos, warning) is the same for every row
+    results["per_step_psnr"] = {
+        name: [psnr_ssim(predictions[name][:, k], truth_u8[:, t])[0] for k, t in enumerate(future)]
+        for name in ("maskvit", "copy_last_frame") if name in predictions
+    }
+    arch, file_name, _ = LPIPS_NETS[lpips_net]
+    results["lpips"] = ({"net": lpips_net, "version": "0.1", "weights": lpips_weights, "over": "predicted frames, mean"}
+                        if lpips_model is not None else
+                        f"not computed: set metrics.lpips_weights=<torchvision {arch} state dict, e.g. {file_name}> (net: metrics.lpips_net)")
+    T = int(truth_u8.shape[1])
+    results["fvd"] = ({"weights": i3d_weights, "frames": T, "i3d_frames": i3d_frames(T), "over": "whole clips: true context + predicted frames",
+                       **fvd_record}
+                      if i3d is not None else "not computed: set metrics.i3d_weights=<the I3D TorchScript file i3d_torchscript.pt>")
+    return results

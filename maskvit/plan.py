@@ -191,9 +191,6 @@ def goal_image(env, seed: int, repeat: int, tolerance: float = 0.01, max_steps: 
     return frame_of(obs), distance
 
 
-hand_goal_distance = goal_distance  # the name earlier versions used
-
-
 def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_cfg: VideoConfig,
                 cost: VisualCost | SimulatorCost | None, rng: np.random.Generator, generator) -> dict:
     """One episode of `policy` ("random", or CEM with `cost`) from reset seed `seed`.

@@ -464,7 +464,7 @@ def test_gpu_profile_builds_and_takes_a_training_step():
     """
     from dataclasses import replace
 
-    from maskvit.cli import MaskViTRunConfig
+    from maskvit.config import MaskViTRunConfig
     from stp.config import load_config
 
     cfg = load_config(MaskViTRunConfig, "maskvit/gpu")
@@ -578,14 +578,36 @@ def test_oracle_cem_moves_the_arm_towards_a_goal_frame():
 
 
 def test_reported_distance_is_the_one_reach_success_uses():
-    from maskvit.plan import goal_image, hand_goal_distance
+    from maskvit.sim import goal_distance, step_env
 
     env = _reach_env()
     try:
         env.reset(3)
-        assert hand_goal_distance(env) > 0.05
-        _, reached = goal_image(env, "metaworld", 3, repeat=4)
-        assert reached and hand_goal_distance(env) <= 0.05
+        assert goal_distance(env) > 0.05
+        assert not step_env(env, np.zeros(4, np.float32), 1)[0].success
+        # the env's success flag switches exactly where this distance crosses 5 cm
+        env.reset(3)
+        from maskvit.sim import approach_action
+
+        for _ in range(40):
+            obs, _ = step_env(env, approach_action(env, gain=2.0), 1)
+            assert obs.success == (goal_distance(env) <= 0.05)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003, 1004, 1005])
+def test_goal_image_has_the_tool_centre_well_inside_the_success_region(seed):
+    """Issue 17: the scripted expert's goal state leaves the tool centre 4.9-5.0 cm from the target (the
+    success boundary); the goal image must show a state well inside it, and be rendered from that state."""
+    from maskvit.plan import goal_image
+    from maskvit.sim import frame_of, goal_distance
+
+    env = _reach_env()
+    try:
+        frame, distance = goal_image(env, seed, repeat=4, tolerance=0.01)
+        assert distance <= 0.01 and distance == pytest.approx(goal_distance(env))
+        assert np.array_equal(frame, frame_of(env.restore(env.snapshot())))  # the image of the state it reports
     finally:
         env.close()
 
@@ -607,12 +629,15 @@ def test_random_videos_warm_up_and_refuse_stale_files(tmp_path):
 
 
 def test_unknown_planning_policy_is_a_clear_error(tmp_path):
-    from maskvit.cli import PlanConfig
+    from maskvit.config import MaskViTRunConfig, PlanConfig
     from maskvit.plan import evaluate_planning
     from maskvit.sim import VideoConfig
+    from stp.config import ConfigError, load_config
 
     with pytest.raises(ValueError, match="plan.policies: unknown \\['mpc'\\]"):
         evaluate_planning(None, None, VideoConfig(), PlanConfig(policies=["mpc"]), tmp_path / "r.jsonl")
+    with pytest.raises(ConfigError, match="plan.policies: unknown \\['mpc'\\]"):
+        load_config(MaskViTRunConfig, "maskvit/cpu", ["plan.policies=[mpc]"])
 
 
 @pytest.mark.slow
@@ -643,10 +668,12 @@ def test_cli_pipeline_end_to_end(tmp_path):
     assert metrics["lpips"].startswith("not computed") and metrics["fvd"].startswith("not computed")
     assert (tmp_path / "predict" / "strip_000.png").is_file() and (tmp_path / "predict" / "video_000.gif").is_file()
     records = [_json.loads(line) for line in (tmp_path / "plan_results.jsonl").read_text().splitlines()]
-    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "oracle_cem", "random"]
+    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "oracle_cem", "oracle_tokenizer_cem", "random"]
+    assert all(r["goal_distance"] <= 0.01 for r in records)
+    assert [(r["prediction"], r["cost_draws"]) for r in records if r["policy"] == "maskvit_cem"] == [("argmax", 1)]
     # rerunning resumes: nothing is redone or appended
     assert main(["maskvit", "plan", *overrides]) == 0
-    assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 3
+    assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 4
     with pytest.raises(ValueError, match="other settings \\(samples: 4 there, 5 now\\)"):
         main(["maskvit", "plan", *overrides, "plan.samples=5"])
 
@@ -690,3 +717,67 @@ def test_cli_trains_on_stp_data_video_folders(tmp_path):
         assert main(["maskvit", step, *overrides]) == 0
     metrics = _json.loads((tmp_path / "run" / "predict" / "metrics.json").read_text())
     assert metrics["videos"] == 2 and metrics["frames"] == 3
+
+
+def _planning_model(context_frames: int = 1):
+    torch.manual_seed(0)
+    model = MaskViT(tiny_cfg(codebook_size=16, frames=4, grid=4, spatial_window=(1, 4, 4), spatiotemporal_window=(4, 2, 2),
+                             action_dim=4, context_frames=context_frames)).eval()
+    tokenizer = VQTokenizer(TokenizerConfig(image_size=16, channels=(8, 16, 16), latent_dim=8, codebook_size=16, codebook_dim=4))
+    tokenizer({"frames": torch.rand(8, 3, 16, 16) * 2 - 1})  # k-means initialises the codebook on the first batch
+    return model, tokenizer.eval()
+
+
+def test_argmax_planning_predictions_are_deterministic_and_sampled_costs_average_draws():
+    """Issue 17: with `prediction: argmax` (and no Gumbel noise) two generators give the same costs, so
+    CEM ranks actions; sampled ids differ between generators, and `draws` averages several predictions."""
+    from maskvit.plan import VisualCost
+
+    model, tokenizer = _planning_model()
+    rng = np.random.default_rng(0)
+    frame, goal = (rng.integers(0, 256, size=(16, 16, 3), dtype=np.uint8) for _ in range(2))
+    actions = torch.rand(6, 3, 4) * 2 - 1
+
+    def costs(seed: int, sample_temperature: float, draws: int = 1) -> torch.Tensor:
+        cost = VisualCost(model, tokenizer, decode_steps=2, last_step_weight=10.0, generator=torch.Generator().manual_seed(seed),
+                          temperature=0.0, sample_temperature=sample_temperature, draws=draws)
+        cost.set_state([frame], [], goal)
+        return cost(actions)
+
+    assert torch.equal(costs(0, 0.0), costs(1, 0.0))
+    assert not torch.equal(costs(0, 1.0), costs(1, 1.0))
+    # the mean over 3 draws is the mean of the 3 single-draw costs of the same generator stream
+    gen = torch.Generator().manual_seed(5)
+    single = VisualCost(model, tokenizer, 2, 10.0, gen, temperature=0.0, sample_temperature=1.0)
+    single.set_state([frame], [], goal)
+    expected = torch.stack([single(actions) for _ in range(3)]).mean(0)
+    assert torch.allclose(costs(5, 1.0, draws=3), expected, atol=1e-6)
+
+
+def test_planning_feeds_two_context_frames_and_the_action_between_them():
+    """A model with 2 context frames (Table 6's planner) sees the previous and the current frame, and the
+    previous action at the first position; the horizon is frames - context_frames."""
+    from maskvit.plan import VisualCost
+
+    model, tokenizer = _planning_model(context_frames=2)
+    seen = {}
+    predict = model.predict
+
+    def spy(tokens, actions, **kw):
+        seen.update(tokens=tokens.clone(), actions=actions.clone())
+        return predict(tokens, actions, **kw)
+
+    model.predict = spy
+    rng = np.random.default_rng(1)
+    previous, current, goal = (rng.integers(0, 256, size=(16, 16, 3), dtype=np.uint8) for _ in range(3))
+    cost = VisualCost(model, tokenizer, decode_steps=2, last_step_weight=10.0)
+    last_action = np.array([0.5, -0.5, 0.25, 0.0], np.float32)
+    cost.set_state([previous, current], [last_action], goal)
+    plan = torch.rand(3, 2, 4) * 2 - 1
+    assert cost(plan).shape == (3,)
+    codes = tokenizer.encode(torch.from_numpy(np.stack([previous, current])).permute(0, 3, 1, 2).float() / 127.5 - 1)
+    assert torch.equal(seen["tokens"][:, :2], codes.expand(3, -1, -1, -1))
+    assert torch.equal(seen["actions"][:, 0], torch.from_numpy(last_action).expand(3, -1))
+    assert torch.equal(seen["actions"][:, 1:3], plan) and not seen["actions"][:, 3].any()
+    with pytest.raises(ValueError, match="plan horizon 3 must equal the model's frames - context_frames = 4 - 2 = 2"):
+        cost(torch.rand(3, 3, 4))

@@ -165,7 +165,8 @@ def test_lpips_rejects_another_architecture_and_missing_files(tmp_path):
 def test_predict_writes_lpips_and_fvd_only_when_weights_are_given(tmp_path, alexnet_file, i3d_file):
     """An untrained toy model on 3 stored 32 px clips: numeric LPIPS / FVD rows with the weight files,
     the "not computed" strings naming the config keys without them."""
-    from maskvit.cli import MaskViTRunConfig, step_predict
+    from maskvit.config import MaskViTRunConfig
+    from maskvit.pipeline import step_predict
     from maskvit.model import MaskViT, save_maskvit
     from maskvit.tokenizer import VQTokenizer, to_model_range
     from stp.config import load_config
