@@ -455,36 +455,53 @@ def test_tiny_model_overfits_tiny_video_set():
     assert psnr(pred_frames, truth) > psnr(copy_last, truth) + 3.0
 
 
-@pytest.mark.slow
-def test_gpu_profile_builds_and_takes_a_training_step():
-    """configs/maskvit/gpu.yaml (Table 5, BAIR) loads, and its tokenizer and transformer run on 16-frame clips.
+def test_every_profile_validates_at_load_for_every_stage():
+    """Issue 17: the GPU profile crashed at planning time (frames 16, horizon 10) after training; load
+    now checks each stage's needs, planning included, and names the keys."""
+    from maskvit.config import MaskViTRunConfig
+    from stp.config import ConfigError, load_config
 
-    The transformer keeps every width and window of the profile (768 dim, 1x16x16 and 16x8x8) with
-    one block instead of six, so that a forward/backward fits this test's CPU budget.
-    """
-    from dataclasses import replace
+    for name in ("maskvit/cpu", "maskvit/gpu"):
+        cfg = load_config(MaskViTRunConfig, name)
+        assert cfg.plan.horizon == cfg.model.frames - cfg.model.context_frames
+    gpu = load_config(MaskViTRunConfig, "maskvit/gpu")
+    assert (gpu.model.frames, gpu.model.context_frames, gpu.model.depth, gpu.plan.horizon) == (12, 2, 8, 10)  # RoboNet column + Table 6
+    with pytest.raises(ConfigError, match="plan.horizon 10 != model.frames - model.context_frames = 16 - 2"):
+        load_config(MaskViTRunConfig, "maskvit/gpu", ["model.frames=16", "videos.frames=16", "model.spatiotemporal_window=[16,4,4]"])
+    with pytest.raises(ConfigError, match="plan.prediction must be 'argmax' or 'sample'"):
+        load_config(MaskViTRunConfig, "maskvit/cpu", ["plan.prediction=greedy"])
+    with pytest.raises(ConfigError, match="plan.cost_draws must be >= 1"):
+        load_config(MaskViTRunConfig, "maskvit/cpu", ["plan.cost_draws=3"])  # argmax is deterministic: one draw
+
+
+@pytest.mark.slow
+def test_gpu_profile_runs_every_stage(tmp_path):
+    """configs/maskvit/gpu.yaml runs one step of every stage: videos -> tokenizer -> transformer ->
+    predict -> plan (all four policies), at the profile's widths (192-channel VQ-GAN, 768-dim
+    transformer), clip length (12 = 2 context + 10), windows and planning horizon. Shrunk only so a CPU
+    runs it: one block instead of eight, one optimizer step per network, few videos, batches, samples."""
+    import json as _json
 
     from maskvit.config import MaskViTRunConfig
+    from maskvit.pipeline import step_plan, step_predict, step_tokenizer, step_train, step_videos
     from stp.config import load_config
 
-    cfg = load_config(MaskViTRunConfig, "maskvit/gpu")
-    assert (cfg.model.embed_dim, cfg.model.depth, cfg.model.frames) == (768, 6, 16)
-    assert tuple(cfg.model.spatiotemporal_window) == (16, 8, 8) and cfg.decode.steps == 18
-    torch.manual_seed(0)
-    tokenizer = VQTokenizer(cfg.tokenizer)
-    frames = torch.rand(4, 3, 64, 64) * 2 - 1  # 4 x 256 latents: enough for k-means over K = 1024 codes
-    recon_loss = tokenizer({"frames": frames})["loss"]
-    recon_loss.backward()
-    assert math.isfinite(recon_loss.item())
-    with torch.no_grad():
-        codes = tokenizer.eval().encode(frames)
-    assert codes.shape == (4, 16, 16) and int(codes.max()) < 1024
-    model = MaskViT(replace(cfg.model, depth=1))
-    batch = {"tokens": torch.randint(0, 1024, (1, 16, 16, 16)), "actions": torch.rand(1, 16, 4) * 2 - 1}
-    out = model(batch)
-    out["loss"].backward()
-    assert math.isfinite(out["loss"].item()) and abs(out["loss"].item() - math.log(1024)) < 1.5  # ~uniform at init
-    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+    shrink = [
+        f"run_dir={tmp_path}", "videos.episodes=4", "held_out_episodes=2",
+        "tokenizer_train.batch_size=4", "tokenizer_train.max_steps=1", "model.depth=1", "train.batch_size=2", "train.max_steps=1",
+        "train.optim.warmup_steps=0", "decode.steps=2", "plan.samples=2", "plan.iterations=1", "plan.episodes=1", "plan.episode_steps=3",
+    ]
+    cfg = load_config(MaskViTRunConfig, "maskvit/gpu", shrink)
+    assert (cfg.tokenizer.channels[0], cfg.model.embed_dim, cfg.model.frames, cfg.plan.horizon, cfg.plan.decode_steps) == (192, 768, 12, 10, 5)
+    step_videos(cfg)
+    step_tokenizer(cfg)
+    step_train(cfg)
+    metrics = step_predict(cfg, None, media=1)
+    assert metrics["frames"] == 12 and metrics["context_frames"] == 2 and math.isfinite(metrics["maskvit"]["psnr"])
+    records = step_plan(cfg, None)
+    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "oracle_cem", "oracle_tokenizer_cem", "random"]
+    assert all(math.isfinite(r["final_distance"]) for r in records)
+    assert _json.loads((tmp_path / "plan_results.jsonl").read_text().splitlines()[0])["horizon"] == 10
 
 
 # ------------------------------------------------------------------ planning

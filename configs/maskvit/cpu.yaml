@@ -36,6 +36,7 @@ model:
   depth: 2
   num_heads: 4
   spatiotemporal_window: [6, 4, 4]
+  context_frames: 1  # one context frame + the horizon of 5
 train:
   batch_size: 8
   max_steps: 2400
