@@ -6,10 +6,15 @@ K = 1024, as in the paper's BAIR setting, on a narrow model that fits a CPU (--d
 1. Decoding: forward passes and wall-clock of iterative decoding (--steps, the paper's BAIR value 24)
    vs autoregressive decoding of the same model (one pass per token, 3840). The AR wall-clock is
    measured on --ar-passes passes and extrapolated linearly to 3840 (printed as such).
-2. Training step (forward + backward, batch --batch): windowed (1x16x16 + 16x4x4) vs full
-   self-attention in every layer. Peak memory: on CUDA torch.cuda.max_memory_allocated; on CPU the
-   peak RSS increase of a fresh child process running only that step (resource.ru_maxrss).
-Both members of each pair run in the same invocation; ratios are printed.
+2. Training step (forward + backward + AdamW step, batch --batch): windowed (1x16x16 + 16x4x4),
+   full self-attention in every layer, and full attention with gradient checkpointing (per
+   MaskViT block), which is how the paper trained it (Table 2b: 16.4 GB full vs 7.0 GB windowed,
+   2.34x). Peak memory as Table 2b counts it: the peak of one training step over what is live
+   before it (weights, gradients, optimizer state and the relative-position index caches, all
+   built by a warm-up step first). On CUDA torch.cuda.max_memory_allocated; on CPU the peak
+   resident set of a fresh child process (Linux VmHWM, reset through /proc/self/clear_refs after
+   the warm-up) minus its resident set before the step.
+All variants run in the same invocation; ratios are printed.
 
     .venv/bin/python benchmarks/maskvit_speed.py              # CPU defaults
     .venv/bin/python benchmarks/maskvit_speed.py --device cuda --dim 768 --depth 6
@@ -20,7 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import resource
+import re
 import sys
 import time
 from pathlib import Path
@@ -35,11 +40,17 @@ from maskvit.model import MaskViT, MaskViTConfig  # noqa: E402
 T, GRID, K = 16, 16, 1024
 
 
-def build(attention: str, dim: int, depth: int, heads: int, device: str) -> MaskViT:
+def build(attention: str, dim: int, depth: int, heads: int, device: str, grad_checkpointing: bool = False) -> MaskViT:
     torch.manual_seed(0)
     cfg = MaskViTConfig(codebook_size=K, frames=T, grid=GRID, embed_dim=dim, depth=depth, num_heads=heads,
-                        spatial_window=(1, GRID, GRID), spatiotemporal_window=(T, 4, 4), attention=attention, context_frames=1)
+                        spatial_window=(1, GRID, GRID), spatiotemporal_window=(T, 4, 4), attention=attention, context_frames=1,
+                        grad_checkpointing=grad_checkpointing)
     return MaskViT(cfg).to(device)
+
+
+def resident_bytes(key: str) -> int:
+    """VmRSS (now) or VmHWM (peak since the last reset) of this process, from /proc/self/status."""
+    return int(re.search(rf"{key}:\s+(\d+) kB", Path("/proc/self/status").read_text()).group(1)) * 1024
 
 
 def sync(device: str) -> None:
@@ -73,9 +84,13 @@ def decoding(args) -> dict:
     }
 
 
-def train_step(attention: str, args, repeats: int) -> tuple[float, int]:
-    """(seconds per step, peak bytes) of forward + backward."""
-    model = build(attention, args.dim, args.depth, args.heads, args.device)
+VARIANTS = {"window": ("window", False), "full": ("full", False), "full_checkpointed": ("full", True)}
+
+
+def train_step(variant: str, args, repeats: int) -> tuple[float, int]:
+    """(seconds per step, peak bytes of one step over what is live before it) of forward + backward + AdamW."""
+    attention, checkpointed = VARIANTS[variant]
+    model = build(attention, args.dim, args.depth, args.heads, args.device, checkpointed)
     batch = {"tokens": torch.randint(0, K, (args.batch, T, GRID, GRID), device=args.device)}
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
@@ -85,45 +100,44 @@ def train_step(attention: str, args, repeats: int) -> tuple[float, int]:
         out["loss"].backward()
         opt.step()
 
+    step()  # warm-up: gradients, optimizer state and the relative-position index caches exist from here on
+    sync(args.device)
     if args.device == "cuda":
-        step()
-        torch.cuda.synchronize()
         torch.cuda.reset_peak_memory_stats()
         base = torch.cuda.memory_allocated()
     else:
-        base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+        Path("/proc/self/clear_refs").write_text("5")  # resets VmHWM to the current resident set
+        base = resident_bytes("VmRSS")
     t0 = time.perf_counter()
     for _ in range(repeats):
         step()
     sync(args.device)
     seconds = (time.perf_counter() - t0) / repeats
-    if args.device == "cuda":
-        peak = torch.cuda.max_memory_allocated() - base
-    else:
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - base
+    peak = (torch.cuda.max_memory_allocated() if args.device == "cuda" else resident_bytes("VmHWM")) - base
     return seconds, peak
 
 
-def _child(attention: str, args, queue) -> None:
+def _child(variant: str, args, queue) -> None:
     torch.set_num_threads(args.threads)
-    queue.put(train_step(attention, args, args.repeats))
+    queue.put(train_step(variant, args, args.repeats))
 
 
-def attention_pair(args) -> dict:
+def attention_variants(args) -> dict:
     results = {}
-    for attention in ("window", "full"):
+    for variant in VARIANTS:
         if args.device == "cuda":
-            seconds, peak = train_step(attention, args, args.repeats)
-        else:  # a fresh process per variant, so ru_maxrss is that step's own peak
+            seconds, peak = train_step(variant, args, args.repeats)
+        else:  # a fresh process per variant: nothing of another variant stays resident
             ctx = mp.get_context("spawn")
             queue = ctx.Queue()
-            proc = ctx.Process(target=_child, args=(attention, args, queue))
+            proc = ctx.Process(target=_child, args=(variant, args, queue))
             proc.start()
             seconds, peak = queue.get()
             proc.join()
-        results[attention] = {"step_s": seconds, "peak_mb": peak / 2**20}
-    results["memory_ratio_full_over_window"] = results["full"]["peak_mb"] / max(results["window"]["peak_mb"], 1e-9)
-    results["time_ratio_full_over_window"] = results["full"]["step_s"] / results["window"]["step_s"]
+        results[variant] = {"step_s": seconds, "peak_mb": peak / 2**20}
+    for variant in ("full", "full_checkpointed"):
+        results[f"memory_ratio_{variant}_over_window"] = results[variant]["peak_mb"] / max(results["window"]["peak_mb"], 1e-9)
+        results[f"time_ratio_{variant}_over_window"] = results[variant]["step_s"] / results["window"]["step_s"]
     return results
 
 
@@ -136,23 +150,29 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=24, help="iterative decoding steps (paper, BAIR: 24)")
     parser.add_argument("--ar-passes", type=int, default=8, help="autoregressive passes timed, then extrapolated")
     parser.add_argument("--batch", type=int, default=1)
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=1, help="measured training steps per variant (after one warm-up step)")
+    parser.add_argument("--skip-decoding", action="store_true", help="only the training-step comparison")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"MaskViT benchmark: {T} frames x {GRID}x{GRID} tokens, 1 context frame, K={K}, dim {args.dim}, "
           f"depth {args.depth} blocks, {args.heads} heads, device {args.device}, {args.threads} thread(s)")
-    dec = decoding(args)
-    print(f"decoding: iterative {dec['iterative_passes']} passes {dec['iterative_s']:.2f} s | autoregressive "
-          f"{dec['autoregressive_passes']} passes {dec['autoregressive_s_extrapolated']:.1f} s "
-          f"(extrapolated from {dec['autoregressive_passes_timed']} timed passes)")
-    print(f"  forward-pass ratio {dec['pass_ratio']:.0f}x (paper: 160x), wall-clock ratio {dec['wall_ratio']:.0f}x")
-    att = attention_pair(args)
-    print(f"training step (batch {args.batch}): windowed {att['window']['step_s']:.2f} s, {att['window']['peak_mb']:.0f} MB | "
-          f"full attention {att['full']['step_s']:.2f} s, {att['full']['peak_mb']:.0f} MB")
-    print(f"  full / windowed: memory {att['memory_ratio_full_over_window']:.2f}x, time {att['time_ratio_full_over_window']:.2f}x "
-          f"(paper, BAIR at 768 dim: 16.4 / 7.0 GB = 2.34x, 40.3 / 12.5 h = 3.2x)")
+    dec = None
+    if not args.skip_decoding:
+        dec = decoding(args)
+        print(f"decoding: iterative {dec['iterative_passes']} passes {dec['iterative_s']:.2f} s | autoregressive "
+              f"{dec['autoregressive_passes']} passes {dec['autoregressive_s_extrapolated']:.1f} s "
+              f"(extrapolated from {dec['autoregressive_passes_timed']} timed passes)")
+        print(f"  forward-pass ratio {dec['pass_ratio']:.0f}x (paper: 160x), wall-clock ratio {dec['wall_ratio']:.0f}x")
+    att = attention_variants(args)
+    print(f"training step (batch {args.batch}), peak memory over the live state before the step:")
+    for variant in VARIANTS:
+        print(f"  {variant:18s} {att[variant]['step_s']:7.2f} s  {att[variant]['peak_mb']:7.0f} MB")
+    print(f"  full + checkpointing / windowed: memory {att['memory_ratio_full_checkpointed_over_window']:.2f}x, time "
+          f"{att['time_ratio_full_checkpointed_over_window']:.2f}x (paper, Table 2b, BAIR at 768 dim: 16.4 / 7.0 GB = 2.34x, "
+          f"40.3 / 12.5 h = 3.2x); without checkpointing: memory {att['memory_ratio_full_over_window']:.2f}x, "
+          f"time {att['time_ratio_full_over_window']:.2f}x")
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "decoding": dec, "attention": att}, indent=2))
 

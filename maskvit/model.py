@@ -22,6 +22,7 @@ from pathlib import Path
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from torch.utils.checkpoint import checkpoint
 
 from maskvit.decode import autoregressive_decode, iterative_decode
 from stp.models.vit import Block, LayerNorm
@@ -45,6 +46,7 @@ class MaskViTConfig:
     action_dim: int = 0  # 0: no action conditioning
     mask_ratio_min: float = 0.5
     mask_ratio_max: float = 1.0
+    grad_checkpointing: bool = False  # recompute each block's activations in backward (the paper's full-attention runs, Table 2b)
 
     def validate(self) -> None:
         if self.attention not in ("window", "full"):
@@ -197,7 +199,10 @@ class MaskViT(nn.Module):
                 raise ValueError("this MaskViT is action-conditioned (action_dim > 0): pass actions (B, T, action_dim)")
             x = x + self.action_embed(actions[:, :T].to(x.dtype))[:, :, None, None, :]
         for block in self.blocks:
-            x = block(x)
+            if self.cfg.grad_checkpointing and self.training and torch.is_grad_enabled():
+                x = checkpoint(block, x, use_reentrant=False)
+            else:
+                x = block(x)
         return self.norm(x)
 
     def logits(self, tokens: torch.Tensor, actions: torch.Tensor | None = None) -> torch.Tensor:

@@ -798,3 +798,19 @@ def test_planning_feeds_two_context_frames_and_the_action_between_them():
     assert torch.equal(seen["actions"][:, 1:3], plan) and not seen["actions"][:, 3].any()
     with pytest.raises(ValueError, match="plan horizon 3 must equal the model's frames - context_frames = 4 - 2 = 2"):
         cost(torch.rand(3, 3, 4))
+
+
+def test_gradient_checkpointing_gives_the_same_loss_and_gradients():
+    """`grad_checkpointing` (the paper's full-attention training, Table 2b) recomputes activations, nothing else."""
+    grads = []
+    for checkpointed in (False, True):
+        torch.manual_seed(0)
+        model = MaskViT(tiny_cfg(action_dim=2, grad_checkpointing=checkpointed))
+        torch.manual_seed(1)
+        batch = {"tokens": torch.randint(0, 32, (2, 4, 8, 8)), "actions": torch.rand(2, 4, 2)}
+        out = model(batch)
+        out["loss"].backward()
+        grads.append((out["loss"].detach(), {n: p.grad.clone() for n, p in model.named_parameters()}))
+    (loss0, g0), (loss1, g1) = grads
+    assert torch.equal(loss0, loss1)
+    assert all(torch.allclose(g0[n], g1[n], atol=1e-6) for n in g0)
