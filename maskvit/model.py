@@ -330,25 +330,65 @@ def load_maskvit(path: str | Path):
     return model.eval(), tokenizer.eval()
 
 
+@dataclass
+class ReadoutConfig:
+    """What the frozen-encoder view of a MaskViT reads out (recorded in the encoder's name and fingerprint).
+
+    Default (issue 17): the frame is the context frame of a whole training-shaped clip (the other
+    frames [MASK], zero actions), the trunk runs `block` of its blocks, and the context frame's
+    tokens, layer-normalised without affine weights, are pooled: the positions and the window
+    shapes the model was trained on, at an intermediate depth (the last blocks specialise in
+    predicting masked tokens). `pool: spatial` keeps the layout (a pool_grid x pool_grid average
+    pool, concatenated). `clip: false, block: 0 (= all), pool: mean` is the earlier read-out: the
+    frame alone through every block, the final norm, mean-pooled.
+    """
+
+    block: int = -1  # MaskViT blocks run before the read-out; -1: ceil(depth / 2); 0: all (then the final norm)
+    pool: str = "mean"  # "mean" over the frame's tokens, or "spatial" (pool_grid x pool_grid average pool, concatenated)
+    pool_grid: int = 2
+    clip: bool = True  # the frame as the context of a [MASK]ed training-length clip (False: the frame alone)
+
+    def blocks_run(self, depth: int) -> int:
+        return math.ceil(depth / 2) if self.block == -1 else depth if self.block == 0 else self.block
+
+    def validate(self, depth: int, grid: int) -> None:
+        if self.pool not in ("mean", "spatial"):
+            raise ValueError(f"readout.pool must be 'mean' or 'spatial', got {self.pool!r}")
+        if not (self.block == -1 or 0 <= self.block <= depth):
+            raise ValueError(f"readout.block must be -1, 0 or in [1, depth={depth}], got {self.block}")
+        if self.pool == "spatial" and (self.pool_grid < 1 or grid % self.pool_grid):
+            raise ValueError(f"readout.pool_grid {self.pool_grid} must divide the token grid {grid}")
+
+    def tag(self, depth: int) -> str:
+        pool = f"spatial{self.pool_grid}" if self.pool == "spatial" else "mean"
+        return f"{'clip' if self.clip else 'frame'}-block{self.blocks_run(depth)}of{depth}-{pool}"
+
+
 class MaskViTBackbone(nn.Module):
-    """Frozen MaskViT trunk as a representation: frame -> codes -> token stem -> trunk (one frame) -> mean pool.
+    """Frozen MaskViT trunk as a representation: frame -> codes -> token stem -> trunk -> pooled features.
 
     Wrapped by `stp.checkpoint.Encoder` (preprocessing, freezing, fingerprint), so it has the same
-    interface as the ViT encoders. Inputs are normalised with mean = std = 0.5, which maps [0, 1]
-    pixels to the tokenizer's [-1, 1] range. The spatiotemporal windows shrink to 1 x 4 x 4 on a
-    single frame (relative biases of time offset 0). It stays in eval mode: in training mode the
-    VQ codebook's EMA would update.
+    interface as the ViT encoders; what it reads out is `ReadoutConfig`. Inputs are normalised with
+    mean = std = 0.5, which maps [0, 1] pixels to the tokenizer's [-1, 1] range. It stays in eval
+    mode: in training mode the VQ codebook's EMA would update.
     """
 
     mean = (0.5, 0.5, 0.5)
     std = (0.5, 0.5, 0.5)
 
-    def __init__(self, model: MaskViT, tokenizer):
+    def __init__(self, model: MaskViT, tokenizer, readout: ReadoutConfig | None = None):
         super().__init__()
         self.model = model
         self.tokenizer = tokenizer
-        self.embed_dim = model.cfg.embed_dim
+        self.readout = readout or ReadoutConfig()
+        self.readout.validate(model.cfg.depth, model.cfg.grid)
+        self.depth = self.readout.blocks_run(model.cfg.depth)
+        D = model.cfg.embed_dim
+        self.embed_dim = D * self.readout.pool_grid**2 if self.readout.pool == "spatial" else D
         self.image_size = tokenizer.cfg.image_size
+        # in the state dict, so that the embedding-cache fingerprint (weights + this) tells read-outs apart
+        r = self.readout
+        self.register_buffer("readout_code", torch.tensor([self.depth, r.pool == "spatial", r.pool_grid, r.clip]))
         self.requires_grad_(False)
         self.train(False)
 
@@ -364,8 +404,8 @@ class MaskViTBackbone(nn.Module):
 
     @property
     def blocks(self) -> list[nn.Module]:
-        """The shared `Block` of each spatial-window (1 x h x w) layer."""
-        return [block.spatial.block for block in self.model.blocks]
+        """The shared `Block` of each spatial-window (1 x h x w) layer that the read-out runs."""
+        return [block.spatial.block for block in self.model.blocks[: self.depth]]
 
     def set_attention_capture(self, enabled: bool, layers: list[int] | None = None) -> None:
         for index, block in enumerate(self.blocks):
@@ -375,18 +415,33 @@ class MaskViTBackbone(nn.Module):
 
     @torch.no_grad()
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        codes = self.tokenizer.encode(images)
-        actions = None
-        if self.model.action_embed is not None:  # no action: a zero action for the single frame
-            actions = torch.zeros(images.shape[0], 1, self.model.cfg.action_dim, device=images.device)
-        return self.model.features(codes[:, None], actions).mean(dim=(1, 2, 3))
+        cfg = self.model.cfg
+        codes = self.tokenizer.encode(images)[:, None]  # (B, 1, h, w)
+        B = codes.shape[0]
+        T = cfg.frames if self.readout.clip else 1
+        tokens = torch.cat([codes, codes.new_full((B, T - 1, *codes.shape[-2:]), self.model.mask_id)], dim=1)
+        x = self.model.token_embed(tokens) + self.model.pos_embed_space + self.model.pos_embed_time[:, :T]
+        if self.model.action_embed is not None:  # no action: zero actions
+            x = x + self.model.action_embed(images.new_zeros(B, T, cfg.action_dim))[:, :, None, None, :]
+        for block in self.model.blocks[: self.depth]:
+            x = block(x)
+        for layer in self.blocks:  # captured spatial attention: the context frame's window of each clip
+            if layer.attn.attention_weights is not None:
+                layer.attn.attention_weights = layer.attn.attention_weights[::T]
+        x = x[:, 0]  # the context frame's tokens (B, h, w, D)
+        x = self.model.norm(x) if self.depth == cfg.depth else F.layer_norm(x, x.shape[-1:])
+        if self.readout.pool == "mean":
+            return x.mean(dim=(1, 2))
+        return F.adaptive_avg_pool2d(x.permute(0, 3, 1, 2), self.readout.pool_grid).flatten(1)
 
 
-def encoder_from_checkpoint(path: str | Path):
-    """The frozen `stp.checkpoint.Encoder` of a MaskViT checkpoint (what `load_encoder` returns for one)."""
+def encoder_from_checkpoint(path: str | Path, readout: ReadoutConfig | None = None):
+    """The frozen `stp.checkpoint.Encoder` of a MaskViT checkpoint (what `load_encoder` returns for one);
+    `readout` defaults to `ReadoutConfig()`, and its tag is part of the encoder's name."""
     from stp.checkpoint import Encoder
 
     model, tokenizer = load_maskvit(path)
-    backbone = MaskViTBackbone(model, tokenizer)
-    return Encoder(backbone, backbone.image_size, backbone.mean, backbone.std, name=f"maskvit:{Path(path).stem}",
-                   source=str(path), embed_dim=backbone.embed_dim)
+    backbone = MaskViTBackbone(model, tokenizer, readout)
+    return Encoder(backbone, backbone.image_size, backbone.mean, backbone.std,
+                   name=f"maskvit:{Path(path).stem}:{backbone.readout.tag(model.cfg.depth)}", source=str(path),
+                   embed_dim=backbone.embed_dim)

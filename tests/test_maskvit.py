@@ -379,11 +379,12 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     torch.manual_seed(0)
     tok = VQTokenizer(TokenizerConfig(image_size=32, channels=(8, 16, 16), latent_dim=16, codebook_size=32, codebook_dim=8))
     tok({"frames": torch.rand(4, 3, 32, 32) * 2 - 1})  # k-means initialisation of the codebook
-    model = MaskViT(tiny_cfg())
+    model = MaskViT(tiny_cfg(depth=2, action_dim=3))
     path = tmp_path / "maskvit.safetensors"
     save_maskvit(path, model, tok)
     assert is_maskvit_checkpoint(path)
     encoder = load_encoder(path)  # the project's loader dispatches to maskvit.model.encoder_from_checkpoint
+    assert encoder.name == "maskvit:maskvit:clip-block1of2-mean"
     frames = torch.randint(0, 256, (3, 48, 48, 3), dtype=torch.uint8)  # resized to 32 by preprocess
     x = encoder.preprocess(frames)
     assert x.shape == (3, 3, 32, 32) and x.min() >= -1 and x.max() <= 1
@@ -392,10 +393,6 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     assert not any(p.requires_grad for p in encoder.parameters())
     encoder.train()
     assert not encoder.backbone.training and not encoder.backbone.tokenizer.training
-    # identical to running the stem + trunk on the one-frame token video by hand
-    codes = tok.eval().encode(x)
-    ref = model.eval().features(codes[:, None]).mean(dim=(1, 2, 3))
-    assert torch.allclose(features, ref, atol=1e-5)
     # stp attention works on it: mean over queries of the last spatial-window layer, per head on the token grid
     from stp.attention import attention_maps
 
@@ -403,6 +400,40 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     assert maps.shape == (3, model.cfg.num_heads, model.cfg.grid, model.cfg.grid)
     assert torch.allclose(maps.sum(dim=(-2, -1)), torch.ones(3, model.cfg.num_heads), atol=1e-5)
     assert torch.allclose(encoder(x), features, atol=1e-5)  # capture switched off again, same output
+
+
+def test_trunk_readout_reads_the_context_frame_of_a_training_shaped_clip(tmp_path):
+    """Issue 17: the default read-out runs the frame as the context of a [MASK]ed clip of the training
+    length (the shapes and positions the model was trained on) to an intermediate block, and pools
+    the context frame's tokens; `spatial` keeps a pooled layout; the earlier read-out stays selectable;
+    read-outs differ in the encoder's fingerprint (embedding caches)."""
+    import torch.nn.functional as F
+
+    from maskvit.model import ReadoutConfig, encoder_from_checkpoint
+
+    torch.manual_seed(0)
+    tok = VQTokenizer(TokenizerConfig(image_size=32, channels=(8, 16, 16), latent_dim=16, codebook_size=32, codebook_dim=8))
+    tok({"frames": torch.rand(4, 3, 32, 32) * 2 - 1})
+    model = MaskViT(tiny_cfg(depth=2, action_dim=3)).eval()
+    path = tmp_path / "m.safetensors"
+    save_maskvit(path, model, tok)
+    x = torch.rand(2, 3, 32, 32) * 2 - 1
+    codes = tok.eval().encode(x)
+    # by hand: clip [frame, MASK, MASK, MASK], zero actions, block 1 of 2, the context frame's tokens
+    tokens = torch.cat([codes[:, None], torch.full((2, 3, 8, 8), model.mask_id)], dim=1)
+    h = model.token_embed(tokens) + model.pos_embed_space + model.pos_embed_time + model.action_embed(torch.zeros(2, 4, 3))[:, :, None, None]
+    h = F.layer_norm(model.blocks[0](h)[:, 0], (32,))
+    default = encoder_from_checkpoint(path)
+    assert torch.allclose(default(x), h.mean(dim=(1, 2)), atol=1e-5)
+    spatial = encoder_from_checkpoint(path, ReadoutConfig(pool="spatial", pool_grid=2))
+    assert spatial.embed_dim == 4 * 32
+    assert torch.allclose(spatial(x), F.adaptive_avg_pool2d(h.permute(0, 3, 1, 2), 2).flatten(1), atol=1e-5)
+    earlier = encoder_from_checkpoint(path, ReadoutConfig(block=0, clip=False))
+    ref = model.features(codes[:, None], torch.zeros(2, 1, 3)).mean(dim=(1, 2, 3))
+    assert torch.allclose(earlier(x), ref, atol=1e-5)
+    assert len({default.fingerprint, spatial.fingerprint, earlier.fingerprint}) == 3
+    with pytest.raises(ValueError, match="readout.pool_grid 3 must divide the token grid 8"):
+        encoder_from_checkpoint(path, ReadoutConfig(pool="spatial", pool_grid=3))
 
 
 # ------------------------------------------------------------------ tiny overfit
