@@ -5,8 +5,10 @@ profile uses 64x64 frames and f = 4, i.e. 16x16 codes per frame as in the MaskVi
 Quantisation is `vector_quantize_pytorch.VectorQuantize`: EMA codebook (updated in training mode
 only), k-means initialisation, dead-code replacement, low-dimensional l2-normalised (cosine) codes
 (the collapse remedies listed in docs/maskvit.md). Trained with L1 + L2 reconstruction, the
-commitment loss, and optionally a patch discriminator (hinge loss) switched on late, since the
-paper finds GAN loss helps only after reconstruction has converged. `TokenizerTraining` is that
+commitment loss, optionally VQ-GAN's perceptual loss (LPIPS, from the torchvision backbone weights
+the user supplies, as for the LPIPS metric; nothing is downloaded), and optionally a patch
+discriminator (hinge loss) switched on late, since the paper finds GAN loss helps only after
+reconstruction has converged. `TokenizerTraining` is that
 objective for the one training loop `stp.train.train`: tokenizer and discriminator in one module,
 one backward and one optimizer step update both (simultaneous GAN updates).
 
@@ -46,6 +48,11 @@ class TokenizerConfig:
     l2_weight: float = 1.0
     disc_start_step: int = -1  # < 0: no discriminator
     disc_weight: float = 0.1
+    # VQ-GAN's perceptual loss: perceptual_weight * LPIPS(recon, frame) (taming: weight 1.0, VGG16).
+    # Needs the torchvision backbone's ImageNet state dict (maskvit.metrics.LPIPS_NETS names the file).
+    perceptual_weight: float = 0.0
+    perceptual_weights: str | None = None
+    perceptual_net: str = "vgg"
 
     @property
     def downsample(self) -> int:
@@ -60,6 +67,9 @@ class TokenizerConfig:
             raise ValueError("tokenizer.channels must list at least one width")
         if self.image_size % self.downsample:
             raise ValueError(f"tokenizer.image_size={self.image_size} is not divisible by the downsampling {self.downsample}")
+        if self.perceptual_weight < 0 or (self.perceptual_weight > 0 and not self.perceptual_weights):
+            raise ValueError(f"tokenizer.perceptual_weight={self.perceptual_weight} needs tokenizer.perceptual_weights=<torchvision "
+                             f"{self.perceptual_net} state dict> (and must be >= 0)")
 
 
 class ResBlock(nn.Module):
@@ -268,6 +278,7 @@ class TokenizerTraining(nn.Module):
     """The tokenizer's objective for `stp.train.train`: one graph, one backward, one optimizer step.
 
     loss = reconstruction + commitment
+           + perceptual_weight * LPIPS(recon, frames).mean()   (frozen LPIPS, eval mode; if weighted)
            + w * (-D(recon).mean()), D's parameters detached: reaches the tokenizer only
            + [w > 0] * hinge(D(frames), D(recon.detach())): reaches the discriminator only
     with w = disc_weight from `disc_start_step` on (the loop's `set_step`) and 0 before, when the
@@ -285,12 +296,23 @@ class TokenizerTraining(nn.Module):
         self.tokenizer = tokenizer
         cfg = tokenizer.cfg
         self.discriminator = PatchDiscriminator() if cfg.disc_start_step >= 0 else None
+        self.perceptual = None
+        if cfg.perceptual_weight > 0:
+            from maskvit.metrics import load_lpips
+
+            self.perceptual = load_lpips(cfg.perceptual_weights, cfg.perceptual_net).requires_grad_(False)
         self.register_buffer("window_counts", torch.zeros(usage_window, cfg.codebook_size, dtype=torch.long))
         self.step = 0
 
     @property
     def model_kwargs(self) -> dict:
         return {"tokenizer": asdict(self.tokenizer.cfg), "usage_window": len(self.window_counts)}
+
+    def train(self, mode: bool = True) -> "TokenizerTraining":
+        super().train(mode)
+        if self.perceptual is not None:  # a fixed metric: no dropout
+            self.perceptual.eval()
+        return self
 
     def set_step(self, step: int) -> None:
         """The optimizer step of the next batches; a new step starts a fresh usage-window slot."""
@@ -319,6 +341,10 @@ class TokenizerTraining(nn.Module):
             slot = self.step % len(self.window_counts)
             self.window_counts[slot] += torch.bincount(indices.flatten(), minlength=self.tokenizer.codebook_size)
         out.update(self.code_usage())
+        if self.perceptual is not None:
+            perceptual = self.perceptual(recon, frames).mean()
+            out["loss"] = out["loss"] + self.tokenizer.cfg.perceptual_weight * perceptual
+            out["perceptual"] = perceptual.detach()
         if self.discriminator is not None:
             weight = self.adversarial_weight()
             frozen = {name: p.detach() for name, p in self.discriminator.named_parameters()}

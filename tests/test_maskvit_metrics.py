@@ -200,3 +200,37 @@ def test_predict_writes_lpips_and_fvd_only_when_weights_are_given(tmp_path, alex
         assert results[name]["lpips"] > 0 and np.isfinite(results[name]["fvd"])
     assert results["fvd"]["num_videos"] == 3 and results["fvd"]["frames"] == 3 and results["fvd"]["i3d_frames"] == 10
     assert "under 256" in results["fvd"]["warning"] and results["lpips"]["net"] == "alex"
+
+
+# --------------------------------------------------------------------------------------------
+# The tokenizer's perceptual loss (VQ-GAN's LPIPS term) from the same user-supplied weights
+# --------------------------------------------------------------------------------------------
+def test_tokenizer_perceptual_loss_is_lpips_of_the_reconstruction(alexnet_file):
+    """loss = L1 + L2 + commitment + w * LPIPS(recon, frames); the gradient reaches the tokenizer, not LPIPS,
+    and LPIPS stays in eval mode (no dropout) while the tokenizer trains."""
+    from maskvit.metrics import load_lpips
+    from maskvit.tokenizer import TokenizerConfig, TokenizerTraining, VQTokenizer
+    from stp.config import ConfigError, load_config
+    from maskvit.config import MaskViTRunConfig
+
+    path, _ = alexnet_file
+    cfg = dict(image_size=32, channels=(8, 16, 16), latent_dim=16, codebook_size=32, codebook_dim=8, kmeans_init=False)
+    frames = torch.rand(4, 3, 32, 32) * 2 - 1
+    torch.manual_seed(0)
+    weighted = TokenizerTraining(VQTokenizer(TokenizerConfig(**cfg, perceptual_weight=0.5, perceptual_weights=str(path),
+                                                             perceptual_net="alex"))).train()
+    assert not weighted.perceptual.training
+    weighted({"frames": frames})  # a training batch
+    out = weighted.eval()({"frames": frames})  # eval: the codebook stays fixed for the recomputation below
+    with torch.no_grad():
+        recon = weighted.tokenizer.decoder(weighted.tokenizer.quantize(frames)[0])
+        expected = load_lpips(path, "alex")(recon, frames).mean()
+    assert torch.allclose(out["perceptual"], expected, atol=1e-5)
+    assert torch.allclose(out["loss"], out["l1"] + out["l2"] + out["commit"] + 0.5 * expected, atol=1e-5)
+    out = weighted.train()({"frames": frames})
+    assert not weighted.perceptual.training
+    out["loss"].backward()
+    assert weighted.tokenizer.decoder.net[0].weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in weighted.perceptual.parameters())
+    with pytest.raises(ConfigError, match="tokenizer.perceptual_weight=1.0 needs tokenizer.perceptual_weights"):
+        load_config(MaskViTRunConfig, "maskvit/cpu", ["tokenizer.perceptual_weight=1.0"])
