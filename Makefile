@@ -55,12 +55,15 @@ results-cpu: setup
 		--labels random-init stp-tiny-corpus --dataset $(RESULTS)/demos/hammer --frames 0 60 120 180 \
 		--encoder-image-size 112 --out $(RESULTS)/attention
 
-# The MaskViT CPU profile end to end (~55 min on 2 cores, ~10 of them the oracle planner's episodes): docs/maskvit.md's prediction and planning
-# numbers; each step resumes or skips what its run folder (runs/maskvit_cpu) already has.
+# The MaskViT CPU profile end to end: docs/maskvit.md's prediction and planning numbers (the planning
+# ladder: oracle CEM -> oracle through the tokenizer -> MaskViT CEM, and random, 20 seeds each); each step
+# resumes or skips what its run folder (runs/maskvit_cpu) already has. The docs' numbers are the reduced
+# variant `make maskvit-cpu MASKVIT_ARGS="run_dir=/tmp/mv/cpu train.max_steps=800"` (docs/maskvit.md).
+MASKVIT_ARGS ?=
 maskvit-cpu: setup
-	for step in videos tokenizer train predict; do OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit $$step || exit 1; done
-	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit predict --out predict_shuffled --shuffle-actions
-	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit plan
+	for step in videos tokenizer train predict; do OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit $$step $(MASKVIT_ARGS) || exit 1; done
+	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit predict --out predict_shuffled --shuffle-actions $(MASKVIT_ARGS)
+	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit plan $(MASKVIT_ARGS)
 
 bench: setup
 	for script in benchmarks/*.py; do $(PY) $$script || exit 1; done

@@ -13,7 +13,9 @@ K = 1024, as in the paper's BAIR setting, on a narrow model that fits a CPU (--d
    before it (weights, gradients, optimizer state and the relative-position index caches, all
    built by a warm-up step first). On CUDA torch.cuda.max_memory_allocated; on CPU the peak
    resident set of a fresh child process (Linux VmHWM, reset through /proc/self/clear_refs after
-   the warm-up) minus its resident set before the step.
+   the warm-up) minus its resident set before the step. Table 2b's GB are whole-training memory;
+   `state_mb` adds the model state (fp32 weights, gradients and AdamW's two moments: 16 bytes per
+   parameter) to give the comparable total.
 All variants run in the same invocation; ratios are printed.
 
     .venv/bin/python benchmarks/maskvit_speed.py              # CPU defaults
@@ -87,8 +89,8 @@ def decoding(args) -> dict:
 VARIANTS = {"window": ("window", False), "full": ("full", False), "full_checkpointed": ("full", True)}
 
 
-def train_step(variant: str, args, repeats: int) -> tuple[float, int]:
-    """(seconds per step, peak bytes of one step over what is live before it) of forward + backward + AdamW."""
+def train_step(variant: str, args, repeats: int) -> tuple[float, int, int]:
+    """(seconds per step, peak bytes of one step over what is live before it, model-state bytes) of forward + backward + AdamW."""
     attention, checkpointed = VARIANTS[variant]
     model = build(attention, args.dim, args.depth, args.heads, args.device, checkpointed)
     batch = {"tokens": torch.randint(0, K, (args.batch, T, GRID, GRID), device=args.device)}
@@ -114,7 +116,7 @@ def train_step(variant: str, args, repeats: int) -> tuple[float, int]:
     sync(args.device)
     seconds = (time.perf_counter() - t0) / repeats
     peak = (torch.cuda.max_memory_allocated() if args.device == "cuda" else resident_bytes("VmHWM")) - base
-    return seconds, peak
+    return seconds, peak, 16 * sum(p.numel() for p in model.parameters())
 
 
 def _child(variant: str, args, queue) -> None:
@@ -124,19 +126,20 @@ def _child(variant: str, args, queue) -> None:
 
 def attention_variants(args) -> dict:
     results = {}
-    for variant in VARIANTS:
+    for variant in args.variants:
         if args.device == "cuda":
-            seconds, peak = train_step(variant, args, args.repeats)
+            seconds, peak, state = train_step(variant, args, args.repeats)
         else:  # a fresh process per variant: nothing of another variant stays resident
             ctx = mp.get_context("spawn")
             queue = ctx.Queue()
             proc = ctx.Process(target=_child, args=(variant, args, queue))
             proc.start()
-            seconds, peak = queue.get()
+            seconds, peak, state = queue.get()
             proc.join()
-        results[variant] = {"step_s": seconds, "peak_mb": peak / 2**20}
-    for variant in ("full", "full_checkpointed"):
-        results[f"memory_ratio_{variant}_over_window"] = results[variant]["peak_mb"] / max(results["window"]["peak_mb"], 1e-9)
+        results[variant] = {"step_s": seconds, "peak_mb": peak / 2**20, "state_mb": state / 2**20, "total_mb": (peak + state) / 2**20}
+    for variant in [v for v in ("full", "full_checkpointed") if v in results and "window" in results]:
+        for key in ("peak", "total"):
+            results[f"{key}_ratio_{variant}_over_window"] = results[variant][f"{key}_mb"] / max(results["window"][f"{key}_mb"], 1e-9)
         results[f"time_ratio_{variant}_over_window"] = results[variant]["step_s"] / results["window"]["step_s"]
     return results
 
@@ -152,6 +155,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=1, help="measured training steps per variant (after one warm-up step)")
     parser.add_argument("--skip-decoding", action="store_true", help="only the training-step comparison")
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), help="training-step variants to measure")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
@@ -166,13 +170,16 @@ def main() -> None:
               f"(extrapolated from {dec['autoregressive_passes_timed']} timed passes)")
         print(f"  forward-pass ratio {dec['pass_ratio']:.0f}x (paper: 160x), wall-clock ratio {dec['wall_ratio']:.0f}x")
     att = attention_variants(args)
-    print(f"training step (batch {args.batch}), peak memory over the live state before the step:")
-    for variant in VARIANTS:
-        print(f"  {variant:18s} {att[variant]['step_s']:7.2f} s  {att[variant]['peak_mb']:7.0f} MB")
-    print(f"  full + checkpointing / windowed: memory {att['memory_ratio_full_checkpointed_over_window']:.2f}x, time "
-          f"{att['time_ratio_full_checkpointed_over_window']:.2f}x (paper, Table 2b, BAIR at 768 dim: 16.4 / 7.0 GB = 2.34x, "
-          f"40.3 / 12.5 h = 3.2x); without checkpointing: memory {att['memory_ratio_full_over_window']:.2f}x, "
-          f"time {att['time_ratio_full_over_window']:.2f}x")
+    print(f"training step (batch {args.batch}): time, peak memory over the live state before the step, + model state = total")
+    for variant in args.variants:
+        r = att[variant]
+        print(f"  {variant:18s} {r['step_s']:7.2f} s  {r['peak_mb']:7.0f} MB + {r['state_mb']:6.0f} MB = {r['total_mb']:7.0f} MB")
+    for variant in ("full_checkpointed", "full"):
+        if f"time_ratio_{variant}_over_window" in att:
+            print(f"  {variant} / window: step peak {att[f'peak_ratio_{variant}_over_window']:.2f}x, total "
+                  f"{att[f'total_ratio_{variant}_over_window']:.2f}x, time {att[f'time_ratio_{variant}_over_window']:.2f}x")
+    print("  (paper, Table 2b, BAIR at 768 dim, full attention with gradient checkpointing / 16x4x4 windows: "
+          "16.4 / 7.0 GB = 2.34x, 40.3 / 12.5 h = 3.2x)")
     if args.json:
         Path(args.json).write_text(json.dumps({"args": vars(args), "decoding": dec, "attention": att}, indent=2))
 
