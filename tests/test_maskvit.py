@@ -584,7 +584,7 @@ def test_simulator_cost_is_zero_at_the_goal_and_leaves_the_env_untouched():
         goal = frames[-1]
         env.restore(start)
         cost = SimulatorCost(env, action_repeat=4, last_step_weight=10.0)
-        cost.set_state(frame_of(obs), goal)
+        cost.set_state([frame_of(obs)], [], goal)
         others = torch.rand(5, 3, 4) * 2 - 1
         values = cost(torch.cat([actions[None], others]))
         truth = to_model_range(torch.from_numpy(np.stack(frames)))[None]
@@ -613,7 +613,7 @@ def test_oracle_cem_moves_the_arm_towards_a_goal_frame():
         hand_goal = env.raw_observation[:3].copy()
         env.restore(start)
         cost = SimulatorCost(env, action_repeat=4, last_step_weight=10.0)
-        cost.set_state(frame_of(obs), frame_of(goal_obs))
+        cost.set_state([frame_of(obs)], [], frame_of(goal_obs))
         plan, _, best = cem_optimize(cost, horizon=3, action_dim=4, samples=24, iterations=3, elite_fraction=0.15, beta=0.3,
                                   generator=torch.Generator().manual_seed(0))
         assert best[-1] <= best[0] and best[-1] < cost(torch.zeros(1, 3, 4))[0]
