@@ -178,7 +178,7 @@ def test_predict_writes_lpips_and_fvd_only_when_weights_are_given(tmp_path, alex
         f"run_dir={tmp_path}", "held_out_episodes=3", "videos.frames=3", "videos.image_size=32", "tokenizer.image_size=32",
         "tokenizer.channels=[8,16]", "tokenizer.latent_dim=16", "tokenizer.codebook_size=32", "tokenizer.codebook_dim=8",
         "model.codebook_size=32", "model.frames=3", "model.grid=16", "model.embed_dim=16", "model.depth=1", "model.num_heads=2",
-        "model.spatial_window=[1,16,16]", "model.spatiotemporal_window=[3,4,4]", "decode.steps=2", "plan.horizon=2",
+        "model.spatial_window=[1,16,16]", "model.spatiotemporal_window=[3,4,4]", "decode.steps=2", "plan.horizon=2", "plan.replan_every=2",
     ]
     cfg = load_config(MaskViTRunConfig, "maskvit/cpu", overrides)
     torch.manual_seed(0)
