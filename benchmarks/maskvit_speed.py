@@ -9,7 +9,8 @@ K = 1024, as in the paper's BAIR setting, on a narrow model that fits a CPU (--d
 2. Training step (forward + backward + AdamW step, batch --batch): windowed (1x16x16 + 16x4x4),
    full self-attention in every layer, and full attention with gradient checkpointing (per
    MaskViT block), which is how the paper trained it (Table 2b: 16.4 GB full vs 7.0 GB windowed,
-   2.34x). Peak memory as Table 2b counts it: the peak of one training step over what is live
+   2.34x; the paper does not say whether its windowed runs checkpointed, so both are measured).
+   Peak memory as Table 2b counts it: the peak of one training step over what is live
    before it (weights, gradients, optimizer state and the relative-position index caches, all
    built by a warm-up step first). On CUDA torch.cuda.max_memory_allocated; on CPU the peak
    resident set of a fresh child process (Linux VmHWM, reset through /proc/self/clear_refs after
@@ -86,7 +87,8 @@ def decoding(args) -> dict:
     }
 
 
-VARIANTS = {"window": ("window", False), "full": ("full", False), "full_checkpointed": ("full", True)}
+VARIANTS = {"window": ("window", False), "window_checkpointed": ("window", True), "full": ("full", False),
+            "full_checkpointed": ("full", True)}
 
 
 def train_step(variant: str, args, repeats: int) -> tuple[float, int, int]:
@@ -137,7 +139,7 @@ def attention_variants(args) -> dict:
             seconds, peak, state = queue.get()
             proc.join()
         results[variant] = {"step_s": seconds, "peak_mb": peak / 2**20, "state_mb": state / 2**20, "total_mb": (peak + state) / 2**20}
-    for variant in [v for v in ("full", "full_checkpointed") if v in results and "window" in results]:
+    for variant in [v for v in ("window_checkpointed", "full", "full_checkpointed") if v in results and "window" in results]:
         for key in ("peak", "total"):
             results[f"{key}_ratio_{variant}_over_window"] = results[variant][f"{key}_mb"] / max(results["window"][f"{key}_mb"], 1e-9)
         results[f"time_ratio_{variant}_over_window"] = results[variant]["step_s"] / results["window"]["step_s"]
@@ -155,7 +157,8 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1)
     parser.add_argument("--repeats", type=int, default=1, help="measured training steps per variant (after one warm-up step)")
     parser.add_argument("--skip-decoding", action="store_true", help="only the training-step comparison")
-    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), help="training-step variants to measure")
+    parser.add_argument("--variants", nargs="+", default=["window", "full", "full_checkpointed"], choices=list(VARIANTS),
+                        help="training-step variants to measure")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", default=None, help="also write the results here")
     args = parser.parse_args()
@@ -174,7 +177,7 @@ def main() -> None:
     for variant in args.variants:
         r = att[variant]
         print(f"  {variant:18s} {r['step_s']:7.2f} s  {r['peak_mb']:7.0f} MB + {r['state_mb']:6.0f} MB = {r['total_mb']:7.0f} MB")
-    for variant in ("full_checkpointed", "full"):
+    for variant in ("window_checkpointed", "full_checkpointed", "full"):
         if f"time_ratio_{variant}_over_window" in att:
             print(f"  {variant} / window: step peak {att[f'peak_ratio_{variant}_over_window']:.2f}x, total "
                   f"{att[f'total_ratio_{variant}_over_window']:.2f}x, time {att[f'time_ratio_{variant}_over_window']:.2f}x")

@@ -54,7 +54,7 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=64)
     args = parser.parse_args()
     print(f"MetaWorld reach, {args.image_size} px, {args.seeds} seeds x {args.episodes} random episodes x {args.steps} control steps")
-    print("Spearman rank correlation of pixel cost to the goal image with the hand-goal distance (want > 0):")
+    print("Spearman rank correlation of pixel cost to the goal image with the tool-centre-to-goal distance (want > 0):")
     for camera in args.cameras:
         values = [cost_distance_correlation(camera, 1000 + i, args.episodes, args.steps, args.image_size) for i in range(args.seeds)]
         print(f"  {camera:14s} " + " ".join(f"{v:+.2f}" for v in values) + f"   mean {np.mean(values):+.2f}", flush=True)
