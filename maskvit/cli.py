@@ -53,9 +53,9 @@ def _run(args: argparse.Namespace) -> int:
         from maskvit.plan import summarize
 
         for policy, row in summarize(step_plan(cfg, args.checkpoint)).items():
-            (s, s_lo, s_hi), (d, d_lo, d_hi) = row["success"], row["final_distance"]
-            print(f"{policy}: success {s:.0%} [{s_lo:.0%}, {s_hi:.0%}] of {row['episodes']} episodes, "
-                  f"mean final distance {d:.3f} m [{d_lo:.3f}, {d_hi:.3f}]")
+            (s, s_lo, s_hi), (r, r_lo, r_hi), (d, d_lo, d_hi) = row["success"], row["success_any"], row["final_distance"]
+            print(f"{policy}: {row['episodes']} episodes: success {s:.0%} [{s_lo:.0%}, {s_hi:.0%}], "
+                  f"reached {r:.0%} [{r_lo:.0%}, {r_hi:.0%}], final distance {d:.3f} m [{d_lo:.3f}, {d_hi:.3f}], {row['wall_s']:.0f} s / episode")
     return 0
 
 

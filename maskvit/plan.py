@@ -231,14 +231,14 @@ POLICIES = ("maskvit_cem", "oracle_tokenizer_cem", "oracle_cem", "random")
 
 
 def summarize(records: list[dict]) -> dict[str, dict]:
-    """Per policy: episodes, success and reached rates and mean final distance, each with a 95%
-    bootstrap interval over episodes (eval.report.bootstrap_mean)."""
+    """Per policy: episodes, seeds, mean wall seconds, and success, reached (`success_any`) and mean final
+    distance, each as (mean, low, high) with a 95% bootstrap interval over episodes (eval.report.bootstrap_mean)."""
     from eval.report import bootstrap_mean
 
     out = {}
     for policy in [p for p in POLICIES if any(r["policy"] == p for r in records)]:
         rs = sorted((r for r in records if r["policy"] == policy), key=lambda r: r["seed"])
-        row = {"episodes": len(rs), "seeds": [r["seed"] for r in rs]}
+        row = {"episodes": len(rs), "seeds": [r["seed"] for r in rs], "wall_s": float(np.mean([r["wall_s"] for r in rs]))}
         for key in ("success", "success_any", "final_distance"):
             row[key] = bootstrap_mean([np.array([float(r[key]) for r in rs])])
         out[policy] = row

@@ -845,3 +845,18 @@ def test_gradient_checkpointing_gives_the_same_loss_and_gradients():
     (loss0, g0), (loss1, g1) = grads
     assert torch.equal(loss0, loss1)
     assert all(torch.allclose(g0[n], g1[n], atol=1e-6) for n in g0)
+
+
+def test_planning_summary_has_rates_distances_and_bootstrap_intervals():
+    from maskvit.plan import summarize
+
+    records = [{"policy": "random", "seed": s, "success": s % 4 == 0, "success_any": s % 2 == 0, "final_distance": 0.1 * (s % 3),
+                "wall_s": 1.0} for s in range(20)]
+    records += [{**r, "policy": "oracle_cem", "success": True, "success_any": True} for r in records]
+    rows = summarize(records)
+    assert list(rows) == ["oracle_cem", "random"]  # the ladder's order
+    mean, low, high = rows["random"]["success"]
+    assert mean == pytest.approx(5 / 20) and 0 <= low < mean < high <= 1
+    assert rows["random"]["success_any"][0] == pytest.approx(0.5)
+    assert rows["random"]["final_distance"][0] == pytest.approx(np.mean([0.1 * (s % 3) for s in range(20)]))
+    assert rows["oracle_cem"]["success"] == (1.0, 1.0, 1.0) and rows["oracle_cem"]["episodes"] == 20
