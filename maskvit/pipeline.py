@@ -74,9 +74,19 @@ class TokenClipDataset(torch.utils.data.Dataset):
 # Steps
 # --------------------------------------------------------------------------------------------
 def step_videos(cfg: MaskViTRunConfig) -> None:
+    """Collect (or check) both splits; print how much of each covers the states near the goal."""
     for split in ("train", "heldout"):
         clips, _, _ = clip_tensors(cfg, split)
-        print(f"{split}: {tuple(clips.shape)} clips")
+        line = f"{split}: {tuple(clips.shape)} clips"
+        path = run_path(cfg, f"videos_{split}.npz")
+        if cfg.frames_from == "videos" and path.is_file():
+            with np.load(path) as f:
+                if "goal_distance" in f.files:
+                    d, approach = f["goal_distance"][:, : cfg.model.frames], f["approach"]
+                    line += (f"; {int(approach.sum())} noisy approaches, {int((~approach).sum())} random motion; frames with the tool "
+                             f"centre within 10 cm of the goal: {int((d < 0.1).sum())} of {d.size} (random-motion videos: "
+                             f"{int((d[~approach] < 0.1).sum())} of {d[~approach].size}), within 5 cm: {int((d < 0.05).sum())}")
+        print(line)
 
 
 def step_tokenizer(cfg: MaskViTRunConfig, force: bool = False) -> VQTokenizer:
