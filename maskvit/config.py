@@ -127,11 +127,10 @@ class MaskViTRunConfig:
         self.model.validate()
         self.metrics.validate()
         self.plan.validate()
-        # plan: MaskViT predicts the horizon's frames after its context frames, in one clip
-        if "maskvit_cem" in self.plan.policies and self.plan.horizon != self.model.frames - self.model.context_frames:
-            raise ValueError(f"plan.horizon {self.plan.horizon} != model.frames - model.context_frames = "
-                             f"{self.model.frames} - {self.model.context_frames}: MaskViT predicts the horizon in one clip")
-        if "maskvit_cem" in self.plan.policies and self.model.action_dim == 0:
-            raise ValueError("plan.policies has maskvit_cem but model.action_dim is 0: planning needs an action-conditioned model")
-        if self.model.goal_conditioned and "maskvit_cem" in self.plan.policies:
-            raise ValueError("plan: a goal-conditioned model needs the goal among its context tokens, which maskvit.plan does not provide")
+        # plan (run with an action-conditioned model only): MaskViT predicts the horizon's frames after its context, in one clip
+        if self.model.action_dim > 0 and "maskvit_cem" in self.plan.policies:
+            if self.plan.horizon != self.model.frames - self.model.context_frames:
+                raise ValueError(f"plan.horizon {self.plan.horizon} != model.frames - model.context_frames = "
+                                 f"{self.model.frames} - {self.model.context_frames}: MaskViT predicts the horizon in one clip")
+            if self.model.goal_conditioned:
+                raise ValueError("plan: a goal-conditioned model needs the goal among its context tokens, which maskvit.plan does not provide")

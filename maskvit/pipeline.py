@@ -191,6 +191,8 @@ def step_plan(cfg: MaskViTRunConfig, checkpoint: str | None) -> list[dict]:
 
     model = tokenizer = None
     if "maskvit_cem" in cfg.plan.policies:
+        if cfg.model.action_dim == 0:
+            raise ValueError("plan.policies has maskvit_cem but model.action_dim is 0: planning needs an action-conditioned model")
         model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
     elif "oracle_tokenizer_cem" in cfg.plan.policies:
         tokenizer = step_tokenizer(cfg)
