@@ -60,7 +60,7 @@ from dataclasses import replace
 
 import torch
 
-from maskvit.cli import MaskViTRunConfig
+from maskvit.config import MaskViTRunConfig
 from maskvit.model import MaskViT
 from stp.config import load_config
 from stp.precision import autocast

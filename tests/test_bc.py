@@ -198,7 +198,7 @@ def test_default_demo_seeds_are_far_from_every_evaluation_seed():
     from eval.corpus import CORPUS_EPISODES, CORPUS_SEED
     from eval.suites import get_suite
     from eval.suites.base import SuiteProtocol
-    from maskvit.cli import MaskViTRunConfig
+    from maskvit.config import MaskViTRunConfig
     from stp.config import load_config
 
     corpus = set(range(CORPUS_SEED, CORPUS_SEED + 3 * CORPUS_EPISODES + 10))

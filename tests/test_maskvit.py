@@ -379,11 +379,12 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     torch.manual_seed(0)
     tok = VQTokenizer(TokenizerConfig(image_size=32, channels=(8, 16, 16), latent_dim=16, codebook_size=32, codebook_dim=8))
     tok({"frames": torch.rand(4, 3, 32, 32) * 2 - 1})  # k-means initialisation of the codebook
-    model = MaskViT(tiny_cfg())
+    model = MaskViT(tiny_cfg(depth=2, action_dim=3))
     path = tmp_path / "maskvit.safetensors"
     save_maskvit(path, model, tok)
     assert is_maskvit_checkpoint(path)
     encoder = load_encoder(path)  # the project's loader dispatches to maskvit.model.encoder_from_checkpoint
+    assert encoder.name == "maskvit:maskvit:clip-block1of2-mean"
     frames = torch.randint(0, 256, (3, 48, 48, 3), dtype=torch.uint8)  # resized to 32 by preprocess
     x = encoder.preprocess(frames)
     assert x.shape == (3, 3, 32, 32) and x.min() >= -1 and x.max() <= 1
@@ -392,10 +393,6 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     assert not any(p.requires_grad for p in encoder.parameters())
     encoder.train()
     assert not encoder.backbone.training and not encoder.backbone.tokenizer.training
-    # identical to running the stem + trunk on the one-frame token video by hand
-    codes = tok.eval().encode(x)
-    ref = model.eval().features(codes[:, None]).mean(dim=(1, 2, 3))
-    assert torch.allclose(features, ref, atol=1e-5)
     # stp attention works on it: mean over queries of the last spatial-window layer, per head on the token grid
     from eval.attention import attention_maps
 
@@ -403,6 +400,40 @@ def test_maskvit_checkpoint_as_frozen_encoder(tmp_path):
     assert maps.shape == (3, model.cfg.num_heads, model.cfg.grid, model.cfg.grid)
     assert torch.allclose(maps.sum(dim=(-2, -1)), torch.ones(3, model.cfg.num_heads), atol=1e-5)
     assert torch.allclose(encoder(x), features, atol=1e-5)  # capture switched off again, same output
+
+
+def test_trunk_readout_reads_the_context_frame_of_a_training_shaped_clip(tmp_path):
+    """Issue 17: the default read-out runs the frame as the context of a [MASK]ed clip of the training
+    length (the shapes and positions the model was trained on) to an intermediate block, and pools
+    the context frame's tokens; `spatial` keeps a pooled layout; the earlier read-out stays selectable;
+    read-outs differ in the encoder's fingerprint (embedding caches)."""
+    import torch.nn.functional as F
+
+    from maskvit.model import ReadoutConfig, encoder_from_checkpoint
+
+    torch.manual_seed(0)
+    tok = VQTokenizer(TokenizerConfig(image_size=32, channels=(8, 16, 16), latent_dim=16, codebook_size=32, codebook_dim=8))
+    tok({"frames": torch.rand(4, 3, 32, 32) * 2 - 1})
+    model = MaskViT(tiny_cfg(depth=2, action_dim=3)).eval()
+    path = tmp_path / "m.safetensors"
+    save_maskvit(path, model, tok)
+    x = torch.rand(2, 3, 32, 32) * 2 - 1
+    codes = tok.eval().encode(x)
+    # by hand: clip [frame, MASK, MASK, MASK], zero actions, block 1 of 2, the context frame's tokens
+    tokens = torch.cat([codes[:, None], torch.full((2, 3, 8, 8), model.mask_id)], dim=1)
+    h = model.token_embed(tokens) + model.pos_embed_space + model.pos_embed_time + model.action_embed(torch.zeros(2, 4, 3))[:, :, None, None]
+    h = F.layer_norm(model.blocks[0](h)[:, 0], (32,))
+    default = encoder_from_checkpoint(path)
+    assert torch.allclose(default(x), h.mean(dim=(1, 2)), atol=1e-5)
+    spatial = encoder_from_checkpoint(path, ReadoutConfig(pool="spatial", pool_grid=2))
+    assert spatial.embed_dim == 4 * 32
+    assert torch.allclose(spatial(x), F.adaptive_avg_pool2d(h.permute(0, 3, 1, 2), 2).flatten(1), atol=1e-5)
+    earlier = encoder_from_checkpoint(path, ReadoutConfig(block=0, clip=False))
+    ref = model.features(codes[:, None], torch.zeros(2, 1, 3)).mean(dim=(1, 2, 3))
+    assert torch.allclose(earlier(x), ref, atol=1e-5)
+    assert len({default.fingerprint, spatial.fingerprint, earlier.fingerprint}) == 3
+    with pytest.raises(ValueError, match="readout.pool_grid 3 must divide the token grid 8"):
+        encoder_from_checkpoint(path, ReadoutConfig(pool="spatial", pool_grid=3))
 
 
 # ------------------------------------------------------------------ tiny overfit
@@ -455,36 +486,53 @@ def test_tiny_model_overfits_tiny_video_set():
     assert psnr(pred_frames, truth) > psnr(copy_last, truth) + 3.0
 
 
+def test_every_profile_validates_at_load_for_every_stage():
+    """Issue 17: the GPU profile crashed at planning time (frames 16, horizon 10) after training; load
+    now checks each stage's needs, planning included, and names the keys."""
+    from maskvit.config import MaskViTRunConfig
+    from stp.config import ConfigError, load_config
+
+    for name in ("maskvit/cpu", "maskvit/gpu"):
+        cfg = load_config(MaskViTRunConfig, name)
+        assert cfg.plan.horizon == cfg.model.frames - cfg.model.context_frames
+    gpu = load_config(MaskViTRunConfig, "maskvit/gpu")
+    assert (gpu.model.frames, gpu.model.context_frames, gpu.model.depth, gpu.plan.horizon) == (12, 2, 8, 10)  # RoboNet column + Table 6
+    with pytest.raises(ConfigError, match="plan.horizon 10 != model.frames - model.context_frames = 16 - 2"):
+        load_config(MaskViTRunConfig, "maskvit/gpu", ["model.frames=16", "videos.frames=16", "model.spatiotemporal_window=[16,4,4]"])
+    with pytest.raises(ConfigError, match="plan.prediction must be 'argmax' or 'sample'"):
+        load_config(MaskViTRunConfig, "maskvit/cpu", ["plan.prediction=greedy"])
+    with pytest.raises(ConfigError, match="plan.cost_draws must be >= 1"):
+        load_config(MaskViTRunConfig, "maskvit/cpu", ["plan.cost_draws=3"])  # argmax is deterministic: one draw
+
+
 @pytest.mark.slow
-def test_gpu_profile_builds_and_takes_a_training_step():
-    """configs/maskvit/gpu.yaml (Table 5, BAIR) loads, and its tokenizer and transformer run on 16-frame clips.
+def test_gpu_profile_runs_every_stage(tmp_path):
+    """configs/maskvit/gpu.yaml runs one step of every stage: videos -> tokenizer -> transformer ->
+    predict -> plan (all four policies), at the profile's widths (192-channel VQ-GAN, 768-dim
+    transformer), clip length (12 = 2 context + 10), windows and planning horizon. Shrunk only so a CPU
+    runs it: one block instead of eight, one optimizer step per network, few videos, batches, samples."""
+    import json as _json
 
-    The transformer keeps every width and window of the profile (768 dim, 1x16x16 and 16x8x8) with
-    one block instead of six, so that a forward/backward fits this test's CPU budget.
-    """
-    from dataclasses import replace
-
-    from maskvit.cli import MaskViTRunConfig
+    from maskvit.config import MaskViTRunConfig
+    from maskvit.pipeline import step_plan, step_predict, step_tokenizer, step_train, step_videos
     from stp.config import load_config
 
-    cfg = load_config(MaskViTRunConfig, "maskvit/gpu")
-    assert (cfg.model.embed_dim, cfg.model.depth, cfg.model.frames) == (768, 6, 16)
-    assert tuple(cfg.model.spatiotemporal_window) == (16, 8, 8) and cfg.decode.steps == 18
-    torch.manual_seed(0)
-    tokenizer = VQTokenizer(cfg.tokenizer)
-    frames = torch.rand(4, 3, 64, 64) * 2 - 1  # 4 x 256 latents: enough for k-means over K = 1024 codes
-    recon_loss = tokenizer({"frames": frames})["loss"]
-    recon_loss.backward()
-    assert math.isfinite(recon_loss.item())
-    with torch.no_grad():
-        codes = tokenizer.eval().encode(frames)
-    assert codes.shape == (4, 16, 16) and int(codes.max()) < 1024
-    model = MaskViT(replace(cfg.model, depth=1))
-    batch = {"tokens": torch.randint(0, 1024, (1, 16, 16, 16)), "actions": torch.rand(1, 16, 4) * 2 - 1}
-    out = model(batch)
-    out["loss"].backward()
-    assert math.isfinite(out["loss"].item()) and abs(out["loss"].item() - math.log(1024)) < 1.5  # ~uniform at init
-    assert all(p.grad is not None for p in model.parameters() if p.requires_grad)
+    shrink = [
+        f"run_dir={tmp_path}", "videos.episodes=4", "held_out_episodes=2",
+        "tokenizer_train.batch_size=4", "tokenizer_train.max_steps=1", "model.depth=1", "train.batch_size=2", "train.max_steps=1",
+        "train.optim.warmup_steps=0", "decode.steps=2", "plan.samples=2", "plan.iterations=1", "plan.episodes=1", "plan.episode_steps=3",
+    ]
+    cfg = load_config(MaskViTRunConfig, "maskvit/gpu", shrink)
+    assert (cfg.tokenizer.channels[0], cfg.model.embed_dim, cfg.model.frames, cfg.plan.horizon, cfg.plan.decode_steps) == (192, 768, 12, 10, 5)
+    step_videos(cfg)
+    step_tokenizer(cfg)
+    step_train(cfg)
+    metrics = step_predict(cfg, None, media=1)
+    assert metrics["frames"] == 12 and metrics["context_frames"] == 2 and math.isfinite(metrics["maskvit"]["psnr"])
+    records = step_plan(cfg, None)
+    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "oracle_cem", "oracle_tokenizer_cem", "random"]
+    assert all(math.isfinite(r["final_distance"]) for r in records)
+    assert _json.loads((tmp_path / "plan_results.jsonl").read_text().splitlines()[0])["horizon"] == 10
 
 
 # ------------------------------------------------------------------ planning
@@ -536,7 +584,7 @@ def test_simulator_cost_is_zero_at_the_goal_and_leaves_the_env_untouched():
         goal = frames[-1]
         env.restore(start)
         cost = SimulatorCost(env, action_repeat=4, last_step_weight=10.0)
-        cost.set_state(frame_of(obs), goal)
+        cost.set_state([frame_of(obs)], [], goal)
         others = torch.rand(5, 3, 4) * 2 - 1
         values = cost(torch.cat([actions[None], others]))
         truth = to_model_range(torch.from_numpy(np.stack(frames)))[None]
@@ -565,7 +613,7 @@ def test_oracle_cem_moves_the_arm_towards_a_goal_frame():
         hand_goal = env.raw_observation[:3].copy()
         env.restore(start)
         cost = SimulatorCost(env, action_repeat=4, last_step_weight=10.0)
-        cost.set_state(frame_of(obs), frame_of(goal_obs))
+        cost.set_state([frame_of(obs)], [], frame_of(goal_obs))
         plan, _, best = cem_optimize(cost, horizon=3, action_dim=4, samples=24, iterations=3, elite_fraction=0.15, beta=0.3,
                                   generator=torch.Generator().manual_seed(0))
         assert best[-1] <= best[0] and best[-1] < cost(torch.zeros(1, 3, 4))[0]
@@ -578,14 +626,36 @@ def test_oracle_cem_moves_the_arm_towards_a_goal_frame():
 
 
 def test_reported_distance_is_the_one_reach_success_uses():
-    from maskvit.plan import goal_image, hand_goal_distance
+    from maskvit.sim import goal_distance, step_env
 
     env = _reach_env()
     try:
         env.reset(3)
-        assert hand_goal_distance(env) > 0.05
-        _, reached = goal_image(env, "metaworld", 3, repeat=4)
-        assert reached and hand_goal_distance(env) <= 0.05
+        assert goal_distance(env) > 0.05
+        assert not step_env(env, np.zeros(4, np.float32), 1)[0].success
+        # the env's success flag switches exactly where this distance crosses 5 cm
+        env.reset(3)
+        from maskvit.sim import approach_action
+
+        for _ in range(40):
+            obs, _ = step_env(env, approach_action(env, gain=2.0), 1)
+            assert obs.success == (goal_distance(env) <= 0.05)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("seed", [1000, 1001, 1002, 1003, 1004, 1005])
+def test_goal_image_has_the_tool_centre_well_inside_the_success_region(seed):
+    """Issue 17: the scripted expert's goal state leaves the tool centre 4.9-5.0 cm from the target (the
+    success boundary); the goal image must show a state well inside it, and be rendered from that state."""
+    from maskvit.plan import goal_image
+    from maskvit.sim import frame_of, goal_distance
+
+    env = _reach_env()
+    try:
+        frame, distance = goal_image(env, seed, repeat=4, tolerance=0.01)
+        assert distance <= 0.01 and distance == pytest.approx(goal_distance(env))
+        assert np.array_equal(frame, frame_of(env.restore(env.snapshot())))  # the image of the state it reports
     finally:
         env.close()
 
@@ -607,12 +677,15 @@ def test_random_videos_warm_up_and_refuse_stale_files(tmp_path):
 
 
 def test_unknown_planning_policy_is_a_clear_error(tmp_path):
-    from maskvit.cli import PlanConfig
+    from maskvit.config import MaskViTRunConfig, PlanConfig
     from maskvit.plan import evaluate_planning
     from maskvit.sim import VideoConfig
+    from stp.config import ConfigError, load_config
 
     with pytest.raises(ValueError, match="plan.policies: unknown \\['mpc'\\]"):
         evaluate_planning(None, None, VideoConfig(), PlanConfig(policies=["mpc"]), tmp_path / "r.jsonl")
+    with pytest.raises(ConfigError, match="plan.policies: unknown \\['mpc'\\]"):
+        load_config(MaskViTRunConfig, "maskvit/cpu", ["plan.policies=[mpc]"])
 
 
 @pytest.mark.slow
@@ -643,10 +716,12 @@ def test_cli_pipeline_end_to_end(tmp_path):
     assert metrics["lpips"].startswith("not computed") and metrics["fvd"].startswith("not computed")
     assert (tmp_path / "predict" / "strip_000.png").is_file() and (tmp_path / "predict" / "video_000.gif").is_file()
     records = [_json.loads(line) for line in (tmp_path / "plan_results.jsonl").read_text().splitlines()]
-    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "oracle_cem", "random"]
+    assert sorted(r["policy"] for r in records) == ["maskvit_cem", "oracle_cem", "oracle_tokenizer_cem", "random"]
+    assert all(r["goal_distance"] <= 0.01 for r in records)
+    assert [(r["prediction"], r["cost_draws"]) for r in records if r["policy"] == "maskvit_cem"] == [("argmax", 1)]
     # rerunning resumes: nothing is redone or appended
     assert main(["maskvit", "plan", *overrides]) == 0
-    assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 3
+    assert len((tmp_path / "plan_results.jsonl").read_text().splitlines()) == 4
     with pytest.raises(ValueError, match="other settings \\(samples: 4 there, 5 now\\)"):
         main(["maskvit", "plan", *overrides, "plan.samples=5"])
 
@@ -690,3 +765,98 @@ def test_cli_trains_on_stp_data_video_folders(tmp_path):
         assert main(["maskvit", step, *overrides]) == 0
     metrics = _json.loads((tmp_path / "run" / "predict" / "metrics.json").read_text())
     assert metrics["videos"] == 2 and metrics["frames"] == 3
+
+
+def _planning_model(context_frames: int = 1):
+    torch.manual_seed(0)
+    model = MaskViT(tiny_cfg(codebook_size=16, frames=4, grid=4, spatial_window=(1, 4, 4), spatiotemporal_window=(4, 2, 2),
+                             action_dim=4, context_frames=context_frames)).eval()
+    tokenizer = VQTokenizer(TokenizerConfig(image_size=16, channels=(8, 16, 16), latent_dim=8, codebook_size=16, codebook_dim=4))
+    tokenizer({"frames": torch.rand(8, 3, 16, 16) * 2 - 1})  # k-means initialises the codebook on the first batch
+    return model, tokenizer.eval()
+
+
+def test_argmax_planning_predictions_are_deterministic_and_sampled_costs_average_draws():
+    """Issue 17: with `prediction: argmax` (and no Gumbel noise) two generators give the same costs, so
+    CEM ranks actions; sampled ids differ between generators, and `draws` averages several predictions."""
+    from maskvit.plan import VisualCost
+
+    model, tokenizer = _planning_model()
+    rng = np.random.default_rng(0)
+    frame, goal = (rng.integers(0, 256, size=(16, 16, 3), dtype=np.uint8) for _ in range(2))
+    actions = torch.rand(6, 3, 4) * 2 - 1
+
+    def costs(seed: int, sample_temperature: float, draws: int = 1) -> torch.Tensor:
+        cost = VisualCost(model, tokenizer, decode_steps=2, last_step_weight=10.0, generator=torch.Generator().manual_seed(seed),
+                          temperature=0.0, sample_temperature=sample_temperature, draws=draws)
+        cost.set_state([frame], [], goal)
+        return cost(actions)
+
+    assert torch.equal(costs(0, 0.0), costs(1, 0.0))
+    assert not torch.equal(costs(0, 1.0), costs(1, 1.0))
+    # the mean over 3 draws is the mean of the 3 single-draw costs of the same generator stream
+    gen = torch.Generator().manual_seed(5)
+    single = VisualCost(model, tokenizer, 2, 10.0, gen, temperature=0.0, sample_temperature=1.0)
+    single.set_state([frame], [], goal)
+    expected = torch.stack([single(actions) for _ in range(3)]).mean(0)
+    assert torch.allclose(costs(5, 1.0, draws=3), expected, atol=1e-6)
+
+
+def test_planning_feeds_two_context_frames_and_the_action_between_them():
+    """A model with 2 context frames (Table 6's planner) sees the previous and the current frame, and the
+    previous action at the first position; the horizon is frames - context_frames."""
+    from maskvit.plan import VisualCost
+
+    model, tokenizer = _planning_model(context_frames=2)
+    seen = {}
+    predict = model.predict
+
+    def spy(tokens, actions, **kw):
+        seen.update(tokens=tokens.clone(), actions=actions.clone())
+        return predict(tokens, actions, **kw)
+
+    model.predict = spy
+    rng = np.random.default_rng(1)
+    previous, current, goal = (rng.integers(0, 256, size=(16, 16, 3), dtype=np.uint8) for _ in range(3))
+    cost = VisualCost(model, tokenizer, decode_steps=2, last_step_weight=10.0)
+    last_action = np.array([0.5, -0.5, 0.25, 0.0], np.float32)
+    cost.set_state([previous, current], [last_action], goal)
+    plan = torch.rand(3, 2, 4) * 2 - 1
+    assert cost(plan).shape == (3,)
+    codes = tokenizer.encode(torch.from_numpy(np.stack([previous, current])).permute(0, 3, 1, 2).float() / 127.5 - 1)
+    assert torch.equal(seen["tokens"][:, :2], codes.expand(3, -1, -1, -1))
+    assert torch.equal(seen["actions"][:, 0], torch.from_numpy(last_action).expand(3, -1))
+    assert torch.equal(seen["actions"][:, 1:3], plan) and not seen["actions"][:, 3].any()
+    with pytest.raises(ValueError, match="plan horizon 3 must equal the model's frames - context_frames = 4 - 2 = 2"):
+        cost(torch.rand(3, 3, 4))
+
+
+def test_gradient_checkpointing_gives_the_same_loss_and_gradients():
+    """`grad_checkpointing` (the paper's full-attention training, Table 2b) recomputes activations, nothing else."""
+    grads = []
+    for checkpointed in (False, True):
+        torch.manual_seed(0)
+        model = MaskViT(tiny_cfg(action_dim=2, grad_checkpointing=checkpointed))
+        torch.manual_seed(1)
+        batch = {"tokens": torch.randint(0, 32, (2, 4, 8, 8)), "actions": torch.rand(2, 4, 2)}
+        out = model(batch)
+        out["loss"].backward()
+        grads.append((out["loss"].detach(), {n: p.grad.clone() for n, p in model.named_parameters()}))
+    (loss0, g0), (loss1, g1) = grads
+    assert torch.equal(loss0, loss1)
+    assert all(torch.allclose(g0[n], g1[n], atol=1e-6) for n in g0)
+
+
+def test_planning_summary_has_rates_distances_and_bootstrap_intervals():
+    from maskvit.plan import summarize
+
+    records = [{"policy": "random", "seed": s, "success": s % 4 == 0, "success_any": s % 2 == 0, "final_distance": 0.1 * (s % 3),
+                "wall_s": 1.0} for s in range(20)]
+    records += [{**r, "policy": "oracle_cem", "success": True, "success_any": True} for r in records]
+    rows = summarize(records)
+    assert list(rows) == ["oracle_cem", "random"]  # the ladder's order
+    mean, low, high = rows["random"]["success"]
+    assert mean == pytest.approx(5 / 20) and 0 <= low < mean < high <= 1
+    assert rows["random"]["success_any"][0] == pytest.approx(0.5)
+    assert rows["random"]["final_distance"][0] == pytest.approx(np.mean([0.1 * (s % 3) for s in range(20)]))
+    assert rows["oracle_cem"]["success"] == (1.0, 1.0, 1.0) and rows["oracle_cem"]["episodes"] == 20
