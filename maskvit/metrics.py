@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from maskvit.tokenizer import to_model_range
+from maskvit.frames import to_model_range
 
 log = logging.getLogger("maskvit")
 

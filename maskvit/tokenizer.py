@@ -28,6 +28,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.func import functional_call
 from vector_quantize_pytorch import VectorQuantize
+
+from maskvit.frames import to_model_range, to_uint8  # noqa: F401  (the tokenizer's pixel range; re-exported)
 from stp.io import atomic_write
 
 
@@ -208,18 +210,6 @@ class VQTokenizer(nn.Module):
             h.update(name.encode())
             h.update(tensor.detach().cpu().contiguous().numpy().tobytes())
         return h.hexdigest()[:16]
-
-
-def to_model_range(frames: torch.Tensor) -> torch.Tensor:
-    """uint8 (..., H, W, 3) or float [0, 1] (..., 3, H, W) -> float (..., 3, H, W) in [-1, 1]."""
-    if frames.dtype == torch.uint8:
-        frames = frames.movedim(-1, -3).float() / 255.0
-    return frames * 2 - 1
-
-
-def to_uint8(frames: torch.Tensor) -> torch.Tensor:
-    """Float (..., 3, H, W) in [-1, 1] -> uint8 (..., H, W, 3)."""
-    return ((frames.clamp(-1, 1) + 1) * 127.5).round().to(torch.uint8).movedim(-3, -1)
 
 
 def data_fingerprint(clips: torch.Tensor) -> str:
