@@ -43,11 +43,17 @@ DEMO_MIN_RETURN = {task: 0.9 * value for task, value in REFERENCE_EXPERT_RETURN.
 
 
 def _domain_task(task: str) -> tuple[str, str]:
+    """The suite's tasks, or any other dm_control `domain-task` (e.g. `ball_in_cup-catch`, the corpus' domains)."""
+    from dm_control import suite
+
     from eval.experts.dmcontrol_costs import DOMAIN_TASKS
 
-    if task not in DOMAIN_TASKS:
-        raise KeyError(f"unknown dmcontrol task {task!r}; expected one of {list(TASKS)}")
-    return DOMAIN_TASKS[task]
+    if task in DOMAIN_TASKS:
+        return DOMAIN_TASKS[task]
+    domain, _, name = task.rpartition("-")
+    if (domain, name) not in suite.ALL_TASKS:
+        raise KeyError(f"unknown dmcontrol task {task!r}; expected one of {list(TASKS)} or a dm_control domain-task")
+    return domain, name
 
 
 def flat_observation(observation: dict[str, Any]) -> np.ndarray:
@@ -92,7 +98,7 @@ class DMControlEnv(TaskEnv):
         self.horizon = int(round(self.env._step_limit)) if np.isfinite(self.env._step_limit) else 1000
         self.n_sub_steps = int(self.env._n_sub_steps)  # physics steps per env step
         self.fps = int(round(1.0 / self.env.control_timestep()))  # walker 40, cheetah 100, finger / reacher 50
-        self.success_return = DEMO_MIN_RETURN[task]
+        self.success_return = DEMO_MIN_RETURN.get(task, float("inf"))  # no expert return: never a success
         self.episode_return = 0.0
         spec = self.env.action_spec()
         self.action_low = np.asarray(spec.minimum, dtype=np.float32)
