@@ -1,0 +1,596 @@
+"""`make benchmark-cpu` / `stp benchmark`: random init vs MAE vs STP (frozen and post-pre-trained) and the MaskViT trunk.
+
+    corpus (MetaWorld + DMControl + Kitchen motions, eval/suites/motions.py) -> composition.json
+      -> demos of each suite's evaluation tasks
+      -> sizing: per-episode variance of the random-init floor -> episodes per evaluation (sizing.json)
+      -> tiny MAE and tiny STP pre-trained alike (configs/pretrain/bench_{mae,stp}.yaml)
+      -> post-pre-training of both on each suite's demos (Table 5), each with its own objective
+      -> (optional) the MaskViT trunk (`stp maskvit` videos / tokenizer / train)
+      -> frozen BC of every encoder on every task and seed, identical episode seeds
+      -> `stp report` (paired differences to the baseline where the report has them), `stp attention`
+      -> the results page (docs/results-cpu.md) with the commands, machine and wall time of every stage
+
+Every stage runs real `stp` commands (in this process, through stp.cli.main) and, when it ends,
+appends {stage, commands, seconds, ...} to `{out}/stages.jsonl`; a rerun skips the stages recorded
+there (and the commands themselves resume: `stp pretrain --resume`, `stp bc` skips finished runs,
+`stp demos` keeps finished episodes). Configured by configs/benchmark/{cpu,smoke}.yaml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import json
+import logging
+import math
+import os
+import platform
+import shlex
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from stp.errors import ConfigError
+from stp.io import append_jsonl, atomic_write, read_jsonl
+
+log = logging.getLogger("stp.benchmark")
+
+STAGE_LOG = "stages.jsonl"
+Z95 = 1.959964  # two-sided 95% normal quantile
+
+
+@dataclass
+class CorpusPart:
+    """One simulator's part of the corpus: `stp demos --suite {suite}-corpus`, every episode kept."""
+
+    suite: str  # metaworld | dmcontrol | kitchen
+    tasks: list[str]  # TASK:MOTION (eval/suites/motions.py), none an evaluation task
+    episodes: int  # per task
+    horizon: int  # recorded frames per episode at most
+    base_seed: int  # episode seeds base_seed, base_seed + 1, ... (away from every evaluation seed)
+    action_noise: float = 0.0  # std of the Gaussian noise on expert actions
+    stop_after_success: int | None = None
+
+
+@dataclass
+class SuiteRun:
+    """One evaluation suite: its demos, post-pre-training and BC settings."""
+
+    suite: str
+    tasks: list[str] = field(default_factory=list)  # default: the protocol's five
+    seeds: list[int] = field(default_factory=list)  # BC base seeds (default: the protocol's)
+    protocol_overrides: list[str] = field(default_factory=list)  # SuiteProtocol key=value for demos and BC
+    demo_base_seed: int = 5000  # demo episode seeds, away from the evaluation seeds
+    demo_overrides: list[str] = field(default_factory=list)  # DemosConfig key=value (e.g. keep_failed=true)
+    post_pretrain_overrides: list[str] = field(default_factory=list)  # e.g. data.frame_interval=2 (Table 5)
+    attention_frames: list[int] = field(default_factory=lambda: [0, 40, 80])
+
+
+@dataclass
+class Sizing:
+    """How many episodes per evaluation: from the random-init floor's per-episode variance."""
+
+    enabled: bool = True
+    tasks: int = 2  # first tasks of each suite measured
+    episodes: int = 20  # episodes per measured task (one base seed)
+    target_half_width: float = 10.0  # points (0-100) of the suite average's paired-difference 95% interval
+    min_episodes: int = 5
+    max_episodes: int = 25
+
+
+@dataclass
+class BenchmarkConfig:
+    out: str = "runs/benchmark_cpu"
+    profile: str = "cpu"
+    corpus: list[CorpusPart] = field(default_factory=list)
+    image_size: int = 112  # corpus renders, pre-training, and every suite's protocol (all encoders see the same pixels)
+    pretrain: dict[str, str] = field(default_factory=lambda: {"mae": "pretrain/bench_mae", "stp": "pretrain/bench_stp"})
+    post_pretrain: dict[str, str] = field(default_factory=lambda: {"mae": "pretrain/bench_mae_post", "stp": "pretrain/bench_stp_post"})
+    pretrain_overrides: list[str] = field(default_factory=list)  # for both objectives (same budget)
+    post_pretrain_overrides: list[str] = field(default_factory=list)
+    random_arch: str = "vit_tiny_patch8"  # the random-init floor: the pre-trained encoders' architecture
+    baseline: str = "random-init"
+    suites: list[SuiteRun] = field(default_factory=list)
+    sizing: Sizing = field(default_factory=Sizing)
+    maskvit: bool = True
+    maskvit_config: str = "maskvit/cpu"
+    maskvit_overrides: list[str] = field(default_factory=list)
+    workers: int = 2
+    results_page: str = "docs/results-cpu.md"  # where the generated page goes ("" : {out}/results.md)
+    command: str = "make benchmark-cpu"  # how this config is run (shown on the page)
+
+    def validate(self) -> None:
+        if not self.corpus:
+            raise ValueError("corpus is empty: give at least one part")
+        if not self.suites:
+            raise ValueError("suites is empty")
+        for part in self.corpus:
+            if part.episodes < 1 or part.horizon < 1:
+                raise ValueError(f"corpus part {part.suite}: episodes and horizon must be >= 1")
+        if set(self.pretrain) != {"mae", "stp"} or set(self.post_pretrain) != {"mae", "stp"}:
+            raise ValueError("pretrain and post_pretrain name exactly the objectives mae and stp")
+
+
+# --------------------------------------------------------------------------------------------
+# Stages: run, record, skip when recorded
+# --------------------------------------------------------------------------------------------
+class Runner:
+    """Runs named stages once; each stage's commands and wall time go to {out}/stages.jsonl as it ends."""
+
+    def __init__(self, cfg: BenchmarkConfig):
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.log_path = self.out / STAGE_LOG
+        self.commands: list[str] = []
+
+    def done(self) -> dict[str, dict[str, Any]]:
+        return {r["stage"]: r for r in read_jsonl(self.log_path)} if self.log_path.is_file() else {}
+
+    def stp(self, *argv: Any) -> None:
+        """One `stp` command, in this process; a failure stops the benchmark with its exit status."""
+        from stp.cli import main
+
+        argv = [str(a) for a in argv]
+        self.commands.append("stp " + shlex.join(argv))
+        print(f"$ stp {shlex.join(argv)}", flush=True)
+        status = main(argv)
+        if status:
+            raise RuntimeError(f"`stp {shlex.join(argv)}` exited with status {status}")
+
+    def stage(self, name: str, body: Callable[[], Any]) -> None:
+        if name in self.done():
+            print(f"[benchmark] {name}: done ({self.done()[name]['seconds']:.0f} s), skipped", flush=True)
+            return
+        print(f"\n[benchmark] {name}", flush=True)
+        self.commands = []
+        start, started = time.perf_counter(), time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        body()
+        append_jsonl(self.log_path, {"stage": name, "commands": self.commands, "seconds": time.perf_counter() - start,
+                                     "started": started, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+
+
+def _protocol(cfg: BenchmarkConfig, run: SuiteRun):
+    from eval.bc import BCConfig, load_protocol
+
+    return load_protocol(BCConfig(encoder="", demos="", suite=run.suite, profile=cfg.profile,
+                                  protocol_overrides=tuple(_protocol_overrides(cfg, run))))
+
+
+def _protocol_overrides(cfg: BenchmarkConfig, run: SuiteRun) -> list[str]:
+    return [f"image_size={cfg.image_size}", *run.protocol_overrides]
+
+
+def _set(overrides: Sequence[str]) -> list[str]:
+    return [arg for o in overrides for arg in ("--set", o)]
+
+
+def evaluation_seeds(cfg: BenchmarkConfig) -> set[int]:
+    """Every episode seed any BC evaluation (or the sizing stage) of this benchmark can reset with."""
+    seeds = set()
+    for run in cfg.suites:
+        protocol = _protocol(cfg, run)
+        episodes = max(protocol.episodes, cfg.sizing.max_episodes, cfg.sizing.episodes)
+        for base in run.seeds or protocol.seeds:
+            seeds.update(range(int(base), int(base) + episodes))
+    return seeds
+
+
+def check_corpus(cfg: BenchmarkConfig) -> None:
+    """No corpus task is an evaluation task (MetaWorld: nor shares its object), no corpus seed an evaluation seed."""
+    from eval.corpus import held_out_tasks
+    from eval.suites.base import get_suite
+    from eval.suites.motions import split_task
+
+    evaluation = evaluation_seeds(cfg)
+    for part in cfg.corpus:
+        suite = get_suite(part.suite)
+        held = held_out_tasks(suite.evaluation_tasks) if part.suite == "metaworld" else set(suite.evaluation_tasks)
+        bad = sorted({split_task(t)[0] for t in part.tasks} & held)
+        if bad:
+            raise ConfigError(f"corpus part {part.suite}: tasks {bad} are (or share objects with) evaluation tasks")
+        seeds = set(range(part.base_seed, part.base_seed + 3 * part.episodes + 10))  # collect_demos' max attempts
+        if seeds & evaluation:
+            raise ConfigError(f"corpus part {part.suite}: base_seed {part.base_seed} reaches evaluation seeds "
+                              f"{sorted(seeds & evaluation)[:5]}")
+    for run in cfg.suites:
+        protocol = _protocol(cfg, run)
+        demo = set(range(run.demo_base_seed, run.demo_base_seed + 3 * protocol.num_demos + 10))
+        if demo & evaluation:
+            raise ConfigError(f"suites {run.suite}: demo_base_seed {run.demo_base_seed} reaches evaluation seeds "
+                              f"{sorted(demo & evaluation)[:5]}")
+
+
+def corpus_root(cfg: BenchmarkConfig, part: CorpusPart, task: str) -> Path:
+    return Path(cfg.out) / "corpus" / part.suite / task.replace(":", "-")
+
+
+def composition(cfg: BenchmarkConfig) -> dict[str, Any]:
+    """Sources, episodes, frames, seeds and frame rates of the corpus, from each part's meta/stp_demos.json."""
+    parts = []
+    for part in cfg.corpus:
+        tasks = {}
+        for task in part.tasks:
+            summary = json.loads((corpus_root(cfg, part, task) / "meta" / "stp_demos.json").read_text())
+            info = summary["tasks"][task]
+            tasks[task] = {"root": str(corpus_root(cfg, part, task)), "episodes": info["kept"], "seeds": info["seeds"],
+                           "frames": summary["frames"], "fps": summary["fps"]}
+        parts.append({"suite": part.suite, "action_noise": part.action_noise, "horizon": part.horizon, "tasks": tasks,
+                      "episodes": sum(t["episodes"] for t in tasks.values()), "frames": sum(t["frames"] for t in tasks.values())})
+    return {"parts": parts, "episodes": sum(p["episodes"] for p in parts), "frames": sum(p["frames"] for p in parts),
+            "evaluation_seeds_avoided": [min(evaluation_seeds(cfg)), max(evaluation_seeds(cfg))]}
+
+
+# --------------------------------------------------------------------------------------------
+# Sizing from measured variance
+# --------------------------------------------------------------------------------------------
+def episodes_for(std: float, tasks: int, seeds: int, half_width: float) -> int:
+    """Episodes per evaluation so that the suite average's paired difference has a 95% half-width <= target.
+
+    A paired difference of two encoders on one episode seed has variance <= 2 std^2 (equality with
+    uncorrelated outcomes; shared scenes make it smaller), averaged over tasks x seeds x episodes:
+    half-width = Z95 * sqrt(2 std^2 / (tasks seeds episodes)).
+    """
+    if std <= 0:
+        return 1
+    return math.ceil(2 * (Z95 * std / half_width) ** 2 / (tasks * seeds))
+
+
+def size_episodes(cfg: BenchmarkConfig, results: dict[str, Path]) -> dict[str, Any]:
+    """Per suite: the random-init floor's per-episode std (0-100 scale) -> episodes per evaluation."""
+    out = {}
+    for run in cfg.suites:
+        protocol = _protocol(cfg, run)
+        values = []
+        for record in read_jsonl(results[run.suite]):
+            if record.get("final"):
+                for _, success, _, episode_return in record["episode_results"]:
+                    values.append(100.0 * success if protocol.metric == "success" else episode_return / 10.0)
+        std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+        tasks, seeds = len(run.tasks or protocol.tasks), len(run.seeds or protocol.seeds)
+        need = episodes_for(std, tasks, seeds, cfg.sizing.target_half_width)
+        chosen = int(min(max(need, cfg.sizing.min_episodes), cfg.sizing.max_episodes))
+        half = Z95 * math.sqrt(2 * std**2 / (tasks * seeds * chosen))
+        out[run.suite] = {"measured_episodes": len(values), "std": std, "needed": need, "episodes": chosen,
+                          "tasks": tasks, "seeds": seeds, "half_width": half, "target": cfg.sizing.target_half_width}
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The benchmark
+# --------------------------------------------------------------------------------------------
+def demo_root(root: Path, task: str) -> Path:
+    """`stp demos` writes one task's demos at its root, several tasks' at root/{task}."""
+    from eval.bc import demo_root as find
+
+    return find(root, task)
+
+
+def latest(run_dir: Path) -> Path:
+    from stp.train import latest_checkpoint
+
+    checkpoint = latest_checkpoint(run_dir)
+    if checkpoint is None:
+        raise RuntimeError(f"{run_dir} has no checkpoint")
+    return checkpoint
+
+
+def run_benchmark(cfg: BenchmarkConfig) -> Path:
+    cfg.validate()
+    check_corpus(cfg)
+    runner = Runner(cfg)
+    out = runner.out
+    total = time.perf_counter()
+
+    corpus_roots = []
+    for part in cfg.corpus:
+        for task in part.tasks:  # one dataset per task: DMControl domains differ in action and state sizes
+            root = corpus_root(cfg, part, task)
+            corpus_roots.append(root)
+            runner.stage(f"corpus-{part.suite}-{task}", lambda part=part, task=task, root=root: runner.stp(
+                "demos", "--suite", f"{part.suite}-corpus", "--task", task, "--root", root, "--episodes", part.episodes,
+                "--base-seed", part.base_seed, "--horizon", part.horizon, "--image-size", cfg.image_size, "--keep-failed",
+                "--workers", cfg.workers, "--profile", cfg.profile, f"action_noise={part.action_noise}",
+                f"stop_after_success={'null' if part.stop_after_success is None else part.stop_after_success}"))
+
+    def write_composition() -> None:
+        with atomic_write(out / "corpus" / "composition.json") as tmp:
+            tmp.write_text(json.dumps(composition(cfg), indent=2))
+    runner.stage("corpus-composition", write_composition)
+
+    demos = {}
+    for run in cfg.suites:
+        protocol = _protocol(cfg, run)
+        demos[run.suite] = out / "demos" / run.suite
+        runner.stage(f"demos-{run.suite}", lambda run=run, protocol=protocol: runner.stp(
+            "demos", "--suite", run.suite, *[a for t in (run.tasks or protocol.tasks) for a in ("--task", t)],
+            "--root", demos[run.suite], "--base-seed", run.demo_base_seed, "--episodes", protocol.num_demos,
+            "--image-size", protocol.image_size, "--horizon", protocol.horizon, "--workers", cfg.workers,
+            "--profile", cfg.profile, *run.demo_overrides))
+
+    def bc(run: SuiteRun, name: str, encoder: str, folder: Path, overrides: Sequence[str], tasks: Sequence[str],
+           seeds: Sequence[int]) -> None:
+        runner.stp("bc", "--encoder", encoder, "--name", name, "--demos", demos[run.suite], "--suite", run.suite,
+                   "--profile", cfg.profile, "--out", folder, "--workers", cfg.workers, "--no-progress",
+                   *_set([*_protocol_overrides(cfg, run), *overrides]),
+                   *[a for t in tasks for a in ("--task", t)], *[a for s in seeds for a in ("--seed", s)])
+
+    random_init = f"random:{cfg.random_arch}:{cfg.image_size}"
+    sizing_path = out / "sizing.json"
+    if cfg.sizing.enabled:
+        def sizing() -> None:
+            results = {}
+            for run in cfg.suites:
+                protocol = _protocol(cfg, run)
+                folder = out / "sizing" / run.suite
+                bc(run, cfg.baseline, random_init, folder, [f"episodes={cfg.sizing.episodes}"],
+                   list(run.tasks or protocol.tasks)[: cfg.sizing.tasks], list(run.seeds or protocol.seeds)[:1])
+                results[run.suite] = folder / "results.jsonl"
+            with atomic_write(sizing_path) as tmp:
+                tmp.write_text(json.dumps(size_episodes(cfg, results), indent=2))
+        runner.stage("sizing", sizing)
+    sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
+
+    corpus_data = [a for root in corpus_roots for a in ("--data", root)]
+    checkpoints: dict[str, Path] = {}
+    for objective in ("mae", "stp"):
+        run_dir = out / "pretrain" / objective
+        runner.stage(f"pretrain-{objective}", lambda objective=objective, run_dir=run_dir: runner.stp(
+            "pretrain", "--config", cfg.pretrain[objective], "--run-dir", run_dir, "--resume", *corpus_data,
+            *cfg.pretrain_overrides))
+        checkpoints[objective] = latest(run_dir)
+
+    post: dict[tuple[str, str], Path] = {}
+    for run in cfg.suites:
+        for objective in ("mae", "stp"):
+            run_dir = out / "post_pretrain" / run.suite / objective
+            data = [a for task in run.tasks or _protocol(cfg, run).tasks for a in ("--data", demo_root(demos[run.suite], task))]
+            runner.stage(f"post-pretrain-{run.suite}-{objective}", lambda objective=objective, run_dir=run_dir, data=data, run=run:
+                         runner.stp("post-pretrain", "--init", checkpoints[objective], "--config", cfg.post_pretrain[objective],
+                                    "--run-dir", run_dir, "--resume", *data, *cfg.pretrain_overrides,
+                                    *cfg.post_pretrain_overrides, *run.post_pretrain_overrides))
+            post[run.suite, objective] = latest(run_dir)
+
+    maskvit = None
+    if cfg.maskvit:
+        maskvit_dir = out / "maskvit"
+        def maskvit_stages() -> None:
+            for step in ("videos", "tokenizer", "train"):
+                runner.stp("maskvit", step, "--config", cfg.maskvit_config, f"run_dir={maskvit_dir}", *cfg.maskvit_overrides)
+        runner.stage("maskvit", maskvit_stages)
+        maskvit = maskvit_dir / "maskvit.safetensors"
+
+    results = []
+    for run in cfg.suites:
+        protocol = _protocol(cfg, run)
+        episodes = [f"episodes={sized[run.suite]['episodes']}"] if run.suite in sized else []
+        encoders = [(cfg.baseline, random_init), ("mae", checkpoints["mae"]), ("stp", checkpoints["stp"]),
+                    ("mae-post", post[run.suite, "mae"]), ("stp-post", post[run.suite, "stp"])]
+        if maskvit is not None:
+            encoders.append(("maskvit", maskvit))
+        for name, encoder in encoders:
+            folder = out / "bc" / run.suite / name
+            results.append(folder / "results.jsonl")
+            runner.stage(f"bc-{run.suite}-{name}", lambda run=run, name=name, encoder=encoder, folder=folder, protocol=protocol:
+                         bc(run, name, str(encoder), folder, episodes, run.tasks or protocol.tasks, run.seeds or protocol.seeds))
+
+    def report() -> None:
+        from eval import report as report_module
+
+        baseline = ["--baseline", cfg.baseline] if "baseline" in inspect.signature(report_module.write_report).parameters else []
+        runner.stp("report", *results, "--out", out / "report", *baseline)
+    runner.stage("report", report)
+
+    for run in cfg.suites:
+        protocol = _protocol(cfg, run)
+        task = (run.tasks or protocol.tasks)[0]
+        labels = [cfg.baseline, "mae", "stp", "mae-post", "stp-post"]
+        specs = [random_init, checkpoints["mae"], checkpoints["stp"], post[run.suite, "mae"], post[run.suite, "stp"]]
+        runner.stage(f"attention-{run.suite}", lambda run=run, task=task, labels=labels, specs=specs, protocol=protocol: runner.stp(
+            "attention", *[a for s in specs for a in ("--encoder", s)], "--labels", *labels,
+            "--dataset", demo_root(demos[run.suite], task), "--camera", f"observation.images.{protocol.cameras[0]}", "--frames", *run.attention_frames,
+            "--encoder-image-size", cfg.image_size, "--out", out / "attention" / run.suite))
+
+    page = Path(cfg.results_page) if cfg.results_page else out / "results.md"
+    runner.stage("results-page", lambda: write_page(cfg, page, time.perf_counter() - total))
+    print(f"\nresults page: {page}")
+    return page
+
+
+# --------------------------------------------------------------------------------------------
+# The results page
+# --------------------------------------------------------------------------------------------
+def machine() -> str:
+    import torch
+
+    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").is_file() else platform.processor()
+    return (f"{model}, {os.cpu_count()} CPU cores visible, {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}, torch {torch.__version__}")
+
+
+def _pretrain_rows(out: Path) -> list[str]:
+    rows = ["| run | objective | steps | images seen | final loss | mean samples/s |", "|---|---|---|---|---|---|"]
+    for metrics in sorted(out.glob("**/metrics.jsonl")):
+        if "maskvit" in metrics.parts or "bc" in metrics.parts:
+            continue
+        records = [r for r in read_jsonl(metrics) if "loss" in r]
+        config = (metrics.parent / "config.yaml")
+        if not records or not config.is_file():
+            continue
+        from stp.config import load_config
+        from stp.train_config import TrainConfig
+
+        train = load_config(TrainConfig, config)
+        images = records[-1]["step"] * train.batch_size * train.accum_iter * train.data.num_frames
+        speed = np.mean([r["samples_per_s"] for r in records if "samples_per_s" in r]) if records else float("nan")
+        rows.append(f"| {metrics.parent.relative_to(out)} | {train.model.name} | {records[-1]['step']} | {images} | "
+                    f"{records[-1]['loss']:.4f} | {speed:.1f} |")
+    return rows
+
+
+def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
+    """docs/results-cpu.md from the run folder: how to run, machine, stages, corpus, sizing, the report."""
+    out = Path(cfg.out)
+    stages = read_jsonl(out / STAGE_LOG)
+
+    def rel(path: Path) -> str:
+        return os.path.relpath(path, page.parent)
+
+    lines = [
+        "# CPU benchmark: random init vs MAE vs STP (frozen, post-pre-trained) and the MaskViT trunk",
+        "",
+        f"Generated by `{cfg.command}` (eval/benchmark.py, config `{cfg.out}/config.yaml`) on "
+        f"{time.strftime('%Y-%m-%d')}. Every number below comes from that run folder ({cfg.out}).",
+        "",
+        "## How to run",
+        "",
+        "```",
+        "make benchmark-cpu                      # configs/benchmark/cpu.yaml, resumable: rerun to continue",
+        "stp benchmark --config benchmark/cpu    # the same; overrides as key=value (out=..., workers=...)",
+        "stp benchmark --config benchmark/smoke  # the whole chain at tiny sizes (tests/test_benchmark.py)",
+        "python -m eval.benchmark --estimate --config benchmark/cpu   # the time estimate per stage",
+        "```",
+        "",
+        f"Stages and their wall time are appended to `{cfg.out}/{STAGE_LOG}` as each ends; a rerun skips recorded stages.",
+        "",
+        f"Machine: {machine()}. Total wall time of this invocation: {seconds / 60:.1f} min "
+        f"(sum over all recorded stages: {sum(s['seconds'] for s in stages) / 60:.1f} min).",
+        "",
+        "## Stages",
+        "",
+        "| stage | wall time (s) | finished | commands |",
+        "|---|---|---|---|",
+    ]
+    for s in stages:
+        commands = "<br>".join(f"`{c}`" for c in s["commands"]) or "(python: eval/benchmark.py)"
+        lines.append(f"| {s['stage']} | {s['seconds']:.1f} | {s['finished']} | {commands} |")
+    comp_path = out / "corpus" / "composition.json"
+    if comp_path.is_file():
+        comp = json.loads(comp_path.read_text())
+        lines += ["", "## Pre-training corpus", "",
+                  f"{comp['episodes']} episodes, {comp['frames']} frames; episode seeds avoid every evaluation seed "
+                  f"({comp['evaluation_seeds_avoided'][0]}-{comp['evaluation_seeds_avoided'][1]}). Composition: "
+                  f"`{rel(comp_path)}`.", "",
+                  "| simulator | task:motion | recorded fps | action noise | episodes | frames | seeds |",
+                  "|---|---|---|---|---|---|---|"]
+        for part in comp["parts"]:
+            for task, info in part["tasks"].items():
+                seeds = info["seeds"]
+                span = f"{seeds[0]}-{seeds[-1]}" if seeds else "-"
+                lines.append(f"| {part['suite']} | {task} | {info['fps']} | {part['action_noise']} | {info['episodes']} | "
+                             f"{info['frames']} | {span} |")
+    lines += ["", "## Pre-training and post-pre-training", "",
+              "Same budget = the same images seen and the same steps (STP: pairs, MAE: single frames); compute is "
+              "the samples/s and the stage wall times.", "", *_pretrain_rows(out)]
+    sizing_path = out / "sizing.json"
+    if sizing_path.is_file():
+        lines += ["", "## Sizing (episodes per evaluation from measured variance)", "",
+                  "The random-init floor is evaluated on the first tasks of each suite; its per-episode std (0-100) gives "
+                  "the episodes per evaluation at which the suite average's paired difference to random init has a 95% "
+                  "half-width at most the target (variance of a paired episode difference <= 2 std^2; "
+                  "`eval.benchmark.episodes_for`), clipped to the configured range.", "",
+                  "| suite | measured episodes | std | needed | chosen | tasks x seeds | half-width | target |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for suite, s in json.loads(sizing_path.read_text()).items():
+            lines.append(f"| {suite} | {s['measured_episodes']} | {s['std']:.1f} | {s['needed']} | {s['episodes']} | "
+                         f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
+    report = out / "report" / "report.md"
+    if report.is_file():
+        lines += ["", "## Results (`stp report`)", "", report.read_text().replace("## BC results", "### BC results"), ""]
+        for plot in sorted((out / "report").glob("*.png")):
+            lines.append(f"![{plot.stem}]({rel(plot)})")
+    attention = sorted((out / "attention").glob("*/attention.png"))
+    if attention:
+        lines += ["", "## Attention maps ([CLS], last layer; rows: encoders)", ""]
+        lines += [f"{a.parent.name}: ![{a.parent.name}]({rel(a)})" for a in attention]
+    page.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(page) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+# --------------------------------------------------------------------------------------------
+# Time estimate
+# --------------------------------------------------------------------------------------------
+def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, float]]:
+    """(stage, seconds) from unit costs: seconds per recorded corpus frame / expert demo step / env step in BC
+    evaluation (per suite, `{suite}_frame`, `{suite}_demo_step`, `{suite}_eval_step`), per pre-training step
+    (`pretrain_step`), per MaskViT run (`maskvit`). Episodes that end early make the real cost smaller."""
+    rows = []
+    for part in cfg.corpus:
+        frames = len(part.tasks) * part.episodes * part.horizon
+        rows.append((f"corpus-{part.suite}", frames * costs[f"{part.suite}_frame"] / cfg.workers))
+    for run in cfg.suites:
+        p = _protocol(cfg, run)
+        rows.append((f"demos-{run.suite}", len(run.tasks or p.tasks) * p.num_demos * p.horizon * costs[f"{run.suite}_demo_step"] / cfg.workers))
+    for run in cfg.suites:
+        p = _protocol(cfg, run)
+        if cfg.sizing.enabled:
+            steps = min(cfg.sizing.tasks, len(run.tasks or p.tasks)) * cfg.sizing.episodes * p.horizon * len(
+                [e for e in range(p.bc_eval_every, p.bc_epochs + 1, p.bc_eval_every)] or [1])
+            rows.append((f"sizing-{run.suite}", steps * costs[f"{run.suite}_eval_step"]))
+    from stp.config import load_config
+    from stp.train_config import TrainConfig
+
+    for objective in ("mae", "stp"):
+        steps = load_config(TrainConfig, cfg.pretrain[objective], cfg.pretrain_overrides).max_steps
+        rows.append((f"pretrain-{objective}", steps * costs["pretrain_step"]))
+        post = load_config(TrainConfig, cfg.post_pretrain[objective], cfg.pretrain_overrides + cfg.post_pretrain_overrides).max_steps
+        rows.append((f"post-pretrain-{objective} (x{len(cfg.suites)} suites)", len(cfg.suites) * post * costs["pretrain_step"]))
+    if cfg.maskvit:
+        rows.append(("maskvit", costs["maskvit"]))
+    encoders = 5 + int(cfg.maskvit)
+    for run in cfg.suites:
+        p = _protocol(cfg, run)
+        evaluations = len(sorted(set(range(p.bc_eval_every, p.bc_epochs + 1, p.bc_eval_every)) | {p.bc_epochs}))
+        episodes = cfg.sizing.max_episodes if cfg.sizing.enabled else p.episodes
+        steps = encoders * len(run.tasks or p.tasks) * len(run.seeds or p.seeds) * evaluations * episodes * p.horizon
+        rows.append((f"bc-{run.suite} ({encoders} encoders, <= {episodes} episodes)", steps * costs[f"{run.suite}_eval_step"]))
+    return rows
+
+
+# --------------------------------------------------------------------------------------------
+# Command
+# --------------------------------------------------------------------------------------------
+def _main(args: argparse.Namespace) -> int:
+    from stp.config import load_config, save_config
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    cfg = load_config(BenchmarkConfig, args.config, args.overrides)
+    if args.estimate:
+        rows = estimate(cfg, _read_costs(args.costs))
+        for stage, seconds in rows:
+            print(f"{stage:50s} {seconds / 60:8.1f} min")
+        print(f"{'total':50s} {sum(s for _, s in rows) / 60:8.1f} min")
+        return 0
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    save_config(cfg, Path(cfg.out) / "config.yaml")
+    run_benchmark(cfg)
+    return 0
+
+
+def _read_costs(name: str) -> dict[str, float]:
+    from stp.config import read_yaml, resolve_config_path
+
+    return {k: float(v) for k, v in read_yaml(resolve_config_path(name)).items()}
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """The CPU benchmark: corpus -> MAE / STP -> post-pre-training -> BC on 15 tasks -> report (resumable)."""
+    parser.add_argument("--config", default="benchmark/cpu", help="benchmark config (default configs/benchmark/cpu.yaml)")
+    parser.add_argument("overrides", nargs="*", metavar="key=value", help="e.g. out=runs/bench2 workers=2")
+    parser.add_argument("--estimate", action="store_true", help="print the time estimate per stage instead of running")
+    parser.add_argument("--costs", default="benchmark/costs", help="unit costs for --estimate (configs/benchmark/costs.yaml)")
+    parser.set_defaults(func=_main)
+
+
+if __name__ == "__main__":
+    import sys
+
+    _parser = argparse.ArgumentParser(description=register.__doc__)
+    register(_parser)
+    _args = _parser.parse_args(sys.argv[1:])
+    raise SystemExit(_args.func(_args))
