@@ -89,7 +89,8 @@ class BenchmarkConfig:
     image_size: int = 112  # corpus renders, pre-training, and every suite's protocol (all encoders see the same pixels)
     pretrain: dict[str, str] = field(default_factory=lambda: {"mae": "pretrain/bench_mae", "stp": "pretrain/bench_stp"})
     post_pretrain: dict[str, str] = field(default_factory=lambda: {"mae": "pretrain/bench_mae_post", "stp": "pretrain/bench_stp_post"})
-    pretrain_overrides: list[str] = field(default_factory=list)  # for both objectives (same budget)
+    images_per_step: int = 64  # frames per optimizer step for both objectives: batch = this / frames per sample (same budget)
+    pretrain_overrides: list[str] = field(default_factory=list)  # for both objectives
     post_pretrain_overrides: list[str] = field(default_factory=list)
     random_arch: str = "vit_tiny_patch8"  # the random-init floor: the pre-trained encoders' architecture
     baseline: str = "random-init"
@@ -262,6 +263,17 @@ def size_episodes(cfg: BenchmarkConfig, results: dict[str, Path]) -> dict[str, A
 # --------------------------------------------------------------------------------------------
 # The benchmark
 # --------------------------------------------------------------------------------------------
+def same_images(cfg: BenchmarkConfig, objective: str) -> int:
+    """The batch size giving `images_per_step` frames per step (STP: pairs, MAE: single frames)."""
+    from stp.config import load_config
+    from stp.train_config import TrainConfig
+
+    frames = load_config(TrainConfig, cfg.pretrain[objective], cfg.pretrain_overrides).data.num_frames
+    if cfg.images_per_step % frames:
+        raise ConfigError(f"images_per_step={cfg.images_per_step} is not a multiple of {objective}'s {frames} frames per sample")
+    return cfg.images_per_step // frames
+
+
 def demo_root(root: Path, task: str) -> Path:
     """`stp demos` writes one task's demos at its root, several tasks' at root/{task}."""
     from eval.bc import demo_root as find
@@ -335,12 +347,13 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
     sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
 
     corpus_data = [a for root in corpus_roots for a in ("--data", root)]
+    budget = {objective: [f"batch_size={same_images(cfg, objective)}"] for objective in ("mae", "stp")}
     checkpoints: dict[str, Path] = {}
     for objective in ("mae", "stp"):
         run_dir = out / "pretrain" / objective
         runner.stage(f"pretrain-{objective}", lambda objective=objective, run_dir=run_dir: runner.stp(
             "pretrain", "--config", cfg.pretrain[objective], "--run-dir", run_dir, "--resume", *corpus_data,
-            *cfg.pretrain_overrides))
+            *cfg.pretrain_overrides, *budget[objective]))
         checkpoints[objective] = latest(run_dir)
 
     post: dict[tuple[str, str], Path] = {}
@@ -351,7 +364,7 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
             runner.stage(f"post-pretrain-{run.suite}-{objective}", lambda objective=objective, run_dir=run_dir, data=data, run=run:
                          runner.stp("post-pretrain", "--init", checkpoints[objective], "--config", cfg.post_pretrain[objective],
                                     "--run-dir", run_dir, "--resume", *data, *cfg.pretrain_overrides,
-                                    *cfg.post_pretrain_overrides, *run.post_pretrain_overrides))
+                                    *cfg.post_pretrain_overrides, *run.post_pretrain_overrides, *budget[objective]))
             post[run.suite, objective] = latest(run_dir)
 
     maskvit = None
