@@ -12,7 +12,7 @@ export TOKENIZERS_PARALLELISM := false
 PYTHON312 := $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'import sys' >/dev/null 2>&1 && echo python3.12 || \
 	ls -d $$(pyenv root 2>/dev/null)/versions/3.12*/bin/python3.12 2>/dev/null | tail -n 1)
 
-.PHONY: setup test test-fast demo bench results-cpu maskvit-cpu clean-venv system-deps
+.PHONY: setup test test-fast demo bench results-cpu benchmark-cpu maskvit-cpu clean-venv system-deps
 
 $(VENV)/.installed: pyproject.toml
 	@if [ -z "$(PYTHON312)" ]; then echo "error: Python 3.12 not found (install it, e.g. 'pyenv install 3.12')" >&2; exit 1; fi
@@ -61,6 +61,14 @@ maskvit-cpu: setup
 	for step in videos tokenizer train predict; do OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit $$step || exit 1; done
 	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit predict --out predict_shuffled --shuffle-actions
 	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit plan
+
+# The whole CPU benchmark (eval/benchmark.py, configs/benchmark/cpu.yaml): corpus of three simulators, tiny MAE and
+# STP, post-pre-training, frozen BC of six encoders on 15 tasks x 3 seeds, report -> docs/results-cpu.md.
+# Resumable: rerunning continues after the last finished stage (runs/benchmark_cpu/stages.jsonl).
+# BENCHMARK=benchmark/cpu_reduced runs the variant that fits 3 hours on 2 cores.
+BENCHMARK ?= benchmark/cpu
+benchmark-cpu: setup
+	OMP_NUM_THREADS=1 $(PY) -m eval.benchmark --config $(BENCHMARK)
 
 bench: setup
 	for script in benchmarks/*.py; do $(PY) $$script || exit 1; done

@@ -39,6 +39,7 @@ from stp.io import append_jsonl, atomic_write, read_jsonl
 log = logging.getLogger("stp.benchmark")
 
 STAGE_LOG = "stages.jsonl"
+MASKVIT_SECONDS = 36 * 60.0  # docs/maskvit.md: tokenizer ~1 min + transformer ~35 min (configs/maskvit/cpu.yaml)
 Z95 = 1.959964  # two-sided 95% normal quantile
 
 
@@ -550,9 +551,9 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
 
     for objective in ("mae", "stp"):
         steps = load_config(TrainConfig, cfg.pretrain[objective], cfg.pretrain_overrides).max_steps
-        rows.append((f"pretrain-{objective}", steps * costs["pretrain_step"]))
+        rows.append((f"pretrain-{objective}", steps * costs[f"pretrain_step_{objective}"]))
         post = load_config(TrainConfig, cfg.post_pretrain[objective], cfg.pretrain_overrides + cfg.post_pretrain_overrides).max_steps
-        rows.append((f"post-pretrain-{objective} (x{len(cfg.suites)} suites)", len(cfg.suites) * post * costs["pretrain_step"]))
+        rows.append((f"post-pretrain-{objective} (x{len(cfg.suites)} suites)", len(cfg.suites) * post * costs[f"pretrain_step_{objective}"]))
     if cfg.maskvit:
         rows.append(("maskvit", costs["maskvit"]))
     encoders = 5 + int(cfg.maskvit)
@@ -565,6 +566,78 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
     return rows
 
 
+def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
+    """Unit costs for `estimate`, in CPU seconds of one process (run it with OMP_NUM_THREADS=1): env steps with
+    renders, experts, corpus motions, the frozen encoder per image and a pre-training step of each objective.
+    CPU time, not wall time, so that a shared machine's load does not inflate them (renderer threads count)."""
+    import torch
+
+    from eval.suites.base import get_suite
+    from eval.suites.motions import split_task
+    from stp.config import load_config
+    from stp.formats import load_encoder
+    from stp.pretrain import build_model
+    from stp.train_config import TrainConfig
+
+    torch.set_num_threads(1)
+    clock = time.process_time  # this process' CPU seconds: what a quiet core would take, whatever the machine's load
+    costs: dict[str, float] = {}
+    encoder = load_encoder(f"random:{cfg.random_arch}:{cfg.image_size}")
+    images = torch.rand(8, 3, cfg.image_size, cfg.image_size)
+    with torch.no_grad():
+        encoder(images)
+        start = clock()
+        encoder(images)
+    costs["encode_image"] = (clock() - start) / len(images)
+
+    def timed(suite_name: str, task: str, act: str, noise: float = 0.0) -> float:
+        suite = get_suite(suite_name)
+        protocol = suite.protocol(cfg.profile)
+        with suite.make_env(task, cameras=tuple(protocol.cameras) if "corpus" not in suite_name else None,
+                            image_size=cfg.image_size, render=protocol.render) as env:
+            expert = suite.make_expert(env, action_noise=noise) if act == "expert" or "corpus" in suite_name else None
+            observation = env.reset(cfg.corpus[0].base_seed)
+            if expert is not None:
+                expert.reset(cfg.corpus[0].base_seed)
+            rng = np.random.default_rng(0)
+            start = clock()
+            for _ in range(steps):
+                action = expert.act(observation) if expert is not None else rng.uniform(env.action_low, env.action_high)
+                observation, _, done, _ = env.step(action)
+                if done:
+                    observation = env.reset(cfg.corpus[0].base_seed)
+            return (clock() - start) / steps
+
+    for run in cfg.suites:
+        protocol = _protocol(cfg, run)
+        task = (run.tasks or protocol.tasks)[0]
+        env_step = timed(run.suite, task, "random")
+        costs[f"{run.suite}_eval_step"] = env_step / max(1, cfg.workers) + len(protocol.cameras) * costs["encode_image"]
+        costs[f"{run.suite}_demo_step"] = timed(run.suite, task, "expert")
+    for part in cfg.corpus:
+        by_motion = {}
+        for task in part.tasks:
+            by_motion.setdefault(split_task(task)[1], task)
+        measured = {m: timed(f"{part.suite}-corpus", t, m, part.action_noise) for m, t in by_motion.items()}
+        costs[f"{part.suite}_frame"] = float(np.mean([measured[split_task(t)[1]] for t in part.tasks]))
+    for objective in ("mae", "stp"):
+        train = load_config(TrainConfig, cfg.pretrain[objective], cfg.pretrain_overrides)
+        model = build_model(train)
+        optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+        batch_size = same_images(cfg, objective)
+        frames = torch.rand(batch_size, train.data.num_frames, 3, cfg.image_size, cfg.image_size)
+        batch = {"frames": frames, "mask_noise": torch.rand(batch_size, train.data.num_frames, model.num_patches)}
+        times = []
+        for k in range(4):
+            start = clock()
+            model(batch)["loss"].backward()
+            optimizer.step()
+            optimizer.zero_grad(set_to_none=True)
+            times.append(clock() - start)
+        costs[f"pretrain_step_{objective}"] = float(np.mean(times[1:]))
+    return costs
+
+
 # --------------------------------------------------------------------------------------------
 # Command
 # --------------------------------------------------------------------------------------------
@@ -573,6 +646,16 @@ def _main(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = load_config(BenchmarkConfig, args.config, args.overrides)
+    if args.measure_costs:
+        costs = measure_costs(cfg)
+        text = "".join(f"{k}: {v:.6g}\n" for k, v in costs.items())
+        print(text, end="")
+        if args.measure_costs != "-":
+            with atomic_write(Path(args.measure_costs)) as tmp:
+                tmp.write_text(f"# measured by `python -m eval.benchmark --config {args.config} --measure-costs {args.measure_costs}` "
+                               f"on {time.strftime('%Y-%m-%d %H:%M')} ({machine()}), OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}\n"
+                               + text)
+        return 0
     if args.estimate:
         rows = estimate(cfg, _read_costs(args.costs))
         for stage, seconds in rows:
@@ -588,7 +671,9 @@ def _main(args: argparse.Namespace) -> int:
 def _read_costs(name: str) -> dict[str, float]:
     from stp.config import read_yaml, resolve_config_path
 
-    return {k: float(v) for k, v in read_yaml(resolve_config_path(name)).items()}
+    costs = {k: float(v) for k, v in read_yaml(resolve_config_path(name)).items()}
+    costs.setdefault("maskvit", MASKVIT_SECONDS)
+    return costs
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -597,6 +682,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="e.g. out=runs/bench2 workers=2")
     parser.add_argument("--estimate", action="store_true", help="print the time estimate per stage instead of running")
     parser.add_argument("--costs", default="benchmark/costs", help="unit costs for --estimate (configs/benchmark/costs.yaml)")
+    parser.add_argument("--measure-costs", metavar="PATH", help="measure the unit costs and write them to PATH ('-': print only)")
     parser.set_defaults(func=_main)
 
 

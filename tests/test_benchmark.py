@@ -1,0 +1,135 @@
+"""The CPU benchmark (eval/benchmark.py): its rules, and the whole chain at tiny sizes (configs/benchmark/smoke.yaml)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from eval.benchmark import (
+    STAGE_LOG, Z95, BenchmarkConfig, CorpusPart, check_corpus, episodes_for, run_benchmark, same_images,
+)
+from eval.suites.base import get_suite
+from eval.suites.motions import RandomMotion, split_task
+from stp.config import load_config
+from stp.errors import ConfigError
+from stp.io import read_jsonl
+
+
+def smoke(tmp_path, *overrides: str) -> BenchmarkConfig:
+    return load_config(BenchmarkConfig, "benchmark/smoke", [f"out={tmp_path / 'bench'}", *overrides])
+
+
+def test_episodes_for_meets_the_half_width_target():
+    # Success rates near 0.5: per-episode std 50 points; 5 tasks x 3 seeds; target +-10 points.
+    episodes = episodes_for(50.0, tasks=5, seeds=3, half_width=10.0)
+    assert episodes == math.ceil(2 * (Z95 * 50 / 10) ** 2 / 15) == 13
+    half = lambda n: Z95 * math.sqrt(2 * 50.0**2 / (5 * 3 * n))  # noqa: E731
+    assert half(episodes) <= 10.0 < half(episodes - 1)
+    assert episodes_for(0.0, 5, 3, 10.0) == 1  # a floor with no variance needs one episode
+
+
+def test_corpus_rules_reject_evaluation_tasks_and_seeds(tmp_path):
+    cfg = smoke(tmp_path)
+    check_corpus(cfg)  # the smoke config itself is valid
+    bad_task = dataclasses.replace(cfg, corpus=[CorpusPart("metaworld", ["drawer-close:expert"], 1, 4, 10_000)])
+    with pytest.raises(ConfigError, match="drawer-close"):  # shares the drawer with drawer-open
+        check_corpus(bad_task)
+    bad_domain_task = dataclasses.replace(cfg, corpus=[CorpusPart("dmcontrol", ["walker-walk:random"], 1, 4, 20_000)])
+    with pytest.raises(ConfigError, match="walker-walk"):
+        check_corpus(bad_domain_task)
+    bad_seed = dataclasses.replace(cfg, corpus=[CorpusPart("kitchen", ["top-burner:random"], 1, 4, 120)])
+    with pytest.raises(ConfigError, match="evaluation seeds"):
+        check_corpus(bad_seed)
+
+
+def test_same_images_per_step_for_both_objectives(tmp_path):
+    cfg = load_config(BenchmarkConfig, "benchmark/cpu")
+    assert same_images(cfg, "mae") == 64 and same_images(cfg, "stp") == 32  # 64 frames either way
+    with pytest.raises(ConfigError, match="images_per_step"):
+        same_images(dataclasses.replace(cfg, images_per_step=63), "stp")
+
+
+def test_corpus_motions_are_seeded_strided_and_in_bounds():
+    suite = get_suite("dmcontrol-corpus")
+    assert "cartpole-swingup:random" in suite.available_tasks()
+    assert "cartpole-swingup:expert" not in suite.available_tasks()  # no vectorised reward, no planner
+    assert "reacher-easy:expert" in suite.available_tasks()
+    with suite.make_env("cartpole-swingup:random", image_size=16) as env:
+        assert (env.native_fps, env.every, env.fps) == (100, 4, 25)  # 10 ms control steps, 25 recorded frames/s
+        motion = suite.make_expert(env)
+        runs = []
+        for _ in range(2):
+            observation = env.reset(7)
+            motion.reset(7)
+            actions = []
+            for _ in range(5):
+                actions.append(motion.act(observation))
+                observation, _, _, _ = env.step(actions[-1])
+            runs.append((np.stack(actions), observation.state))
+        np.testing.assert_array_equal(runs[0][0], runs[1][0])
+        np.testing.assert_array_equal(runs[0][1], runs[1][1])
+        assert np.all(runs[0][0] >= env.action_low) and np.all(runs[0][0] <= env.action_high)
+        assert observation.images["0"].shape == (16, 16, 3)
+    with pytest.raises(KeyError, match="TASK:MOTION"):
+        split_task("cartpole-swingup")
+
+
+def test_random_motion_is_smooth():
+    class Box:
+        action_low, action_high = -np.ones(3, np.float32), np.ones(3, np.float32)
+
+    motion = RandomMotion(Box())
+    motion.reset(0)
+    actions = np.stack([motion.act(None) for _ in range(2000)])
+    steps = np.abs(np.diff(actions, axis=0)).mean()
+    assert steps < 0.5 * np.abs(actions - actions.mean(0)).mean()  # drifts, not white noise
+    assert 0.3 < actions.std() < 0.8
+
+
+@pytest.mark.slow
+def test_benchmark_smoke_end_to_end(tmp_path):
+    cfg = smoke(tmp_path)
+    page = run_benchmark(cfg)
+    out = tmp_path / "bench"
+    stages = [r["stage"] for r in read_jsonl(out / STAGE_LOG)]
+    suites = ("metaworld", "dmcontrol", "kitchen")
+    encoders = ("random-init", "mae", "stp", "mae-post", "stp-post", "maskvit")
+    expected = (
+        [f"corpus-{p.suite}-{t}" for p in cfg.corpus for t in p.tasks]
+        + ["corpus-composition"] + [f"demos-{s}" for s in suites] + ["sizing", "pretrain-mae", "pretrain-stp"]
+        + [f"post-pretrain-{s}-{o}" for s in suites for o in ("mae", "stp")] + ["maskvit"]
+        + [f"bc-{s}-{e}" for s in suites for e in encoders] + ["report"] + [f"attention-{s}" for s in suites]
+        + ["results-page"]
+    )
+    assert stages == expected
+    records = read_jsonl(out / STAGE_LOG)
+    assert all(r["seconds"] > 0 and r["finished"] for r in records)
+    assert all(r["commands"][0].startswith("stp bc ") for r in records if r["stage"].startswith("bc-"))
+
+    composition = json.loads((out / "corpus" / "composition.json").read_text())
+    assert [p["suite"] for p in composition["parts"]] == list(suites)
+    assert {t["fps"] for p in composition["parts"] for t in p["tasks"].values()} == {40, 25, 12}
+    sizing = json.loads((out / "sizing.json").read_text())
+    assert set(sizing) == set(suites) and all(s["measured_episodes"] == 2 for s in sizing.values())
+
+    report = (out / "report" / "report.md").read_text()
+    for encoder in encoders:
+        assert f"| {encoder} |" in report
+    for suite, task in (("metaworld", "drawer-open"), ("dmcontrol", "reacher-hard"), ("kitchen", "microwave")):
+        assert task in report and suite in report
+    text = page.read_text()
+    for stage in expected:
+        assert f"| {stage} |" in text
+    assert "## How to run" in text and "make benchmark-cpu" in text
+    for suite in suites:
+        assert (out / "attention" / suite / "attention.png").is_file()
+    # The STP and MAE runs saw the same number of images.
+    assert "| pretrain/mae | mae_vit_tiny_patch8 | 2 | 8 |" in text and "| pretrain/stp | stp_vit_tiny_patch8 | 2 | 8 |" in text
+
+    # Resumable: a rerun skips every recorded stage and records nothing new.
+    run_benchmark(cfg)
+    assert [r["stage"] for r in read_jsonl(out / STAGE_LOG)] == expected
