@@ -53,6 +53,39 @@ HOW_TO_RUN = [
     "(`stp benchmark` is the same command once the package metadata is refreshed: `pip install --no-deps -e .`.)",
     "",
 ]
+WHAT_IT_RUNS = [
+    "## What it runs",
+    "",
+    "1. **Corpus** (`eval/suites/motions.py`, one LeRobot dataset per `task:motion`, every episode kept): MetaWorld tasks",
+    "   sharing no object with the five evaluation tasks (noisy scripted experts and smooth random actions), dm_control",
+    "   domains the DMControl suite does not evaluate (cartpole, pendulum, acrobot, hopper, ball_in_cup, point_mass:",
+    "   random motions) plus reacher-easy (the sampling planner: the only non-evaluation task with a vectorised reward;",
+    "   it shares the reacher domain with reacher-hard), the kitchen's top burner (noisy IK expert) and random joint",
+    "   motions in the kitchen scene. Frames are recorded at 40 / 25 / 12.5 per simulated second (MetaWorld / DMControl /",
+    "   Kitchen: 2, 2-4 and 1 control steps per frame), so the training frame interval (4 recorded frames) spans",
+    "   0.1 / 0.16 / 0.32 s. The runner refuses corpus or demo seeds that any evaluation (or the sizing stage) resets",
+    "   with, and corpus tasks that are (or share objects with) evaluation tasks; `corpus/composition.json` records",
+    "   sources, episodes, frames, seeds and frame rates.",
+    "2. **Tiny MAE and tiny STP trained alike** (configs/pretrain/bench_{mae,stp}.yaml on bench_stp_mae_shared.yaml):",
+    "   ViT-tiny with 8 px patches at 112 px (196 patches: STP's 95% future mask keeps 9 visible, the paper's 9 of 196),",
+    "   the same corpus, crops (0.8-1 for both), optimiser, schedule and steps. Same budget = **images seen** per step",
+    "   and steps (`images_per_step`: STP pairs, MAE single frames); compute differs: samples/s and wall times below.",
+    "   Loss curves (`metrics.jsonl`, `tb/`) and reconstruction previews (`previews/`) are in the run folders.",
+    "3. **Post-pre-training** of both on each suite's demos (Table 5, bench_{mae,stp}_post.yaml), each keeping its",
+    "   objective; frame interval 4 demo steps (MetaWorld, DMControl) and 2 (Kitchen, 12.5 Hz).",
+    "4. **Frozen BC** of random init (`random:vit_tiny_patch8:112`: the same architecture and pixels), MAE, STP, MAE",
+    "   post-PT, STP post-PT and the MaskViT trunk (`stp maskvit videos / tokenizer / train`, cpu profile; its encoder",
+    "   sees 64 px frames, not the others' 112 px) on 5 + 5 + 5 tasks x 3 seeds, identical episode seeds.",
+    "5. **Report**: `stp report` over every results file (with `--baseline random-init` where `stp report` has it:",
+    "   paired differences to random init and STP vs MAE), per-task tables, plots; `stp attention` of the five ViT",
+    "   encoders side by side per suite.",
+    "6. **Sizing**: the random-init floor is evaluated on the first tasks of each suite; from its per-episode std s",
+    "   (0-100 scale) the episodes per evaluation are the fewest n with 1.96 sqrt(2 s^2 / (tasks x seeds x n)) <= the",
+    "   target half-width of the suite average's paired difference (a paired episode difference has variance",
+    "   <= 2 s^2; shared scenes make it smaller), clipped to the config's range (`eval.benchmark.episodes_for`,",
+    "   `sizing.json`). Seed-to-seed BC variance is not in this bound.",
+    "",
+]
 MASKVIT_SECONDS = 36 * 60.0  # docs/maskvit.md: tokenizer ~1 min + transformer ~35 min (configs/maskvit/cpu.yaml)
 Z95 = 1.959964  # two-sided 95% normal quantile
 
@@ -475,6 +508,7 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
         f"{time.strftime('%Y-%m-%d')}. Every number below comes from that run folder ({cfg.out}).",
         "",
         *HOW_TO_RUN,
+        *WHAT_IT_RUNS,
         f"Stages and their wall time are appended to `{cfg.out}/{STAGE_LOG}` as each ends; a rerun skips recorded stages.",
         "",
         f"Machine: {machine()}. Total wall time of this invocation: {seconds / 60:.1f} min "
@@ -527,6 +561,10 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     if attention:
         lines += ["", "## Attention maps ([CLS], last layer; rows: encoders)", ""]
         lines += [f"{a.parent.name}: ![{a.parent.name}]({rel(a)})" for a in attention]
+    try:
+        lines += ["", *estimate_section([(f"this run's config (`{cfg.out}/config.yaml`)", cfg)])]
+    except (KeyError, ConfigError, FileNotFoundError) as error:  # no unit costs for this config's suites
+        lines += ["", f"(no time estimate: {error})"]
     page.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(page) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
@@ -652,6 +690,47 @@ def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
     return costs
 
 
+def estimate_section(configs: Sequence[tuple[str, BenchmarkConfig]], costs_name: str = "benchmark/costs") -> list[str]:
+    """Markdown: the per-stage estimate of each (label, config) from the measured unit costs."""
+    from stp.config import resolve_config_path
+
+    header = resolve_config_path(costs_name).read_text().splitlines()[0].lstrip("# ")
+    costs = _read_costs(costs_name)
+    lines = ["## Time estimate per stage", "",
+             f"Unit costs {header} (CPU seconds of one process, so the machine's load does not inflate them); "
+             "`--estimate` turns them into minutes. Upper bounds (episodes that end early cost less); process start-up, "
+             f"BC training and the report are left out; maskvit is docs/maskvit.md's figure ({MASKVIT_SECONDS / 60:.0f} min: "
+             "tokenizer ~1 min + transformer ~35 min), not measured here.", ""]
+    for label, cfg in configs:
+        rows = estimate(cfg, costs)
+        lines += [f"{label}:", "", "| stage | minutes |", "|---|---|"]
+        lines += [f"| {stage} | {seconds / 60:.1f} |" for stage, seconds in rows]
+        lines += [f"| **total** | **{sum(s for _, s in rows) / 60:.1f}** |", ""]
+    return lines
+
+
+def write_plan(page: Path) -> None:
+    """The page before any run: how to run, what runs, the estimates (the run replaces it with its results)."""
+    from stp.config import load_config
+
+    lines = ["# CPU benchmark: random init vs MAE vs STP (frozen, post-pre-trained) and the MaskViT trunk", "",
+             "**Not run yet.** The benchmark overwrites this page (stage `results-page`) with the commands, machine and",
+             "wall time of every stage, the corpus composition, the sizing, `stp report`'s tables and plots, and the",
+             "attention maps of its run; no result is written here by hand. This version: `python -m eval.benchmark",
+             f"--plan {page}`. The chain runs end to end at tiny sizes (configs/benchmark/smoke.yaml,",
+             "tests/test_benchmark.py::test_benchmark_smoke_end_to_end).", "",
+             *HOW_TO_RUN, *WHAT_IT_RUNS, *estimate_section([(f"configs/{name}.yaml", load_config(BenchmarkConfig, name))
+                                                                 for name in ("benchmark/cpu", "benchmark/cpu_reduced")]),
+             "The whole (cpu.yaml) does not fit 3 hours on 2 cores: rollouts dominate (DMControl's 1000-step episodes and",
+             "the kitchen's two-view renders, x 6 encoders x 15 tasks x 3 seeds x 2 evaluation points x up to 25",
+             "episodes). cpu_reduced.yaml fits by the estimate; what it gives up is listed at its top (one evaluation",
+             "point, at most 2 episodes per evaluation, 250-step DMControl episodes, 300 pre-training steps, no MaskViT).",
+             "With 2 episodes x 3 seeds x 5 tasks per suite a paired interval excludes zero only for large differences;",
+             "the run's sizing table states the half-width those episodes reach.", ""]
+    with atomic_write(page) as tmp:
+        tmp.write_text("\n".join(lines))
+
+
 # --------------------------------------------------------------------------------------------
 # Command
 # --------------------------------------------------------------------------------------------
@@ -660,6 +739,10 @@ def _main(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     cfg = load_config(BenchmarkConfig, args.config, args.overrides)
+    if args.plan:
+        write_plan(Path(args.plan))
+        print(f"wrote {args.plan}")
+        return 0
     if args.measure_costs:
         costs = measure_costs(cfg)
         text = "".join(f"{k}: {v:.6g}\n" for k, v in costs.items())
@@ -696,6 +779,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="e.g. out=runs/bench2 workers=2")
     parser.add_argument("--estimate", action="store_true", help="print the time estimate per stage instead of running")
     parser.add_argument("--costs", default="benchmark/costs", help="unit costs for --estimate (configs/benchmark/costs.yaml)")
+    parser.add_argument("--plan", metavar="PAGE", help="write the page of a benchmark not yet run (how to run, estimates)")
     parser.add_argument("--measure-costs", metavar="PATH", help="measure the unit costs and write them to PATH ('-': print only)")
     parser.set_defaults(func=_main)
 
