@@ -68,7 +68,7 @@ maskvit-cpu: setup
 # BENCHMARK=benchmark/cpu_reduced runs the variant that fits 3 hours on 2 cores.
 BENCHMARK ?= benchmark/cpu
 benchmark-cpu: setup
-	OMP_NUM_THREADS=1 $(PY) -m eval.benchmark --config $(BENCHMARK)
+	$(PY) -m eval.benchmark --config $(BENCHMARK)
 
 bench: setup
 	for script in benchmarks/*.py; do $(PY) $$script || exit 1; done

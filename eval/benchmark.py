@@ -19,7 +19,6 @@ there (and the commands themselves resume: `stp pretrain --resume`, `stp bc` ski
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import logging
 import math
@@ -311,6 +310,15 @@ def size_episodes(cfg: BenchmarkConfig, results: dict[str, Path]) -> dict[str, A
 # --------------------------------------------------------------------------------------------
 # The benchmark
 # --------------------------------------------------------------------------------------------
+def report_has_baseline() -> bool:
+    """Whether `stp report` takes `--baseline NAME` (paired differences, issue 13); without it the report is unpaired."""
+    from eval.report import register
+
+    parser = argparse.ArgumentParser()
+    register(parser)
+    return "--baseline" in parser._option_string_actions
+
+
 def same_images(cfg: BenchmarkConfig, objective: str) -> int:
     """The batch size giving `images_per_step` frames per step (STP: pairs, MAE: single frames)."""
     from stp.config import load_config
@@ -439,10 +447,11 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
                          bc(run, name, str(encoder), folder, episodes, run.tasks or protocol.tasks, run.seeds or protocol.seeds))
 
     def report() -> None:
-        from eval import report as report_module
-
-        baseline = ["--baseline", cfg.baseline] if "baseline" in inspect.signature(report_module.write_report).parameters else []
-        runner.stp("report", *results, "--out", out / "report", *baseline)
+        paired = report_has_baseline()
+        runner.stp("report", *results, "--out", out / "report", *(["--baseline", cfg.baseline] if paired else []))
+        if paired:  # STP - MAE, paired on the same episodes (and the post-pre-trained pair against MAE too)
+            mae_stp = [r for r in results if r.parent.name in ("mae", "stp", "mae-post", "stp-post")]
+            runner.stp("report", *mae_stp, "--out", out / "report_vs_mae", "--baseline", "mae")
     runner.stage("report", report)
 
     for run in cfg.suites:
@@ -552,11 +561,16 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
         for suite, s in json.loads(sizing_path.read_text()).items():
             lines.append(f"| {suite} | {s['measured_episodes']} | {s['std']:.1f} | {s['needed']} | {s['episodes']} | "
                          f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
-    report = out / "report" / "report.md"
-    if report.is_file():
-        lines += ["", "## Results (`stp report`)", "", report.read_text().replace("## BC results", "### BC results"), ""]
-        for plot in sorted((out / "report").glob("*.png")):
-            lines.append(f"![{plot.stem}]({rel(plot)})")
+    for folder, title in (("report", f"Results (`stp report`, baseline {cfg.baseline})"), ("report_vs_mae", "STP vs MAE (baseline mae)")):
+        report = out / folder / "report.md"
+        if not report.is_file():
+            continue
+        lines += ["", f"## {title}", ""]
+        if folder == "report" and not report_has_baseline():
+            lines += ["`stp report` had no `--baseline` when this ran: no paired differences below, only per-encoder "
+                      "means with intervals over seeds.", ""]
+        lines += [report.read_text().replace("\n## ", "\n### ").replace("## BC results", "### BC results"), ""]
+        lines += [f"![{plot.stem}]({rel(plot)})" for plot in sorted((out / folder).glob("*.png"))]
     attention = sorted((out / "attention").glob("*/attention.png"))
     if attention:
         lines += ["", "## Attention maps ([CLS], last layer; rows: encoders)", ""]

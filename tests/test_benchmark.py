@@ -122,7 +122,7 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     for suite, task in (("metaworld", "drawer-open"), ("dmcontrol", "reacher-hard"), ("kitchen", "microwave")):
         assert task in report and suite in report
     text = page.read_text()
-    for stage in expected:
+    for stage in expected[:-1]:  # the page is written by the last stage, before it is logged
         assert f"| {stage} |" in text
     assert "## How to run" in text and "make benchmark-cpu" in text
     for suite in suites:
