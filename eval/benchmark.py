@@ -85,6 +85,9 @@ WHAT_IT_RUNS = [
     "   `sizing.json`). Seed-to-seed BC variance is not in this bound.",
     "",
 ]
+# The MaskViT trunk's label (stage, run folder, encoder name). eval/ imports nothing of maskvit/ (tests/test_layering.py):
+# its stages run the `stp maskvit` command by name and BC loads the checkpoint through the encoder-format registry.
+MASKVIT = "maskvit-trunk"
 MASKVIT_SECONDS = 36 * 60.0  # docs/maskvit.md: tokenizer ~1 min + transformer ~35 min (configs/maskvit/cpu.yaml)
 Z95 = 1.959964  # two-sided 95% normal quantile
 
@@ -425,12 +428,13 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
 
     maskvit = None
     if cfg.maskvit:
-        maskvit_dir = out / "maskvit"
+        maskvit_dir = out / MASKVIT
+        command = cfg.maskvit_config.split("/")[0]  # `stp maskvit` (configs/maskvit/), reached by command name only
         def maskvit_stages() -> None:
             for step in ("videos", "tokenizer", "train"):
-                runner.stp("maskvit", step, "--config", cfg.maskvit_config, f"run_dir={maskvit_dir}", *cfg.maskvit_overrides)
-        runner.stage("maskvit", maskvit_stages)
-        maskvit = maskvit_dir / "maskvit.safetensors"
+                runner.stp(command, step, "--config", cfg.maskvit_config, f"run_dir={maskvit_dir}", *cfg.maskvit_overrides)
+        runner.stage(MASKVIT, maskvit_stages)
+        maskvit = next(maskvit_dir.glob("*.safetensors"))  # the trained model + tokenizer (`stp maskvit train`)
 
     results = []
     for run in cfg.suites:
@@ -439,7 +443,7 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
         encoders = [(cfg.baseline, random_init), ("mae", checkpoints["mae"]), ("stp", checkpoints["stp"]),
                     ("mae-post", post[run.suite, "mae"]), ("stp-post", post[run.suite, "stp"])]
         if maskvit is not None:
-            encoders.append(("maskvit", maskvit))
+            encoders.append((MASKVIT, maskvit))
         for name, encoder in encoders:
             folder = out / "bc" / run.suite / name
             results.append(folder / "results.jsonl")
@@ -485,7 +489,7 @@ def machine() -> str:
 def _pretrain_rows(out: Path) -> list[str]:
     rows = ["| run | objective | steps | images seen | final loss | mean samples/s |", "|---|---|---|---|---|---|"]
     for metrics in sorted(out.glob("**/metrics.jsonl")):
-        if "maskvit" in metrics.parts or "bc" in metrics.parts:
+        if MASKVIT in metrics.parts or "bc" in metrics.parts:
             continue
         records = [r for r in read_jsonl(metrics) if "loss" in r]
         config = (metrics.parent / "config.yaml")
@@ -616,7 +620,7 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
         post = load_config(TrainConfig, cfg.post_pretrain[objective], cfg.pretrain_overrides + cfg.post_pretrain_overrides).max_steps
         rows.append((f"post-pretrain-{objective} (x{len(cfg.suites)} suites)", len(cfg.suites) * post * costs[f"pretrain_step_{objective}"]))
     if cfg.maskvit:
-        rows.append(("maskvit", costs["maskvit"]))
+        rows.append((MASKVIT, costs[MASKVIT]))
     encoders = 5 + int(cfg.maskvit)
     for run in cfg.suites:
         p = _protocol(cfg, run)
@@ -783,7 +787,7 @@ def _read_costs(name: str) -> dict[str, float]:
     from stp.config import read_yaml, resolve_config_path
 
     costs = {k: float(v) for k, v in read_yaml(resolve_config_path(name)).items()}
-    costs.setdefault("maskvit", MASKVIT_SECONDS)
+    costs.setdefault(MASKVIT, MASKVIT_SECONDS)
     return costs
 
 

@@ -97,11 +97,11 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     out = tmp_path / "bench"
     stages = [r["stage"] for r in read_jsonl(out / STAGE_LOG)]
     suites = ("metaworld", "dmcontrol", "kitchen")
-    encoders = ("random-init", "mae", "stp", "mae-post", "stp-post", "maskvit")
+    encoders = ("random-init", "mae", "stp", "mae-post", "stp-post", "maskvit-trunk")
     expected = (
         [f"corpus-{p.suite}-{t}" for p in cfg.corpus for t in p.tasks]
         + ["corpus-composition"] + [f"demos-{s}" for s in suites] + ["sizing", "pretrain-mae", "pretrain-stp"]
-        + [f"post-pretrain-{s}-{o}" for s in suites for o in ("mae", "stp")] + ["maskvit"]
+        + [f"post-pretrain-{s}-{o}" for s in suites for o in ("mae", "stp")] + ["maskvit-trunk"]
         + [f"bc-{s}-{e}" for s in suites for e in encoders] + ["report"] + [f"attention-{s}" for s in suites]
         + ["results-page"]
     )
