@@ -453,9 +453,9 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
     def report() -> None:
         paired = report_has_baseline()
         runner.stp("report", *results, "--out", out / "report", *(["--baseline", cfg.baseline] if paired else []))
-        if paired:  # STP - MAE, paired on the same episodes (and the post-pre-trained pair against MAE too)
-            mae_stp = [r for r in results if r.parent.name in ("mae", "stp", "mae-post", "stp-post")]
-            runner.stp("report", *mae_stp, "--out", out / "report_vs_mae", "--baseline", "mae")
+        for baseline, other in (("mae", "stp"), ("mae-post", "stp-post")) if paired else ():  # STP - MAE, same episodes
+            pair = [r for r in results if r.parent.name in (baseline, other)]
+            runner.stp("report", *pair, "--out", out / f"report_{other}_vs_{baseline}", "--baseline", baseline)
     runner.stage("report", report)
 
     for run in cfg.suites:
@@ -565,7 +565,9 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
         for suite, s in json.loads(sizing_path.read_text()).items():
             lines.append(f"| {suite} | {s['measured_episodes']} | {s['std']:.1f} | {s['needed']} | {s['episodes']} | "
                          f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
-    for folder, title in (("report", f"Results (`stp report`, baseline {cfg.baseline})"), ("report_vs_mae", "STP vs MAE (baseline mae)")):
+    for folder, title in (("report", f"Results (`stp report`, baseline {cfg.baseline})"),
+                          ("report_stp_vs_mae", "STP vs MAE (paired, baseline mae)"),
+                          ("report_stp-post_vs_mae-post", "STP post-PT vs MAE post-PT (paired, baseline mae-post)")):
         report = out / folder / "report.md"
         if not report.is_file():
             continue
