@@ -486,8 +486,9 @@ def machine() -> str:
             f"Python {platform.python_version()}, torch {torch.__version__}")
 
 
-def _pretrain_rows(out: Path) -> list[str]:
-    rows = ["| run | objective | steps | images seen | final loss | mean samples/s |", "|---|---|---|---|---|---|"]
+def _pretrain_rows(out: Path, rel: Callable[[Path], str]) -> list[str]:
+    rows = ["| run | objective | steps | images seen | final loss | mean samples/s | loss curve, last preview |",
+            "|---|---|---|---|---|---|---|"]
     for metrics in sorted(out.glob("**/metrics.jsonl")):
         if MASKVIT in metrics.parts or "bc" in metrics.parts:
             continue
@@ -501,8 +502,10 @@ def _pretrain_rows(out: Path) -> list[str]:
         train = load_config(TrainConfig, config)
         images = records[-1]["step"] * train.batch_size * train.accum_iter * train.data.num_frames
         speed = np.mean([r["samples_per_s"] for r in records if "samples_per_s" in r]) if records else float("nan")
+        previews = sorted((metrics.parent / "previews").glob("*.png"))
+        links = f"[metrics.jsonl]({rel(metrics)})" + (f", [{previews[-1].name}]({rel(previews[-1])})" if previews else "")
         rows.append(f"| {metrics.parent.relative_to(out)} | {train.model.name} | {records[-1]['step']} | {images} | "
-                    f"{records[-1]['loss']:.4f} | {speed:.1f} |")
+                    f"{records[-1]['loss']:.4f} | {speed:.1f} | {links} |")
     return rows
 
 
@@ -552,7 +555,7 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
                              f"{info['frames']} | {span} |")
     lines += ["", "## Pre-training and post-pre-training", "",
               "Same budget = the same images seen and the same steps (STP: pairs, MAE: single frames); compute is "
-              "the samples/s and the stage wall times.", "", *_pretrain_rows(out)]
+              "the samples/s and the stage wall times.", "", *_pretrain_rows(out, rel)]
     sizing_path = out / "sizing.json"
     if sizing_path.is_file():
         lines += ["", "## Sizing (episodes per evaluation from measured variance)", "",

@@ -129,6 +129,7 @@ def test_benchmark_smoke_end_to_end(tmp_path):
         assert (out / "attention" / suite / "attention.png").is_file()
     # The STP and MAE runs saw the same number of images.
     assert "| pretrain/mae | mae_vit_tiny_patch8 | 2 | 8 |" in text and "| pretrain/stp | stp_vit_tiny_patch8 | 2 | 8 |" in text
+    assert "previews/step_00000002.png" in text
 
     # Resumable: a rerun skips every recorded stage and records nothing new.
     run_benchmark(cfg)
