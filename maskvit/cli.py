@@ -211,7 +211,7 @@ def step_train(cfg: MaskViTRunConfig, force: bool = False) -> Path:
     torch.manual_seed(cfg.train.seed)
     model = MaskViT(cfg.model)
     train_cfg = replace(cfg.train, run_dir=str(run_path(cfg, "transformer")))
-    train(model, TokenClipDataset(tokens, actions if cfg.model.action_dim > 0 else None), train_cfg, resume=True)  # the checkpoint records MaskViT.objective
+    train(model, TokenClipDataset(tokens, actions if cfg.model.action_dim > 0 else None), train_cfg, resume=True)
     save_maskvit(out, model.eval(), tokenizer)
     return out
 
