@@ -453,9 +453,15 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
     def report() -> None:
         paired = report_has_baseline()
         runner.stp("report", *results, "--out", out / "report", *(["--baseline", cfg.baseline] if paired else []))
-        for baseline, other in (("mae", "stp"), ("mae-post", "stp-post")) if paired else ():  # STP - MAE, same episodes
-            pair = [r for r in results if r.parent.name in (baseline, other)]
-            runner.stp("report", *pair, "--out", out / f"report_{other}_vs_{baseline}", "--baseline", baseline)
+        if not paired:
+            return
+        # STP - MAE on the same episodes: the frozen pair over all suites; the post-pre-trained pair per suite (each
+        # suite has its own post-pre-trained checkpoints, which the report keys by identity, not by name).
+        pair = [r for r in results if r.parent.name in ("mae", "stp")]
+        runner.stp("report", *pair, "--out", out / "report_stp_vs_mae", "--baseline", "mae")
+        for run in cfg.suites:
+            pair = [r for r in results if r.parent.name in ("mae-post", "stp-post") and r.parent.parent.name == run.suite]
+            runner.stp("report", *pair, "--out", out / "report_stp-post_vs_mae-post" / run.suite, "--baseline", "mae-post")
     runner.stage("report", report)
 
     for run in cfg.suites:
@@ -568,9 +574,10 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
         for suite, s in json.loads(sizing_path.read_text()).items():
             lines.append(f"| {suite} | {s['measured_episodes']} | {s['std']:.1f} | {s['needed']} | {s['episodes']} | "
                          f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
-    for folder, title in (("report", f"Results (`stp report`, baseline {cfg.baseline})"),
-                          ("report_stp_vs_mae", "STP vs MAE (paired, baseline mae)"),
-                          ("report_stp-post_vs_mae-post", "STP post-PT vs MAE post-PT (paired, baseline mae-post)")):
+    reports = [("report", f"Results (`stp report`, baseline {cfg.baseline})"), ("report_stp_vs_mae", "STP vs MAE (paired, baseline mae)")]
+    reports += [(f"report_stp-post_vs_mae-post/{run.suite}", f"{run.suite}: STP post-PT vs MAE post-PT (paired, baseline mae-post)")
+                for run in cfg.suites]
+    for folder, title in reports:
         report = out / folder / "report.md"
         if not report.is_file():
             continue
