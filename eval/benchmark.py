@@ -406,7 +406,8 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
     sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
 
     corpus_data = [a for root in corpus_roots for a in ("--data", root)]
-    budget = {objective: [f"batch_size={same_images(cfg, objective)}"] for objective in ("mae", "stp")}
+    budget = {objective: [f"batch_size={same_images(cfg, objective)}", f"data.image_size={cfg.image_size}"]  # the pixels BC sees
+              for objective in ("mae", "stp")}
     checkpoints: dict[str, Path] = {}
     for objective in ("mae", "stp"):
         run_dir = out / "pretrain" / objective

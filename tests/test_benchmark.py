@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -117,8 +118,8 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     assert set(sizing) == set(suites) and all(s["measured_episodes"] == 2 for s in sizing.values())
 
     report = (out / "report" / "report.md").read_text()
-    for encoder in encoders:
-        assert f"| {encoder} |" in report
+    for encoder in encoders:  # a row per encoder (labelled `name [hash8]` where checkpoints share a name)
+        assert re.search(rf"\| {re.escape(encoder)}( \[[0-9a-f]{{8}}\])? \|", report), encoder
     for suite, task in (("metaworld", "drawer-open"), ("dmcontrol", "reacher-hard"), ("kitchen", "microwave")):
         assert task in report and suite in report
     text = page.read_text()
