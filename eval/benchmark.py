@@ -212,7 +212,14 @@ def _protocol(cfg: BenchmarkConfig, run: SuiteRun):
 
 
 def _protocol_overrides(cfg: BenchmarkConfig, run: SuiteRun) -> list[str]:
-    return [f"image_size={cfg.image_size}", *run.protocol_overrides]
+    """Renders and encoders at the benchmark's image size (protocols that separate the two have `encoder_image_size`)."""
+    import dataclasses
+
+    from eval.suites.base import SuiteProtocol
+
+    sizes = [f"{key}={cfg.image_size}" for key in ("image_size", "encoder_image_size")
+             if key in {f.name for f in dataclasses.fields(SuiteProtocol)}]
+    return [*sizes, *run.protocol_overrides]
 
 
 def _set(overrides: Sequence[str]) -> list[str]:
