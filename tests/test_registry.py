@@ -31,7 +31,8 @@ def test_registry_register_get_names_and_errors():
 def test_maskvit_registers_itself_through_entry_points():
     from maskvit.model import MaskViT
 
-    assert set(ENCODER_FORMATS.names()) == {"project", "stp-pth", "mae-pth", "timm", "random", "maskvit"}
+    assert set(ENCODER_FORMATS.names()) == {"project", "stp-pth", "mae-pth", "timm", "random", "maskvit",
+                                            "timm-model", "r3m", "vc1", "mvp", "python"}
     assert OBJECTIVES.get("maskvit").constructor is MaskViT and not OBJECTIVES.get("maskvit").vit_named
     assert objective_of(create_model("mae_vit_tiny_patch16", img_size=32, depth=1, decoder_depth=1)) == "mae"
     with pytest.raises(ValueError, match=r"expected \[mae_\|stp_\]vit_"):
@@ -83,7 +84,7 @@ def test_explicit_format_spec(files):
 def test_suite_registry_and_its_error():
     from eval.suites import SUITES, get_suite
 
-    assert set(SUITES.names()) == {"metaworld", "dmcontrol", "kitchen"}
+    assert set(SUITES.names()) == {"metaworld", "dmcontrol", "kitchen", "metaworld-corpus", "dmcontrol-corpus", "kitchen-corpus"}
     assert get_suite("metaworld").name == "metaworld"
     with pytest.raises(RegistryError, match="unknown suite 'robosuite'; known: .*metaworld"):
         get_suite("robosuite")
