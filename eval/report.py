@@ -746,6 +746,7 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
             plots.append((f"{prefix}paired_{selection}.png", lambda p, c=comparison, r=results, s=selection: plot_paired(c, base_row, r, s, p)))
     if incomplete:
         text += f"\nIncomplete runs not counted: {len(incomplete)} ({', '.join(incomplete)})\n"
+    text += videos_markdown(paths, out)
     if out is not None:
         from stp.io import atomic_write
 
@@ -756,6 +757,22 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
         for name, draw in plots:
             draw(out / name)
     return text
+
+
+def videos_markdown(paths: Sequence[str | Path], out: str | Path | None = None) -> str:
+    """Links to the rollout videos `stp bc --videos k` saved beside the results (`{run}/videos/{encoder}/{task}/`:
+    grid.png and one MP4 per episode), relative to the report's folder when there is one; "" without videos."""
+    import os
+
+    lines = []
+    for path in paths:
+        run = Path(path) if Path(path).is_dir() else Path(path).parent
+        for grid in sorted((run / "videos").glob("*/*/grid.png")):
+            encoder, task = grid.parent.parent.name, grid.parent.name
+            link = lambda p: Path(os.path.relpath(p.resolve(), Path(out).resolve())).as_posix() if out is not None else str(p)
+            clips = ", ".join(f"[{mp4.stem}]({link(mp4)})" for mp4 in sorted(grid.parent.glob("*.mp4")))
+            lines.append(f"- {encoder}, {task}: ![grid]({link(grid)}) {clips}")
+    return "\n## Rollout videos\n\n" + "\n".join(lines) + "\n" if lines else ""
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -1,6 +1,5 @@
-"""`stp bc videos: k`: the first k episodes of the final evaluation as MP4s and a PNG grid per (encoder, task).
-
-Needs the rollout branch's `EnvPool.evaluate(..., record_episodes=k)` and eval/videos.py (skipped without them)."""
+"""`stp bc videos: k`: the first k episodes of the final evaluation as MP4s and a PNG grid per (encoder, task),
+linked from `stp report`."""
 
 import json
 
@@ -11,8 +10,6 @@ from PIL import Image
 
 from stp.cli import main
 from test_features import shared_demos
-
-pytest.importorskip("eval.videos", reason="eval/videos.py (rollout branch) not merged yet")
 
 
 @pytest.mark.slow
@@ -37,3 +34,10 @@ def test_stp_bc_saves_rollout_videos_and_grid(tmp_path_factory, tmp_path, monkey
     grid = np.asarray(Image.open(folder / "grid.png"))
     assert grid.shape[0] > 2 * 64 and grid.shape[1] == 6 * 64  # one row per recorded episode, 6 steps each
     assert not (out / "videos" / "random_tiny" / "drawer-open" / "seed200.mp4").exists()
+    # `stp report` links the grid and the clips, relative to its own folder.
+    from eval.report import write_report
+
+    text = write_report([out], out / "report")
+    assert "## Rollout videos" in text
+    assert "- random_tiny, drawer-open: ![grid](../videos/random_tiny/drawer-open/grid.png)" in text
+    assert "[seed100](../videos/random_tiny/drawer-open/seed100.mp4)" in text
