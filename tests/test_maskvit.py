@@ -20,6 +20,7 @@ from maskvit.model import (
 )
 from maskvit.tokenizer import FrameDataset, TokenizerConfig, TokenizerTraining, VQTokenizer, tokenize_clips
 from stp import load_encoder
+from stp.config import ConfigError
 
 
 def tiny_cfg(**kw) -> MaskViTConfig:
@@ -432,6 +433,11 @@ def test_trunk_readout_reads_the_context_frame_of_a_training_shaped_clip(tmp_pat
     ref = model.features(codes[:, None], torch.zeros(2, 1, 3)).mean(dim=(1, 2, 3))
     assert torch.allclose(earlier(x), ref, atol=1e-5)
     assert len({default.fingerprint, spatial.fingerprint, earlier.fingerprint}) == 3
+    # `stp.load_encoder` (and so `stp bc encoder_options={readout: {...}}`) passes the read-out through.
+    assert load_encoder(path, readout={"block": 0, "clip": False}).fingerprint == earlier.fingerprint
+    assert load_encoder(path).fingerprint == default.fingerprint
+    with pytest.raises(ConfigError, match="encoder_options.readout"):
+        load_encoder(path, readout={"blocks": 1})
     with pytest.raises(ValueError, match="readout.pool_grid 3 must divide the token grid 8"):
         encoder_from_checkpoint(path, ReadoutConfig(pool="spatial", pool_grid=3))
 
