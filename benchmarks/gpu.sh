@@ -29,7 +29,7 @@ if [ "$SMOKE" = 1 ]; then
   PRETRAIN=(--sizes tiny --image-size 32 --batch-size 2 --depth 1 --steps 1 --repeats 1)
   INFERENCE=(--sizes tiny --image-size 32 --batch-size 2 --steps 1 --repeats 1)
   MASKVIT="smoke"
-  DEMOS=(--image-size 32 --horizon 30 --episodes 1 --workers 0 --keep-failed)
+  DEMOS=(--image-size 32 --horizon 30 --episodes 1 --workers 1 --keep-failed)
   BC=(--encoder random:vit_tiny_patch16:32 --set image_size=32 --set num_demos=1 --set episodes=1 --set horizon=10
       --set bc_epochs=1 --set bc_eval_every=1 --set bc_batch_size=16 --workers 0)
 else
@@ -103,7 +103,7 @@ echo "== 4. short BC evaluation (MetaWorld reach) on $DEVICE"
 "$PYTHON" -m stp.cli demos --suite metaworld --task reach --root "$WORK/demos" --overwrite "${DEMOS[@]}"
 start=$(date +%s)
 "$PYTHON" -m stp.cli bc --suite metaworld --profile gpu --task reach --seed 100 --demos "$WORK/demos" --out "$WORK/bc" \
-  --device "$DEVICE" --amp auto --cache-dir "$WORK/cache" --no-progress "${BC[@]}"
+  --amp auto --no-progress "${BC[@]}" device="$DEVICE" cache_dir="$WORK/cache"
 echo "stp bc wall: $(( $(date +%s) - start )) s"
 "$PYTHON" - "$WORK/bc/results.jsonl" <<'EOF'
 import json, sys

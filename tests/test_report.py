@@ -229,7 +229,7 @@ def test_paired_report_on_real_bc_records(demos, tmp_path, capsys):
     # Two encoders through the real `stp bc` (same demos, BC seeds, episode seeds), then `stp report --baseline`.
     common = ["--demos", str(demos), "--task", "drawer-open", "--seed", "100", "--seed", "200", "--set", "episodes=2",
               "--set", "horizon=20", "--set", "bc_epochs=2", "--set", "bc_eval_every=1", "--set", "image_size=64",
-              "--set", "num_demos=2", "--workers", "0", "--cache-dir", str(tmp_path / "cache"), "--no-progress"]
+              "--set", "num_demos=2", "--workers", "0", "--no-progress", f"cache_dir={tmp_path / 'cache'}"]
     for arch in ("tiny", "small"):
         assert main(["bc", "--encoder", f"random:vit_{arch}_patch16", "--name", arch, "--out", str(tmp_path / arch), *common]) == 0
     capsys.readouterr()
