@@ -120,13 +120,18 @@ def main() -> None:
     parser.add_argument("--horizon", type=int, default=50, help="steps per episode of the toolkit's loop")
     parser.add_argument("--reference-steps", type=int, default=20, help="env steps of the reference loop")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="env processes (limit and toolkit)")
+    parser.add_argument("--limit-steps", type=int, default=400, help="env steps per process of the limit loop (at least)")
+    parser.add_argument("--amp", default="auto", help="the toolkit loop's encoder precision (stp bc's default: auto); the reference runs fp32")
     args = parser.parse_args()
     from stp.formats.random_init import random_encoder
+    from stp.precision import resolve_precision
+
+    toolkit_precision = resolve_precision(args.amp, "cpu")
 
     torch.set_num_threads(1)
     encoder = random_encoder("vit_tiny_patch16", 112)
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start; torch {torch.__version__}, "
-          f"1 thread; encoder {encoder.name} at {encoder.image_size} px (D={encoder.embed_dim})")
+          f"1 thread; encoder {encoder.name} at {encoder.image_size} px (D={encoder.embed_dim}); reference fp32, toolkit {toolkit_precision}")
     for suite in args.suites:
         protocol = get_suite(suite).protocol("cpu")
         task, cameras, k = TASKS[suite], tuple(protocol.cameras), protocol.history_window
@@ -140,14 +145,16 @@ def main() -> None:
         policy = make_policy(protocol.bc_policy, k * encoder.embed_dim * len(cameras) + proprio_dim, action_dim).eval()
         print(f"\n{suite} {task}: {len(cameras)} camera(s) {','.join(cameras)} at {protocol.image_size} px, history {k}, "
               f"proprio {proprio_dim}, {protocol.bc_policy}; toolkit render {ours.render_version}")
+        encoder.set_precision("fp32")
         ref_steps, ref_seconds = reference_loop(encoder, policy, reference, seeds, args.reference_steps, k, protocol.use_proprio)
         ref_rate = ref_steps / ref_seconds
         print(f"  reference (1 env, shadows on, 1 encoder call/step) : {ref_rate:7.1f} steps/s  ({ref_steps} steps, {ref_seconds:.1f} s)")
         total = len(seeds) * args.horizon
-        lim_steps, lim_seconds = limit_loop(ours, -(-total // args.workers), args.workers)
+        lim_steps, lim_seconds = limit_loop(ours, max(args.limit_steps, -(-total // args.workers)), args.workers)
         lim_rate = lim_steps / lim_seconds
         print(f"  limit     ({args.workers} env processes, no encoder)          : {lim_rate:7.1f} steps/s  "
               f"({lim_steps} steps, {lim_seconds:.1f} s)")
+        encoder.set_precision(toolkit_precision)
         steps, seconds, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
         rate = steps / seconds
         print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
