@@ -98,7 +98,7 @@ def run_pipeline(cfg: PipelineConfig) -> str:
         _stage(stage, f"behaviour cloning on the frozen {name} encoder, seeded evaluation")
         run_bc(bc_config(encoder, name))
 
-    table = write_report([results / "results.jsonl"], out / "report")
+    table = write_report([results / "results.jsonl"], out / "report", baseline="random-init")  # paired: same episode seeds
     print("\n" + table)
     print(f"\nreport: {out / 'report'}  (Markdown tables and PNG bar charts)")
     print(f"total time: {(time.time() - start) / 60:.1f} min")

@@ -34,6 +34,7 @@ def test_default_pipeline_end_to_end_tiny(tmp_path, capsys):
     assert {r["epoch"] for r in records} == {1, 2}
     report = (out / "report" / "report.md").read_text()
     assert "button-press-topdown" in report and "stp-tiny" in report and "random-init" in report
+    assert "Paired difference to `random-init`" in report  # same episode seeds: paired
     assert (out / "report" / "best.png").stat().st_size > 1000
     # A second run finds every stage complete and only rebuilds the report.
     assert main(["demo", f"out={out}", "task=button-press-topdown", f"pretrain_data=[{videos}]", "workers=1",
