@@ -69,6 +69,8 @@ class BCConfig:
     cache_dir: str = ""  # embedding cache (default: $STP_CACHE/embeddings, see stp.io.cache_root)
     device: str = "auto"
     amp: str = "auto"  # frozen-encoder inference precision: auto (bf16 on CUDA / AMX CPUs, else fp32) | bf16 | fp16 | none
+    threads: int = 1  # torch intra-op threads for embedding and BC training: float sums, and so the trained policy,
+    #                   depend on it; fixed so a run gives the same policy from `stp bc`, `stp demo` or a sweep job
     progress: bool = True
 
 
@@ -355,6 +357,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             "lr": lr,
             "batch_size": batch_size,
             "workers": config.workers,
+            "threads": config.threads,
             "protocol": proto,
             "render": pool.spec.render_version,
             "rollout_schedule": pool.schedule(protocol.episodes),
@@ -444,7 +447,11 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
     log.addHandler(handler)
     log.setLevel(logging.INFO)
+    previous_threads = torch.get_num_threads()
     try:
+        if config.threads < 1:
+            raise ConfigError(f"threads must be >= 1, got {config.threads}")
+        torch.set_num_threads(config.threads)
         save_config(config, out / "config.yaml")
         save_config(protocol, out / "protocol.yaml")
         device = resolve_device(config.device)
@@ -461,6 +468,7 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
             records += run_task(config, protocol, encoder, info, task, seeds, out / "results.jsonl", device)
         return records
     finally:
+        torch.set_num_threads(previous_threads)
         log.removeHandler(handler)
         handler.close()
 

@@ -109,6 +109,28 @@ def test_demos_on_evaluation_seeds_are_refused(tmp_path):
     assert (tmp_path / "run" / "results.jsonl").is_file()
 
 
+def test_runs_are_identical_whatever_the_callers_thread_count(demos, tmp_path):
+    """BC sums floats over threads; `threads` (default 1) fixes them, so `stp bc`, `stp demo` (which pre-trains
+    with 1 thread in-process) and sweep jobs train the same policy from the same demos and seed."""
+    previous = torch.get_num_threads()
+    runs = []
+    try:
+        for callers_threads in (2, 1):
+            torch.set_num_threads(callers_threads)
+            out = tmp_path / f"caller{callers_threads}"
+            run_bc(BCConfig(encoder="random:vit_tiny_patch16:64", demos=str(demos), out=str(out), tasks=("drawer-open",),
+                            seeds=(100,), protocol_overrides=_protocol_overrides(64, bc_epochs=30, bc_eval_every=30),
+                            workers=0, cache_dir=str(tmp_path / f"cache{callers_threads}"), progress=False))
+            assert torch.get_num_threads() == callers_threads  # restored
+            runs.append([json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()])
+    finally:
+        torch.set_num_threads(previous)
+    assert [(r["train_loss"], r["episode_results"], r["threads"]) for r in runs[0]] == \
+           [(r["train_loss"], r["episode_results"], r["threads"]) for r in runs[1]]
+    policies = [load_file(tmp_path / f"caller{t}" / "policies" / "drawer-open" / "seed100.safetensors") for t in (2, 1)]
+    assert all(torch.equal(policies[0][k], policies[1][k]) for k in policies[0])
+
+
 @pytest.mark.slow
 def test_per_view_policies_and_their_mean(tmp_path):
     """views=per_view (R3M kitchen): one policy per camera, each record the mean over the views."""

@@ -13,6 +13,7 @@ encoder_options: {}          # the encoder format's options (docs/encoders.md), 
 videos: 0                    # save the first k episodes of the final evaluation as MP4 + a PNG grid under {out}/videos/
 finetune: false
 workers: 2                   # env worker processes for the rollouts (0: in this process)
+threads: 1                   # torch threads for embedding and BC training (the policy depends on it; recorded)
 cache_dir: ""                # embedding cache (default: $STP_CACHE/embeddings)
 device: auto
 amp: auto                    # frozen-encoder precision: auto (bf16 on CUDA and AMX / AVX512-BF16 CPUs, else fp32) | bf16 | fp16 | none
