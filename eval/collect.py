@@ -280,7 +280,12 @@ def collect_demos(
     partial = root.with_name(root.name + ".partial")
     with _lock(root.with_name(root.name + ".lock")):
         if is_dataset(root) and not overwrite:
-            raise DatasetExists(f"{root} already holds a dataset (pass overwrite=True / --overwrite to rebuild it)")
+            finished = _same_collection(root, spec, tasks, num_episodes, base_seed, max_attempts, video)
+            if finished is not None:  # a rerun of the same command (e.g. a resumed pipeline): nothing to do
+                log.info("%s: already collected with these settings", root)
+                return finished
+            raise DatasetExists(f"{root} already holds a dataset collected with other settings (or by another tool); "
+                                "pass overwrite=True / --overwrite to rebuild it")
         if root.is_dir() and not any(root.iterdir()):
             root.rmdir()  # an empty folder is no dataset; the finished one is renamed into its place
         elif root.exists() and not overwrite:
@@ -367,6 +372,22 @@ def run_episodes(
         finally:
             pool.close()
             pool.join()
+
+
+def _same_collection(root: Path, spec: CollectionSpec, tasks: Sequence[str], num_episodes: int, base_seed: int,
+                     max_attempts: int, video: bool) -> dict[str, Any] | None:
+    """The stored summary (meta/stp_demos.json) when the dataset at `root` is what these arguments would
+    collect (same spec, tasks, episode counts, seeds within the range, storage), else None."""
+    path = root / "meta" / "stp_demos.json"
+    if not path.is_file():
+        return None
+    summary = json.loads(path.read_text())
+    same = (summary.get("spec") == json.loads(json.dumps(dataclasses.asdict(spec)))
+            and list(summary.get("tasks", {})) == list(tasks)
+            and summary.get("storage", "png") == ("video" if video else "png")
+            and all(info["kept"] == num_episodes and all(base_seed <= s < base_seed + max_attempts for s in info["seeds"])
+                    for info in summary["tasks"].values()))
+    return summary if same else None
 
 
 def _features(spec: CollectionSpec, sample: dict[str, np.ndarray], video: bool = False) -> dict[str, dict]:

@@ -115,8 +115,13 @@ def test_open_dataset_error_names_the_folder(tmp_path):
 
 
 def test_existing_dataset_is_not_overwritten(hammer_demos):
-    root, _ = hammer_demos
-    with pytest.raises(FileExistsError, match="overwrite"):
+    root, summary = hammer_demos
+    info = (root / "meta" / "info.json").read_text()
+    # The same command again (a resumed pipeline): the finished dataset is reused as it is.
+    again = collect_demos("metaworld", TASK, root, num_episodes=2, base_seed=100, image_size=SIZE, horizon=66, progress=False)
+    assert again["tasks"] == summary["tasks"] and (root / "meta" / "info.json").read_text() == info
+    # Other settings: refused, never silently reused or replaced.
+    with pytest.raises(FileExistsError, match="other settings.*overwrite"):
         collect_demos("metaworld", TASK, root, num_episodes=1, image_size=SIZE, horizon=66, progress=False)
 
 
