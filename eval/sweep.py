@@ -140,8 +140,12 @@ def run_job(run: BCConfig, threads: int = 0) -> int:
 def make_executor(config: SweepConfig):
     import submitit
 
-    folder = Path(config.out) / "submitit" / "%j"
+    folder = Path(config.out) / "submitit" / "%j"  # one folder per job (SLURM)
     if config.executor == "local":
+        # Local jobs share one existing folder (their files are named by job id): with "%j" the job's own folder
+        # is made only after the process starts, and a fast start failed to open its log there (seen in CI).
+        folder = folder.parent
+        folder.mkdir(parents=True, exist_ok=True)
         executor = submitit.LocalExecutor(folder=folder)
         executor.update_parameters(timeout_min=config.local.timeout_min)
         return executor

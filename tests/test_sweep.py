@@ -72,7 +72,7 @@ def test_local_sweep_runs_bc_resumes_and_reports(tmp_path_factory, tmp_path, cap
         assert [(r["task"], r["seed"], r["epoch"], r["final"]) for r in records[name]] == [("drawer-open", 100, 2, True)]
     assert records["vc1"][0]["encoder"]["settings"] == {"format": "vc1", "pool": "mean"}  # the pooling, with the results
     assert len(list(cache.glob("*.safetensors"))) == 2  # one shared cache: one embedding file per encoder
-    assert len(list((out / "submitit").glob("*/*_result.pkl"))) == 2
+    assert len(list((out / "submitit").glob("**/*_result.pkl"))) == 2
     report = (out / "report" / "report.md").read_text()
     assert "| random |" in report and "| vc1 |" in report and (out / "report" / "best.png").is_file()
 
@@ -81,4 +81,4 @@ def test_local_sweep_runs_bc_resumes_and_reports(tmp_path_factory, tmp_path, cap
     assert sweep(argv) == 0
     assert "sweep: 2 runs, 2 already complete, 0 submitted, 0 failed, 2 complete" in capsys.readouterr().out
     assert before == {name: (out / "runs" / name / "drawer-open" / "seed100" / "results.jsonl").read_text() for name in records}
-    assert len(list((out / "submitit").glob("*/*_result.pkl"))) == 2
+    assert len(list((out / "submitit").glob("**/*_result.pkl"))) == 2
