@@ -400,7 +400,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             run_encoder.eval()
             record_videos = config.videos if epoch == protocol.bc_epochs and seed == first_seed and cameras == views[0] else 0
             episodes = pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress,
-                                     **({"record_episodes": record_videos} if record_videos else {}))
+                                     record_episodes=record_videos)
             summary = summarize(episodes, protocol.metric)
             if record_videos:
                 save_videos(episodes, out / "videos", encoder_info["name"], task)

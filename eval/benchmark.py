@@ -7,7 +7,7 @@
       -> post-pre-training of both on each suite's demos (Table 5), each with its own objective
       -> (optional) the MaskViT trunk (`stp maskvit` videos / tokenizer / train)
       -> frozen BC of every encoder on every task and seed, identical episode seeds
-      -> `stp report` (paired differences to the baseline where the report has them), `stp attention`
+      -> `stp report --baseline` (paired differences to the baseline), `stp attention`
       -> the results page (docs/results-cpu.md) with the commands, machine and wall time of every stage
 
 Every stage runs real `stp` commands (in this process, through stp.cli.main) and, when it ends,
@@ -75,8 +75,8 @@ WHAT_IT_RUNS = [
     "4. **Frozen BC** of random init (`random:vit_tiny_patch8:112`: the same architecture and pixels), MAE, STP, MAE",
     "   post-PT, STP post-PT and the MaskViT trunk (`stp maskvit videos / tokenizer / train`, cpu profile; its encoder",
     "   sees 64 px frames, not the others' 112 px) on 5 + 5 + 5 tasks x 3 seeds, identical episode seeds.",
-    "5. **Report**: `stp report` over every results file (with `--baseline random-init` where `stp report` has it:",
-    "   paired differences to random init and STP vs MAE), per-task tables, plots; `stp attention` of the five ViT",
+    "5. **Report**: `stp report --baseline random-init` over every results file (paired differences to random init,",
+    "   and STP vs MAE), per-task tables, plots; `stp attention` of the five ViT",
     "   encoders side by side per suite.",
     "6. **Sizing**: the random-init floor is evaluated on the first tasks of each suite; from its per-episode std s",
     "   (0-100 scale) the episodes per evaluation are the fewest n with 1.96 sqrt(2 s^2 / (tasks x seeds x n)) <= the",
@@ -212,14 +212,8 @@ def _protocol(cfg: BenchmarkConfig, run: SuiteRun):
 
 
 def _protocol_overrides(cfg: BenchmarkConfig, run: SuiteRun) -> list[str]:
-    """Renders and encoders at the benchmark's image size (protocols that separate the two have `encoder_image_size`)."""
-    import dataclasses
-
-    from eval.suites.base import SuiteProtocol
-
-    sizes = [f"{key}={cfg.image_size}" for key in ("image_size", "encoder_image_size")
-             if key in {f.name for f in dataclasses.fields(SuiteProtocol)}]
-    return [*sizes, *run.protocol_overrides]
+    """Renders and every encoder's input at the benchmark's image size."""
+    return [f"image_size={cfg.image_size}", f"encoder_image_size={cfg.image_size}", *run.protocol_overrides]
 
 
 def _set(overrides: Sequence[str]) -> list[str]:
@@ -320,15 +314,6 @@ def size_episodes(cfg: BenchmarkConfig, results: dict[str, Path]) -> dict[str, A
 # --------------------------------------------------------------------------------------------
 # The benchmark
 # --------------------------------------------------------------------------------------------
-def report_has_baseline() -> bool:
-    """Whether `stp report` takes `--baseline NAME` (paired differences, issue 13); without it the report is unpaired."""
-    from eval.report import register
-
-    parser = argparse.ArgumentParser()
-    register(parser)
-    return "--baseline" in parser._option_string_actions
-
-
 def same_images(cfg: BenchmarkConfig, objective: str) -> int:
     """The batch size giving `images_per_step` frames per step (STP: pairs, MAE: single frames)."""
     from stp.config import load_config
@@ -459,10 +444,7 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
                          bc(run, name, str(encoder), folder, episodes, run.tasks or protocol.tasks, run.seeds or protocol.seeds))
 
     def report() -> None:
-        paired = report_has_baseline()
-        runner.stp("report", *results, "--out", out / "report", *(["--baseline", cfg.baseline] if paired else []))
-        if not paired:
-            return
+        runner.stp("report", *results, "--out", out / "report", "--baseline", cfg.baseline)
         # STP - MAE on the same episodes: the frozen pair over all suites; the post-pre-trained pair per suite (each
         # suite has its own post-pre-trained checkpoints, which the report keys by identity, not by name).
         pair = [r for r in results if r.parent.name in ("mae", "stp")]
@@ -590,9 +572,6 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
         if not report.is_file():
             continue
         lines += ["", f"## {title}", ""]
-        if folder == "report" and not report_has_baseline():
-            lines += ["`stp report` had no `--baseline` when this ran: no paired differences below, only per-encoder "
-                      "means with intervals over seeds.", ""]
         lines += [report.read_text().replace("\n## ", "\n### ").replace("## BC results", "### BC results"), ""]
         lines += [f"![{plot.stem}]({rel(plot)})" for plot in sorted((out / folder).glob("*.png"))]
     attention = sorted((out / "attention").glob("*/attention.png"))
