@@ -117,6 +117,10 @@ class SuiteRun:
     demo_overrides: list[str] = field(default_factory=list)  # DemosConfig key=value (e.g. keep_failed=true)
     post_pretrain_overrides: list[str] = field(default_factory=list)  # e.g. data.frame_interval=2 (Table 5)
     attention_frames: list[int] = field(default_factory=lambda: [0, 40, 80])
+    max_episodes: int | None = None  # this suite's cap on the sized episodes (default: sizing.max_episodes)
+
+    def episode_cap(self, sizing: "Sizing") -> int:
+        return int(self.max_episodes or sizing.max_episodes)
 
 
 @dataclass
@@ -225,7 +229,7 @@ def evaluation_seeds(cfg: BenchmarkConfig) -> set[int]:
     seeds = set()
     for run in cfg.suites:
         protocol = _protocol(cfg, run)
-        episodes = max(protocol.episodes, cfg.sizing.max_episodes, cfg.sizing.episodes)
+        episodes = max(protocol.episodes, run.episode_cap(cfg.sizing), cfg.sizing.episodes)
         for base in run.seeds or protocol.seeds:
             seeds.update(range(int(base), int(base) + episodes))
     return seeds
@@ -304,7 +308,7 @@ def size_episodes(cfg: BenchmarkConfig, results: dict[str, Path]) -> dict[str, A
         std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
         tasks, seeds = len(run.tasks or protocol.tasks), len(run.seeds or protocol.seeds)
         need = episodes_for(std, tasks, seeds, cfg.sizing.target_half_width)
-        chosen = int(min(max(need, cfg.sizing.min_episodes), cfg.sizing.max_episodes))
+        chosen = int(min(max(need, cfg.sizing.min_episodes), run.episode_cap(cfg.sizing)))
         half = Z95 * math.sqrt(2 * std**2 / (tasks * seeds * chosen))
         out[run.suite] = {"measured_episodes": len(values), "std": std, "needed": need, "episodes": chosen,
                           "tasks": tasks, "seeds": seeds, "half_width": half, "target": cfg.sizing.target_half_width}
@@ -629,7 +633,7 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
     for run in cfg.suites:
         p = _protocol(cfg, run)
         evaluations = len(evaluation_epochs(p.bc_epochs, p.bc_eval_every))
-        episodes = cfg.sizing.max_episodes if cfg.sizing.enabled else p.episodes
+        episodes = run.episode_cap(cfg.sizing) if cfg.sizing.enabled else p.episodes
         steps = encoders * len(run.tasks or p.tasks) * len(run.seeds or p.seeds) * evaluations * episodes * p.horizon
         rows.append((f"bc-{run.suite} ({encoders} encoders, <= {episodes} episodes)", steps * costs[f"{run.suite}_eval_step"]))
     return rows
@@ -645,6 +649,7 @@ def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
     from eval.suites.motions import split_task
     from stp.config import load_config
     from stp.formats import load_encoder
+    from stp.precision import autocast, resolve_precision
     from stp.pretrain import build_model
     from stp.train_config import TrainConfig
 
@@ -652,6 +657,7 @@ def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
     clock = time.process_time  # this process' CPU seconds: what a quiet core would take, whatever the machine's load
     costs: dict[str, float] = {}
     encoder = load_encoder(f"random:{cfg.random_arch}:{cfg.image_size}")
+    encoder.set_precision(resolve_precision("auto", "cpu"))  # what `stp bc` runs at (amp: auto)
     images = torch.rand(8, 3, cfg.image_size, cfg.image_size)
     with torch.no_grad():
         encoder(images)
@@ -699,7 +705,9 @@ def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
         times = []
         for k in range(4):
             start = clock()
-            model(batch)["loss"].backward()
+            with autocast(resolve_precision(train.amp, "cpu"), "cpu"):
+                loss = model(batch)["loss"]
+            loss.backward()
             optimizer.step()
             optimizer.zero_grad(set_to_none=True)
             times.append(clock() - start)

@@ -1,8 +1,9 @@
 # The benchmark reduced to fit 3 hours on 2 cores (`make benchmark-cpu BENCHMARK=benchmark/cpu_reduced`; the
 # per-stage estimate: `python -m eval.benchmark --config benchmark/cpu_reduced --estimate`). What it gives up
 # against cpu.yaml: a smaller corpus, 300 pre-training steps (19,200 images seen per encoder) and 60 post-pre-training
-# steps, 5 demos per task, one evaluation point (the last epoch, so "best" = "last"), at most 2 episodes per
-# evaluation (sizing still measures the floor and reports the half-width those episodes reach), DMControl episodes of
+# steps, 10 demos per MetaWorld task and 5 elsewhere, one evaluation point (the last epoch, so "best" = "last"), at
+# most 6 episodes per evaluation on MetaWorld and DMControl and 2 on the kitchen (whose steps cost 4x; sizing still
+# measures the floor and reports the half-width those episodes reach), DMControl episodes of
 # 250 steps (score = return / 10 over 250 steps, so at most 25), and no MaskViT trunk (its CPU stages take ~36 min).
 _base_: cpu.yaml
 out: runs/benchmark_cpu_reduced
@@ -35,15 +36,17 @@ suites:
   - suite: metaworld
     seeds: [100, 200, 300]
     demo_base_seed: 5000
-    protocol_overrides: [num_demos=5, bc_eval_every=100]
+    protocol_overrides: [num_demos=10, bc_eval_every=100]
     post_pretrain_overrides: [data.frame_interval=4]
     attention_frames: [0, 60, 120, 180]
+    max_episodes: 6
   - suite: dmcontrol
     seeds: [100, 200, 300]
     demo_base_seed: 5000
     protocol_overrides: [num_demos=5, bc_eval_every=100, horizon=250]
     post_pretrain_overrides: [data.frame_interval=4]
     attention_frames: [0, 60, 120, 180]
+    max_episodes: 6
   - suite: kitchen
     seeds: [123, 223, 323]
     demo_base_seed: 5000
@@ -56,7 +59,7 @@ sizing:
   episodes: 10
   target_half_width: 10.0
   min_episodes: 2
-  max_episodes: 2
+  max_episodes: 2   # the kitchen's cap (its eval steps cost 4x MetaWorld's); MetaWorld and DMControl cap at 6
 maskvit: false
 results_page: docs/results-cpu.md
 command: make benchmark-cpu BENCHMARK=benchmark/cpu_reduced
