@@ -25,6 +25,7 @@ import math
 import os
 import platform
 import shlex
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -487,6 +488,7 @@ def machine() -> str:
 
 
 def _pretrain_rows(out: Path, rel: Callable[[Path], str]) -> list[str]:
+    """The pre-training table; `rel` publishes a run file next to the page and returns its link."""
     rows = ["| run | objective | steps | images seen | final loss | mean samples/s | loss curve, last preview |",
             "|---|---|---|---|---|---|---|"]
     for metrics in sorted(out.glob("**/metrics.jsonl")):
@@ -514,7 +516,16 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     out = Path(cfg.out)
     stages = read_jsonl(out / STAGE_LOG)
 
+    assets = page.with_suffix("")  # docs/results-cpu/: the run's plots and records, so the page's links work in git
+
     def rel(path: Path) -> str:
+        """Copy a file of the run folder into the page's asset folder; its link from the page."""
+        path = Path(path)
+        if path.is_file() and path.resolve().is_relative_to(out.resolve()):
+            target = assets / path.resolve().relative_to(out.resolve())
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, target)
+            path = target
         return os.path.relpath(path, page.parent)
 
     lines = [
@@ -568,6 +579,11 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
         for suite, s in json.loads(sizing_path.read_text()).items():
             lines.append(f"| {suite} | {s['measured_episodes']} | {s['std']:.1f} | {s['needed']} | {s['episodes']} | "
                          f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
+    results = sorted(out.glob("bc/*/*/results.jsonl"))
+    if results:
+        lines += ["", *verdict_lines(cfg, results)]
+        lines += ["", "Records (reproduce every table: `stp report " + " ".join(rel(r) for r in results)
+                  + f" --baseline {cfg.baseline}`)."]
     reports = [("report", f"Results (`stp report`, baseline {cfg.baseline})"), ("report_stp_vs_mae", "STP vs MAE (paired, baseline mae)")]
     reports += [(f"report_stp-post_vs_mae-post/{run.suite}", f"{run.suite}: STP post-PT vs MAE post-PT (paired, baseline mae-post)")
                 for run in cfg.suites]
@@ -589,6 +605,49 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     page.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(page) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
+
+
+def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
+    """Markdown: per suite, every pre-trained encoder's paired difference to the floor and STP - MAE (frozen and
+    post-pre-trained), at the last evaluation, and whether the decisiveness target is met."""
+    from eval.report import collect_runs, comparisons, paired, read_records
+
+    runs, _ = collect_runs(read_records(results))
+    pairs = [(name, cfg.baseline) for name in ("mae", "stp", "mae-post", "stp-post", MASKVIT)]
+    pairs += [("stp", "mae"), ("stp-post", "mae-post")]
+    lines = ["## Verdict (last evaluation, paired on identical episode seeds)", "",
+             "Suite averages of the paired difference (points, 0-100; DMControl: score), 95% stratified-bootstrap "
+             "interval over episodes within tasks (rliable), and P(improvement). \"decides\": the interval excludes zero.",
+             "", "| suite | encoder | vs | difference [95%] | decides | P(improvement) [95%] |", "|---|---|---|---|---|---|"]
+    decided: dict[str, list[str]] = {}
+    for run in cfg.suites:
+        suite_runs = [r for r in runs if r.suite == run.suite]
+        if not suite_runs:
+            continue
+        found = comparisons(suite_runs)
+        if len(found) != 1:
+            lines.append(f"| {run.suite} | - | - | {len(found)} protocols among its results: not compared | - | - |")
+            continue
+        rows = {found[0].labels[r].split(" [")[0]: r for r in found[0].rows}
+        for name, base in pairs:
+            if name not in rows or base not in rows:
+                continue
+            result = paired(found[0], rows[base], rows[name], "last")
+            cell = result.suites.get(run.suite)
+            if cell is None:
+                lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(result.failures) or 'no shared seeds'} | - | - |")
+                continue
+            decides = cell.low > 0 or cell.high < 0
+            if decides and base == cfg.baseline:
+                decided.setdefault(run.suite, []).append(name)
+            poi = result.poi.get(run.suite)
+            lines.append(f"| {run.suite} | {name} | {base} | {cell.mean:+.1f} [{cell.low:+.1f}, {cell.high:+.1f}] | "
+                         f"{'yes' if decides else 'no'} | {'-' if poi is None else f'{poi[0]:.2f} [{poi[1]:.2f}, {poi[2]:.2f}]'} |")
+    met = len(decided) >= 2
+    lines += ["", f"Target (a pre-trained encoder's interval against {cfg.baseline} excludes zero on the suite average in "
+              f"at least two of the three suites): **{'met' if met else 'not met'}**; suites where one does: "
+              + (", ".join(f"{s} ({', '.join(n)})" for s, n in decided.items()) or "none") + "."]
+    return lines
 
 
 # --------------------------------------------------------------------------------------------

@@ -131,6 +131,14 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     # The STP and MAE runs saw the same number of images.
     assert "| pretrain/mae | mae_vit_tiny_patch8 | 2 | 8 |" in text and "| pretrain/stp | stp_vit_tiny_patch8 | 2 | 8 |" in text
     assert "previews/step_00000002.png" in text
+    # The verdict: every pre-trained encoder against the floor and STP - MAE, per suite.
+    assert "## Verdict" in text and "Target (a pre-trained encoder's interval" in text
+    for suite in suites:
+        assert re.search(rf"\| {suite} \| stp \| mae \| ", text) and re.search(rf"\| {suite} \| mae-post \| random-init \| ", text)
+    # Every linked file is published next to the page, so its links work wherever the page is committed.
+    links = re.findall(r"\]\(([^)]+)\)", text)
+    assert links and all((page.parent / link).is_file() for link in links), [l for l in links if not (page.parent / l).is_file()]
+    assert all(str(page.with_suffix("")) in str((page.parent / link).resolve()) for link in links if link.endswith(".png"))
 
     # Resumable: a rerun skips every recorded stage and records nothing new.
     run_benchmark(cfg)
