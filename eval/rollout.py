@@ -8,24 +8,33 @@ Scheduling. An evaluation of E episodes uses `min(E, max_envs)` env slots, so by
 episode runs at once (no rounds of `num_workers`, no idle last round); when there are more episodes
 than slots, a slot that finishes takes the next seed. Slot `i` is in group `i % groups` and lives
 in worker `(i // groups) % num_workers`, so each group spans every worker. Groups take turns: the
-main process encodes group A's frames in ONE encoder call and runs the policy while the workers
-step and render group B, so rendering and encoding overlap.
+main process works on group A while the workers step group B.
 
-Determinism. The encoder's and the policy's batches are "the running episodes of one group, in
-slot order": fixed by (episodes, max_envs, groups), not by the worker count or by timing (the main
-process receives groups in a fixed order; each env keeps its own np.random state). So reruns of a
-configuration are bit-for-bit identical, and so are runs with any `num_workers` that leave the
-main process the same torch thread count. `EnvPool.schedule(E)` states what the batches depend on;
-bc.py records it with the results. Metrics per episode: success at the last step (the reference
-metric), success at any step, and the return (score = return / 10 for reward suites).
+Where frames are encoded. A CPU encoder is pickled to every worker at the start of an evaluation
+and each worker embeds the frames it rendered (one encoder call per worker and step, one torch
+thread each): every core renders and encodes its own envs, slot i in worker i % num_workers, and
+only embeddings cross the pipe; the groups are then one (the main process runs only the policy).
+A GPU encoder (or one that cannot be pickled) stays in the main process, which encodes each
+group's frames in one call while the workers render the other group.
+
+Determinism. The policy's batches are "the running episodes of one group, in slot order"; the
+encoder's are the same in the main process and "those of one worker" in workers. Both
+are fixed by (episodes, max_envs, groups[, num_workers]), not by timing (the main process receives
+groups in a fixed order; each env keeps its own np.random state). So reruns of a configuration are
+bit-for-bit identical; another worker count can change the encoder's batches and so the float
+rounding. `EnvPool.schedule(E)` states what the batches depend on; bc.py records it with the
+results. Metrics per episode: success at the last step (the reference metric), success at any
+step, and the return (score = return / 10 for reward suites).
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import logging
 import multiprocessing as mp
 import os
+import pickle
 from dataclasses import dataclass, field, fields
 from typing import Any, Sequence
 
@@ -37,6 +46,8 @@ from eval.rollout_worker import EnvHost, EnvSpec, worker
 from eval.suites.base import Observation
 
 __all__ = ["EnvPool", "EnvSpec", "EpisodeResult", "PolicyAgent", "episode_seeds", "summarize"]
+
+log = logging.getLogger(__name__)
 
 MAX_ENVS = 10  # env slots of one evaluation (memory: ~140 MB per MetaWorld env, ~350 MB per kitchen env)
 GROUPS = 2  # env groups that take turns between the workers and the encoder
@@ -62,7 +73,12 @@ class _LocalHost:
         self._replies: collections.deque = collections.deque()
 
     def send(self, command: str, arg: Any = None) -> None:
-        self._replies.append(self.host.grow(arg) if command == "grow" else (arg[0], self.host.run(arg[1])))
+        if command == "grow":
+            self._replies.append(self.host.grow(arg))
+        elif command == "encoder":
+            self._replies.append(None)  # the envs share this process: the agent encodes
+        else:
+            self._replies.append((arg[0], self.host.run(arg[1])))
 
     def recv(self) -> Any:
         return self._replies.popleft()
@@ -99,6 +115,19 @@ class _RemoteHost:
         self.conn.close()
 
 
+def embed_frames(encoder: Any, observations: Sequence[Observation], cameras: Sequence[str]) -> list[torch.Tensor]:
+    """One encoder call for every camera frame of every observation; (B, D) float32 per camera."""
+    frames = np.stack([obs.images[camera] for camera in cameras for obs in observations])
+    with torch.inference_mode():
+        embeddings = encoder(encoder.preprocess(frames)).float()
+    return list(embeddings.split(len(observations)))
+
+
+def _on_cpu(module: Any) -> bool:
+    parameters = getattr(module, "parameters", None)
+    return parameters is None or all(p.device.type == "cpu" for p in parameters())
+
+
 class PolicyAgent:
     """Frozen encoder + fused history + BC policy, acting for a batch of episodes at once."""
 
@@ -110,12 +139,9 @@ class PolicyAgent:
         self.use_proprio = use_proprio
         self.history_window = history_window
 
-    @torch.inference_mode()
     def embed(self, observations: Sequence[Observation]) -> list[torch.Tensor]:
         """One encoder call for every camera frame of every episode; (B, D) per camera."""
-        frames = np.stack([obs.images[camera] for camera in self.cameras for obs in observations])
-        embeddings = self.encoder(self.encoder.preprocess(frames)).float()
-        return list(embeddings.split(len(observations)))
+        return embed_frames(self.encoder, observations, self.cameras)
 
     @torch.inference_mode()
     def act(self, windows: list[torch.Tensor], observations: Sequence[Observation]) -> np.ndarray:
@@ -179,24 +205,51 @@ class EnvPool:
                 raise
         self.action_dim, self.env_horizon = self.hosts[0].info
         self._envs_per_host = [1] * len(self.hosts)
+        self.encode_in = "workers" if self.remote else "main"  # of the last evaluation (a GPU encoder stays in main)
 
     def schedule(self, episodes: int) -> dict[str, Any]:
         """What an evaluation's float rounding depends on (encoder / policy batch composition)."""
-        return {
+        schedule = {
             "envs": min(episodes, self.max_envs),
-            "groups": self.groups,
+            "groups": self.active_groups,
             "batches": "running episodes of env slot group (slot % groups), slot order; slot i runs episodes i, then the next free",
-            "torch_threads": self.main_threads,
+            "encoder": self.encode_in,
+            "torch_threads": self.main_threads if self.encode_in == "main" else 1,
             "render": self.spec.render_version,
         }
+        if self.encode_in == "workers":
+            schedule["encoder_batches"] = "the running episodes of one worker (slot i in worker i % workers), slot order"
+            schedule["workers"] = len(self.hosts)
+        return schedule
 
     def evaluate(self, agent: PolicyAgent, seeds: Sequence[int], horizon: int, progress: bool = False,
                  record_episodes: int = 0) -> list[EpisodeResult]:
         """Run one episode per seed (up to `horizon` steps); results in seed order.
 
         `record_episodes=k` also returns the camera frames of the first k episodes (results unchanged)."""
+        self._ship_encoder(agent.encoder)
         with _torch_threads(self.main_threads):
             return self._evaluate(agent, [int(s) for s in seeds], horizon, progress, record_episodes)
+
+    def _ship_encoder(self, encoder: Any) -> None:
+        """Hand the workers a copy of a CPU encoder (every evaluation: a fine-tuned encoder changes between them)."""
+        payload = None
+        if self.remote and _on_cpu(encoder):
+            try:
+                payload = pickle.dumps(encoder)
+            except Exception as error:  # e.g. a user module holding a lambda: encode in the main process
+                log.warning("the encoder cannot be pickled (%s); encoding in the main process", error)
+        for host in self.hosts:
+            host.send("encoder", payload)
+        for host in self.hosts:
+            host.recv()
+        self.encode_in = "workers" if payload is not None else "main"
+
+    @property
+    def active_groups(self) -> int:
+        """Env groups taking turns: one when the workers encode (the main process has only the policy to run,
+        nothing worth overlapping, and one batch per worker encodes faster than two halves)."""
+        return 1 if self.encode_in == "workers" else self.groups
 
     @property
     def main_threads(self) -> int:
@@ -208,7 +261,7 @@ class EnvPool:
         return max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) - workers))
 
     def _host(self, slot: int) -> int:
-        return (slot // self.groups) % len(self.hosts)
+        return (slot // self.active_groups) % len(self.hosts)
 
     def _places(self, slots: int) -> list[tuple[int, int]]:
         """(host, env index in that host) of each env slot."""
@@ -229,27 +282,27 @@ class EnvPool:
     def _evaluate(self, agent: PolicyAgent, seeds: list[int], horizon: int, progress: bool, record: int) -> list[EpisodeResult]:
         from tqdm import tqdm
 
-        slots = min(len(seeds), self.max_envs)
+        slots, groups = min(len(seeds), self.max_envs), self.active_groups
         self._grow(slots)
         place = self._places(slots)
-        group_slots = [[s for s in range(slots) if s % self.groups == g] for g in range(self.groups)]
+        group_slots = [[s for s in range(slots) if s % groups == g] for g in range(groups)]
         bar = tqdm(total=len(seeds), desc=f"eval {self.spec.task}", unit="ep", disable=not progress, leave=False)
         results: list[EpisodeResult | None] = [None] * len(seeds)
         running: dict[int, _Episode] = {}  # slot -> its episode
         next_episode = 0
-        commands: list[dict[int, tuple[str, Any]]] = [{} for _ in range(self.groups)]  # group -> slot -> command
+        commands: list[dict[int, tuple[str, Any]]] = [{} for _ in range(groups)]  # group -> slot -> command
         for slot in range(slots):
             running[slot] = _Episode(next_episode, seeds[next_episode], next_episode < record)
-            commands[slot % self.groups][slot] = ("reset", seeds[next_episode])
+            commands[slot % groups][slot] = ("reset", seeds[next_episode])
             next_episode += 1
-        in_flight: list[list[tuple[int, list[int]]]] = [[] for _ in range(self.groups)]
-        for group in range(self.groups):
-            in_flight[group] = self._send(group, commands[group], place)
+        in_flight: list[list[tuple[int, list[int]]]] = [[] for _ in range(groups)]
+        for group in range(groups):
+            in_flight[group] = self._send(group, commands[group], place, running)
         while any(in_flight):
-            for group in range(self.groups):
+            for group in range(groups):
                 if not in_flight[group]:
                     continue
-                replies = self._receive(group, in_flight[group])
+                replies, embeddings = self._receive(group, in_flight[group])
                 todo: dict[int, tuple[str, Any]] = {}
                 active, fresh = [], []
                 for slot in group_slots[group]:
@@ -279,18 +332,21 @@ class EnvPool:
                         next_episode += 1
                 if active:
                     episodes = [running[slot] for slot in active]
-                    actions = self._act(agent, episodes, fresh)
+                    actions = self._act(agent, episodes, fresh, [embeddings[slot] for slot in active] if embeddings else None)
                     for slot, action in zip(active, actions):
                         todo[slot] = ("step", np.asarray(action, dtype=np.float64))
-                in_flight[group] = self._send(group, dict(sorted(todo.items())), place)
+                in_flight[group] = self._send(group, dict(sorted(todo.items())), place, running)
         bar.close()
         return results  # type: ignore[return-value]
 
     @staticmethod
-    def _act(agent: PolicyAgent, episodes: list[_Episode], fresh: list[bool]) -> np.ndarray:
-        """One encoder call for the group's running episodes; new episodes start their window."""
+    def _act(agent: PolicyAgent, episodes: list[_Episode], fresh: list[bool], embedded: list[np.ndarray] | None) -> np.ndarray:
+        """The group's embeddings (from the workers, or one encoder call here); new episodes start their window."""
         observations = [e.observation for e in episodes]
-        embeddings = agent.embed(observations)
+        if embedded is None:
+            embeddings = agent.embed(observations)
+        else:  # (cameras, D) per episode -> (B, D) per camera
+            embeddings = list(torch.from_numpy(np.stack(embedded, axis=1)))
         k = agent.history_window
         for i, (episode, new) in enumerate(zip(episodes, fresh)):
             if new:
@@ -300,22 +356,26 @@ class EnvPool:
         windows = [torch.stack([e.windows[c] for e in episodes]) for c in range(len(agent.cameras))]
         return agent.act(windows, observations)
 
-    def _send(self, group: int, commands: dict[int, tuple[str, Any]], place) -> list[tuple[int, list[int]]]:
-        """One message per host holding commands of this group; returns (host, slots) awaiting replies."""
+    def _send(self, group: int, commands: dict[int, tuple[str, Any]], place, running: dict[int, _Episode]) -> list[tuple[int, list[int]]]:
+        """One message per host holding commands of this group; returns (host, slots) awaiting replies.
+        Frames come back only for recorded episodes when the workers encode."""
         per_host: dict[int, list[int]] = {}
         for slot in commands:
             per_host.setdefault(place[slot][0], []).append(slot)
         for host, slots in per_host.items():
-            self.hosts[host].send("run", (group, [(place[s][1], *commands[s]) for s in slots]))
+            self.hosts[host].send("run", (group, [(place[s][1], *commands[s], running[s].frames is not None) for s in slots]))
         return sorted(per_host.items())
 
-    def _receive(self, group: int, waiting: list[tuple[int, list[int]]]) -> dict[int, Any]:
-        replies = {}
+    def _receive(self, group: int, waiting: list[tuple[int, list[int]]]) -> tuple[dict[int, Any], dict[int, np.ndarray]]:
+        """slot -> reply, and slot -> (cameras, D) embedding when the workers encode."""
+        replies, embeddings = {}, {}
         for host, slots in waiting:
-            tag, payload = self.hosts[host].recv()
+            tag, (payload, embedded) = self.hosts[host].recv()
             assert tag == group, f"host {host} answered group {tag}, expected {group}"
             replies.update(zip(slots, payload))
-        return replies
+            if embedded is not None:
+                embeddings.update(zip(slots, np.swapaxes(embedded, 0, 1)))
+        return replies, embeddings
 
     def close(self) -> None:
         for host in self.hosts:

@@ -1,11 +1,15 @@
 """The env side of the evaluation loop (eval/rollout.py): several envs per worker process.
 
-Kept free of torch so a spawned worker starts in about a second instead of importing torch
-(~5 s on a busy 2-core machine): it imports only the suite's simulator.
+A worker imports only the suite's simulator at start (about a second, against ~5 s for torch on a
+busy 2-core machine). When the pool hands it a CPU encoder (`EnvHost.set_encoder`), it also embeds
+the frames it renders, one encoder call per command batch, and sends embeddings instead of frames:
+each core then renders and encodes its own envs, and the main process only runs the policy.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import pickle
 import traceback
 from dataclasses import dataclass
 from typing import Any
@@ -56,6 +60,7 @@ class EnvHost:
         self.spec = spec
         self.envs: list[Any] = []
         self.random_states: list[Any] = []
+        self.encoder = None
         self.grow(1)
         self.info = (self.envs[0].action_dim, self.envs[0].horizon)
 
@@ -65,15 +70,38 @@ class EnvHost:
             self.envs.append(make_env(self.spec))
             self.random_states.append(None)
 
-    def run(self, commands: list[tuple[int, str, Any]]) -> list[Any]:
-        """[(env index, command, arg)] -> their replies, in order."""
+    def set_encoder(self, payload: bytes | None) -> None:
+        """A pickled frozen encoder (or None: send frames, the main process encodes). One torch thread:
+        every worker has a core of its own."""
+        self.encoder = None
+        if payload is not None:
+            import torch
+
+            torch.set_num_threads(1)
+            self.encoder = pickle.loads(payload)
+
+    def run(self, commands: list[tuple[int, str, Any, bool]]) -> tuple[list[Any], Any]:
+        """[(env index, command, arg, keep frames)] -> (their replies in order, embeddings).
+
+        With an encoder: embeddings (cameras, len(commands), D) float32 from one encoder call over the
+        replies' frames, and frames dropped from the replies that do not keep them; else None."""
         replies = []
-        for index, command, arg in commands:
+        for index, command, arg, _ in commands:
             if command != "reset":
                 np.random.set_state(self.random_states[index])
             replies.append(handle(self.envs[index], command, arg))
             self.random_states[index] = np.random.get_state()
-        return replies
+        if self.encoder is None or not replies:
+            return replies, None
+        from eval.rollout import embed_frames
+
+        observations = [r if command == "reset" else r[0] for r, (_, command, _, _) in zip(replies, commands)]
+        embeddings = np.stack([e.numpy() for e in embed_frames(self.encoder, observations, self.spec.cameras)])
+        for i, (_, command, _, keep) in enumerate(commands):
+            if not keep:
+                light = dataclasses.replace(observations[i], images={})
+                replies[i] = light if command == "reset" else (light, *replies[i][1:])
+        return replies, embeddings
 
     def close(self) -> None:
         for env in self.envs:
@@ -93,6 +121,8 @@ def worker(conn, spec: EnvSpec) -> None:
                 break
             if command == "grow":
                 conn.send(("ok", host.grow(arg)))
+            elif command == "encoder":
+                conn.send(("ok", host.set_encoder(arg)))
             else:
                 tag, commands = arg
                 conn.send(("ok", (tag, host.run(commands))))

@@ -44,34 +44,69 @@ def test_seeds_are_reproducible_and_scenes_differ(pool):
         assert fresh.evaluate(agent(), seeds, horizon=12) == first
 
 
-def test_results_do_not_depend_on_the_workers(pool):
-    """All episodes at once, batches fixed by (episodes, max_envs, groups): the envs in this process, in
-    one worker or spread over two give bit-identical episodes (5 seeds: groups of 3 and 2)."""
+def test_workers_encode_and_agree_with_the_main_process(pool):
+    """A CPU encoder runs in the workers (each embeds the frames it rendered; the schedule says so). The envs in
+    this process (the agent encodes) and one or two workers give the same episodes: bit for bit is not promised
+    across worker counts (other encoder batches), so returns are compared to float rounding."""
     seeds = episode_seeds(300, 5)
     remote = pool.evaluate(agent(), seeds, horizon=8)
+    assert pool.schedule(5)["encoder"] == "workers" and pool.schedule(5)["workers"] == 2
     with EnvPool(SPEC, num_workers=0) as local_pool:
-        assert local_pool.evaluate(agent(), seeds, horizon=8) == remote
-        assert pool.schedule(5) == local_pool.schedule(5)
+        local = local_pool.evaluate(agent(), seeds, horizon=8)
+        assert local_pool.schedule(5)["encoder"] == "main"
     with EnvPool(SPEC, num_workers=1) as one:
-        assert one.evaluate(agent(), seeds, horizon=8) == remote
+        single = one.evaluate(agent(), seeds, horizon=8)
+    for other in (local, single):
+        assert [r.seed for r in other] == seeds and [r.length for r in other] == [r.length for r in remote]
+        for a, b in zip(remote, other):
+            assert a.episode_return == pytest.approx(b.episode_return, rel=1e-4)
     assert [r.seed for r in remote] == seeds and len({r.episode_return for r in remote}) == 5
 
 
+class _UnpicklableEncoder(torch.nn.Module):
+    """A user encoder holding a lambda: it cannot be sent to the workers, so the main process encodes."""
+
+    def __init__(self, encoder):
+        super().__init__()
+        self.inner, self.embed_dim, self.hook = encoder, encoder.embed_dim, lambda x: x
+
+    def preprocess(self, frames):
+        return self.inner.preprocess(frames)
+
+    def forward(self, images):
+        return self.hook(self.inner(images))
+
+
+def test_an_encoder_that_cannot_be_pickled_is_run_in_the_main_process(pool):
+    seeds = episode_seeds(100, 3)
+    shipped = pool.evaluate(agent(), seeds, horizon=6)
+    held = agent()
+    held.encoder = _UnpicklableEncoder(held.encoder)
+    kept = pool.evaluate(held, seeds, horizon=6)
+    assert pool.schedule(3)["encoder"] == "main" and "encoder_batches" not in pool.schedule(3)
+    for a, b in zip(shipped, kept):
+        assert a.seed == b.seed and a.episode_return == pytest.approx(b.episode_return, rel=1e-4)
+    pool.evaluate(agent(), seeds, horizon=2)
+    assert pool.schedule(3)["encoder"] == "workers"
+
+
 def test_fewer_env_slots_than_episodes():
-    """3 slots for 5 episodes: a finished slot takes the next seed; reruns and worker counts agree bit for bit,
-    and the episodes match the all-at-once run up to float rounding (other batches)."""
+    """3 slots for 5 episodes: a finished slot takes the next seed; reruns agree bit for bit, and the episodes
+    match the envs-in-this-process run and the all-at-once run up to float rounding (other batches)."""
     seeds = episode_seeds(100, 5)
     with EnvPool(SPEC, num_workers=2, max_envs=3) as small:
         first = small.evaluate(agent(), seeds, horizon=6)
         assert small.evaluate(agent(), seeds, horizon=6) == first
         assert small.schedule(5)["envs"] == 3
     with EnvPool(SPEC, num_workers=0, max_envs=3) as local_pool:
-        assert local_pool.evaluate(agent(), seeds, horizon=6) == first
+        local = local_pool.evaluate(agent(), seeds, horizon=6)
+        assert local_pool.evaluate(agent(), seeds, horizon=6) == local
     with EnvPool(SPEC, num_workers=0) as wide:
         every = wide.evaluate(agent(), seeds, horizon=6)
     assert [r.seed for r in first] == seeds and all(r.length == 6 for r in first)
-    for a, b in zip(first, every):
-        assert a.seed == b.seed and a.episode_return == pytest.approx(b.episode_return, rel=1e-4)
+    for other in (local, every):
+        for a, b in zip(first, other):
+            assert a.seed == b.seed and a.episode_return == pytest.approx(b.episode_return, rel=1e-4)
 
 
 def test_recorded_episodes_keep_the_results(pool):

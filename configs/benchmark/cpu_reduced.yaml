@@ -44,6 +44,7 @@ suites:
     seeds: [100, 200, 300]
     demo_base_seed: 5000
     protocol_overrides: [num_demos=5, bc_eval_every=100, horizon=250]
+    demo_overrides: [keep_failed=true]   # "success" is 90% of the expert's 1000-step return: out of reach in 250 steps
     post_pretrain_overrides: [data.frame_interval=4]
     attention_frames: [0, 60, 120, 180]
     max_episodes: 6
