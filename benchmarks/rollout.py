@@ -10,10 +10,14 @@ reference: one env in this process, shadows and reflections on (the reference's 
 limit:     one process per CPU, each stepping one env with uniform random actions and rendering its
            cameras with the toolkit's render settings (RenderConfig()), no encoder, no policy: what
            the cores can simulate and render (env start-up excluded).
-toolkit:   eval.rollout.EnvPool with one worker per CPU, the protocol's episodes all at once in two
-           groups that alternate between the workers and the batched encoder (worker start-up
-           reported apart: it is paid once per task).
-Ratios: toolkit / reference (target >= 10x) and toolkit / limit (target >= 70%).
+toolkit:   eval.rollout.EnvPool with one worker per CPU, the protocol's episodes all at once, each
+           worker rendering and encoding its own envs (worker start-up reported apart: it is paid
+           once per task).
+work limit: what the cores can do when every step must also be encoded: a step's core time in
+           the limit loop plus its frames' encoder time (1 thread, at the toolkit's batch of
+           ceil(episodes / workers) envs x cameras, measured here), spread over the cores.
+Ratios: toolkit / reference (target >= 10x), toolkit / limit (target >= 70%) and toolkit / work
+limit (the same work the limit leaves out: the encoder is not free).
 """
 
 from __future__ import annotations
@@ -101,6 +105,19 @@ def limit_loop(spec: EnvSpec, steps_per_process: int, processes: int) -> tuple[i
     return total, seconds
 
 
+def encoder_seconds(encoder, frames: int, image_size: int, repeats: int = 20) -> float:
+    """Seconds per frame of one encoder call on `frames` frames, 1 thread (the best of `repeats` calls)."""
+    images = np.random.default_rng(0).integers(0, 256, (frames, image_size, image_size, 3), dtype=np.uint8)
+    best = float("inf")
+    with torch.inference_mode():
+        encoder(encoder.preprocess(images))
+        for _ in range(repeats):
+            start = time.perf_counter()
+            encoder(encoder.preprocess(images))
+            best = min(best, time.perf_counter() - start)
+    return best / frames
+
+
 def pool_loop(encoder, policy, spec: EnvSpec, seeds, horizon: int, k: int, use_proprio: bool, workers: int):
     """The toolkit's loop: (env steps, seconds of the evaluation, seconds to start the workers)."""
     start = time.perf_counter()
@@ -155,11 +172,15 @@ def main() -> None:
         print(f"  limit     ({args.workers} env processes, no encoder)          : {lim_rate:7.1f} steps/s  "
               f"({lim_steps} steps, {lim_seconds:.1f} s)")
         encoder.set_precision(toolkit_precision)
+        batch = -(-len(seeds) // args.workers) * len(cameras)
+        per_frame = encoder_seconds(encoder, batch, protocol.image_size)
+        work_rate = args.workers / (args.workers / lim_rate + len(cameras) * per_frame)
+        print(f"  work limit (limit + {len(cameras)} x {1000 * per_frame:.2f} ms encoder/frame at batch {batch}): {work_rate:7.1f} steps/s")
         steps, seconds, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
         rate = steps / seconds
         print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
               f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference, "
-              f"{100 * rate / lim_rate:.0f}% of the limit")
+              f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end")
 
 
