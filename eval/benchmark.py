@@ -579,6 +579,8 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
         for suite, s in json.loads(sizing_path.read_text()).items():
             lines.append(f"| {suite} | {s['measured_episodes']} | {s['std']:.1f} | {s['needed']} | {s['episodes']} | "
                          f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
+    if sizing_path.is_file():
+        lines += ["", *scale_lines(cfg, json.loads(sizing_path.read_text()))]
     results = sorted(out.glob("bc/*/*/results.jsonl"))
     if results:
         lines += ["", *verdict_lines(cfg, results)]
@@ -605,6 +607,28 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     page.parent.mkdir(parents=True, exist_ok=True)
     with atomic_write(page) as tmp:
         tmp.write_text("\n".join(lines) + "\n")
+
+
+PAPER_GAPS = (4.1, 3.9)  # STP paper Table 1: STP - MAE on the weighted average, frozen (59.6 -> 63.7) and post-PT (72.5 -> 76.4)
+
+
+def scale_lines(cfg: BenchmarkConfig, sizing: dict[str, Any]) -> list[str]:
+    """Markdown: this run's scale against the paper's, and the episodes a paper-sized gap would need."""
+    lines = ["## This scale and the paper's", "",
+             "The STP paper pre-trains ViT-B/16 at 224 px on 3.8M EgoClip clips for 50 epochs at batch 4096 (its Table 4), "
+             "and evaluates with 25-50 episodes x 3 seeds per task. Here: ViT-tiny, 112 px, a sim-rendered corpus and the "
+             "steps in the pre-training table. The paper's STP - MAE gaps are small: "
+             f"+{PAPER_GAPS[0]} (frozen) and +{PAPER_GAPS[1]} (post-pre-trained) on its weighted average (Table 1). "
+             "Resolving a gap that size (95% half-width at most the gap) with this run's floor variance and tasks x seeds "
+             "would take, per evaluation:", "",
+             "| suite | floor std | tasks x seeds | episodes for a half-width of 4 points | this run's episodes | its half-width |",
+             "|---|---|---|---|---|---|"]
+    for suite, s in sizing.items():
+        lines.append(f"| {suite} | {s['std']:.1f} | {s['tasks']} x {s['seeds']} | "
+                     f"{episodes_for(s['std'], s['tasks'], s['seeds'], 4.0)} | {s['episodes']} | {s['half_width']:.1f} |")
+    lines += ["", "(The bound assumes uncorrelated paired episodes; shared scenes make the true interval narrower, and "
+              "seed-to-seed BC variance, which it leaves out, wider.)"]
+    return lines
 
 
 def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
