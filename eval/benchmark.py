@@ -79,11 +79,13 @@ WHAT_IT_RUNS = [
     "5. **Report**: `stp report --baseline random-init` over every results file (paired differences to random init,",
     "   and STP vs MAE), per-task tables, plots; `stp attention` of the five ViT",
     "   encoders side by side per suite.",
-    "6. **Sizing**: the random-init floor is evaluated on the first tasks of each suite; from its per-episode std s",
-    "   (0-100 scale) the episodes per evaluation are the fewest n with 1.96 sqrt(2 s^2 / (tasks x seeds x n)) <= the",
-    "   target half-width of the suite average's paired difference (a paired episode difference has variance",
-    "   <= 2 s^2; shared scenes make it smaller), clipped to the config's range (`eval.benchmark.episodes_for`,",
-    "   `sizing.json`). Seed-to-seed BC variance is not in this bound.",
+    "6. **Sizing**: the random-init floor is evaluated on each suite's tasks (one base seed); from its per-episode std s",
+    "   (0-100 scale, pooled within tasks, as the report's intervals resample episodes within tasks) the episodes per",
+    "   evaluation are the fewest n with 1.96 sqrt(2 s^2 / (tasks x seeds x n)) <= the target half-width of the suite",
+    "   average's paired difference (a paired episode difference has variance <= 2 s^2; shared scenes make it",
+    "   smaller), clipped to the config's range (`eval.benchmark.episodes_for`, `sizing.json`). A floor without",
+    "   variance (it fails, or solves, every measured episode) says nothing about the encoders above it: the cap is",
+    "   used. Seed-to-seed BC variance is not in this bound.",
     "",
 ]
 # The MaskViT trunk's label (stage, run folder, encoder name). eval/ imports nothing of maskvit/ (tests/test_layering.py):
@@ -129,8 +131,8 @@ class Sizing:
     """How many episodes per evaluation: from the random-init floor's per-episode variance."""
 
     enabled: bool = True
-    tasks: int = 2  # first tasks of each suite measured
-    episodes: int = 20  # episodes per measured task (one base seed)
+    tasks: int = 5  # first tasks of each suite measured
+    episodes: int = 4  # episodes per measured task (one base seed)
     target_half_width: float = 10.0  # points (0-100) of the suite average's paired-difference 95% interval
     min_episodes: int = 5
     max_episodes: int = 25
@@ -297,22 +299,31 @@ def episodes_for(std: float, tasks: int, seeds: int, half_width: float) -> int:
 
 
 def size_episodes(cfg: BenchmarkConfig, results: dict[str, Path]) -> dict[str, Any]:
-    """Per suite: the random-init floor's per-episode std (0-100 scale) -> episodes per evaluation."""
+    """Per suite: the random-init floor's per-episode std (0-100 scale), pooled within tasks -> episodes per evaluation.
+
+    Pooled within tasks because the report's intervals resample episodes within tasks. A floor without variance
+    (every measured episode failed, or all succeeded) says nothing about the encoders above it: the cap is used."""
     out = {}
     for run in cfg.suites:
         protocol = _protocol(cfg, run)
-        values = []
+        per_task: dict[str, list[float]] = {}
         for record in read_jsonl(results[run.suite]):
             if record.get("final"):
                 for _, success, _, episode_return in record["episode_results"]:
-                    values.append(100.0 * success if protocol.metric == "success" else episode_return / 10.0)
-        std = float(np.std(values, ddof=1)) if len(values) > 1 else 0.0
+                    per_task.setdefault(record["task"], []).append(
+                        100.0 * success if protocol.metric == "success" else episode_return / 10.0)
+        variances = [np.var(v, ddof=1) for v in per_task.values() if len(v) > 1]
+        std = float(np.sqrt(np.mean(variances))) if variances else 0.0
         tasks, seeds = len(run.tasks or protocol.tasks), len(run.seeds or protocol.seeds)
-        need = episodes_for(std, tasks, seeds, cfg.sizing.target_half_width)
-        chosen = int(min(max(need, cfg.sizing.min_episodes), run.episode_cap(cfg.sizing)))
+        cap = run.episode_cap(cfg.sizing)
+        need = episodes_for(std, tasks, seeds, cfg.sizing.target_half_width) if std > 0 else cap
+        chosen = int(min(max(need, cfg.sizing.min_episodes), cap))
         half = Z95 * math.sqrt(2 * std**2 / (tasks * seeds * chosen))
-        out[run.suite] = {"measured_episodes": len(values), "std": std, "needed": need, "episodes": chosen,
-                          "tasks": tasks, "seeds": seeds, "half_width": half, "target": cfg.sizing.target_half_width}
+        out[run.suite] = {"measured_episodes": sum(len(v) for v in per_task.values()), "measured_tasks": len(per_task),
+                          "floor_mean": float(np.mean([x for v in per_task.values() for x in v])) if per_task else 0.0,
+                          "std": std, "needed": need, "episodes": chosen, "tasks": tasks, "seeds": seeds,
+                          "half_width": half, "target": cfg.sizing.target_half_width,
+                          "rule": "pooled within-task std" if std > 0 else "floor without variance: the cap"}
     return out
 
 
@@ -574,10 +585,11 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
                   "the episodes per evaluation at which the suite average's paired difference to random init has a 95% "
                   "half-width at most the target (variance of a paired episode difference <= 2 std^2; "
                   "`eval.benchmark.episodes_for`), clipped to the configured range.", "",
-                  "| suite | measured episodes | std | needed | chosen | tasks x seeds | half-width | target |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| suite | measured tasks, episodes | floor mean | std (pooled within tasks) | rule | needed | chosen | tasks x seeds | half-width | target |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for suite, s in json.loads(sizing_path.read_text()).items():
-            lines.append(f"| {suite} | {s['measured_episodes']} | {s['std']:.1f} | {s['needed']} | {s['episodes']} | "
+            lines.append(f"| {suite} | {s.get('measured_tasks', '-')}, {s['measured_episodes']} | {s.get('floor_mean', float('nan')):.1f} | "
+                         f"{s['std']:.1f} | {s.get('rule', '-')} | {s['needed']} | {s['episodes']} | "
                          f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
     if sizing_path.is_file():
         lines += ["", *scale_lines(cfg, json.loads(sizing_path.read_text()))]

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from eval.benchmark import (
-    STAGE_LOG, Z95, BenchmarkConfig, CorpusPart, check_corpus, episodes_for, run_benchmark, same_images,
+    STAGE_LOG, Z95, BenchmarkConfig, CorpusPart, check_corpus, episodes_for, run_benchmark, same_images, size_episodes,
 )
 from eval.suites.base import get_suite
 from eval.suites.motions import RandomMotion, split_task
 from stp.config import load_config
 from stp.errors import ConfigError
-from stp.io import read_jsonl
+from stp.io import append_jsonl, read_jsonl
 
 
 def smoke(tmp_path, *overrides: str) -> BenchmarkConfig:
@@ -31,6 +31,24 @@ def test_episodes_for_meets_the_half_width_target():
     half = lambda n: Z95 * math.sqrt(2 * 50.0**2 / (5 * 3 * n))  # noqa: E731
     assert half(episodes) <= 10.0 < half(episodes - 1)
     assert episodes_for(0.0, 5, 3, 10.0) == 1  # a floor with no variance needs one episode
+
+
+def test_sizing_pools_within_tasks_and_a_floor_without_variance_gets_the_cap(tmp_path):
+    """MetaWorld: one task always fails, one succeeds on 2 of 4 episodes -> std sqrt((0 + var(b)) / 2), pooled
+    within tasks (not the spread of the task means). DMControl: a floor scoring 0 everywhere -> the cap, not 1 episode."""
+    cfg = smoke(tmp_path, "sizing.max_episodes=7", "sizing.min_episodes=1", "sizing.target_half_width=10.0")
+    paths = {}
+    for run in cfg.suites:
+        paths[run.suite] = tmp_path / run.suite / "results.jsonl"
+        outcomes = {"metaworld": {"a": [0, 0, 0, 0], "b": [1, 0, 1, 0]}}.get(run.suite, {"a": [0, 0, 0, 0]})
+        for task, successes in outcomes.items():
+            append_jsonl(paths[run.suite], {"final": True, "task": task, "episode_results": [
+                [100 + i, bool(x), bool(x), 0.0] for i, x in enumerate(successes)]})
+    sized = size_episodes(cfg, paths)
+    expected = math.sqrt((0.0 + np.var([100, 0, 100, 0], ddof=1)) / 2)
+    assert sized["metaworld"]["std"] == pytest.approx(expected) and sized["metaworld"]["measured_tasks"] == 2
+    assert sized["metaworld"]["needed"] == episodes_for(expected, 1, 1, 10.0) and sized["metaworld"]["episodes"] == 7
+    assert sized["dmcontrol"]["std"] == 0.0 and sized["dmcontrol"]["episodes"] == 7 and "cap" in sized["dmcontrol"]["rule"]
 
 
 def test_corpus_rules_reject_evaluation_tasks_and_seeds(tmp_path):

@@ -65,8 +65,8 @@ suites:
     attention_frames: [0, 40, 80, 120]
 sizing:
   enabled: true
-  tasks: 2
-  episodes: 20
+  tasks: 5
+  episodes: 8
   target_half_width: 10.0
   min_episodes: 5
   max_episodes: 25

@@ -56,8 +56,8 @@ suites:
     attention_frames: [0, 40, 80, 120]
 sizing:
   enabled: true
-  tasks: 1
-  episodes: 10
+  tasks: 5
+  episodes: 4
   target_half_width: 10.0
   min_episodes: 2
   max_episodes: 2   # the kitchen's cap (its eval steps cost 4x MetaWorld's); MetaWorld and DMControl cap at 6
