@@ -16,8 +16,10 @@ toolkit:   eval.rollout.EnvPool with one worker per CPU, the protocol's episodes
 work limit: what the cores can do when every step must also be encoded: a step's core time in
            the limit loop plus its frames' encoder time (1 thread, at the toolkit's batch of
            ceil(episodes / workers) envs x cameras, measured here), spread over the cores.
-Ratios: toolkit / reference (target >= 10x), toolkit / limit (target >= 70%) and toolkit / work
-limit (the same work the limit leaves out: the encoder is not free).
+main encodes: the same pool with the encoder in the main process (two alternating groups), as the
+           loop was before the workers encoded.
+Ratios: toolkit / reference (target >= 10x), toolkit / limit (target >= 70%), toolkit / work
+limit (the work the limit leaves out: the encoder is not free) and toolkit / main encodes.
 """
 
 from __future__ import annotations
@@ -118,10 +120,11 @@ def encoder_seconds(encoder, frames: int, image_size: int, repeats: int = 20) ->
     return best / frames
 
 
-def pool_loop(encoder, policy, spec: EnvSpec, seeds, horizon: int, k: int, use_proprio: bool, workers: int):
+def pool_loop(encoder, policy, spec: EnvSpec, seeds, horizon: int, k: int, use_proprio: bool, workers: int,
+              encode_in_workers: bool = True):
     """The toolkit's loop: (env steps, seconds of the evaluation, seconds to start the workers)."""
     start = time.perf_counter()
-    with EnvPool(spec, workers) as pool:
+    with EnvPool(spec, workers, encode_in_workers=encode_in_workers) as pool:
         pool.evaluate(PolicyAgent(encoder, policy, spec.cameras, k, use_proprio), seeds, 1)  # builds every env
         startup = time.perf_counter() - start
         agent = PolicyAgent(encoder, policy, spec.cameras, k, use_proprio)
@@ -176,11 +179,15 @@ def main() -> None:
         per_frame = encoder_seconds(encoder, batch, protocol.image_size)
         work_rate = args.workers / (args.workers / lim_rate + len(cameras) * per_frame)
         print(f"  work limit (limit + {len(cameras)} x {1000 * per_frame:.2f} ms encoder/frame at batch {batch}): {work_rate:7.1f} steps/s")
+        steps, seconds, _ = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers, False)
+        main_rate = steps / seconds
+        print(f"  main encodes (the loop before 2026-12-15: 2 groups, batched encoder in the main process): {main_rate:7.1f} steps/s")
         steps, seconds, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
         rate = steps / seconds
         print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
               f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference, "
-              f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit")
+              f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit, "
+              f"{rate / main_rate:.2f}x main-process encoding")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end")
 
 

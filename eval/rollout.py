@@ -187,10 +187,12 @@ class EnvPool:
 
     Envs are built on first need (`min(episodes, max_envs)` in all) and kept for later evaluations."""
 
-    def __init__(self, spec: EnvSpec, num_workers: int = 2, max_envs: int = MAX_ENVS, groups: int = GROUPS):
+    def __init__(self, spec: EnvSpec, num_workers: int = 2, max_envs: int = MAX_ENVS, groups: int = GROUPS,
+                 encode_in_workers: bool = True):
         if max_envs < 1 or groups < 1:
             raise ValueError(f"max_envs and groups must be >= 1, got {max_envs} and {groups}")
         self.spec, self.max_envs, self.groups = spec, int(max_envs), int(groups)
+        self.encode_in_workers = bool(encode_in_workers)  # False: the main process encodes (benchmarks/rollout.py compares)
         self.remote = num_workers > 0
         if not self.remote:
             self.hosts: list[Any] = [_LocalHost(spec)]
@@ -234,7 +236,7 @@ class EnvPool:
     def _ship_encoder(self, encoder: Any) -> None:
         """Hand the workers a copy of a CPU encoder (every evaluation: a fine-tuned encoder changes between them)."""
         payload = None
-        if self.remote and _on_cpu(encoder):
+        if self.remote and self.encode_in_workers and _on_cpu(encoder):
             try:
                 payload = pickle.dumps(encoder)
             except Exception as error:  # e.g. a user module holding a lambda: encode in the main process
