@@ -207,7 +207,7 @@ class EnvPool:
                 raise
         self.action_dim, self.env_horizon = self.hosts[0].info
         self._envs_per_host = [1] * len(self.hosts)
-        self.encode_in = "workers" if self.remote else "main"  # of the last evaluation (a GPU encoder stays in main)
+        self.encode_in = "workers" if self.remote and self.encode_in_workers else "main"  # of the last evaluation (a GPU encoder stays in main)
 
     def schedule(self, episodes: int) -> dict[str, Any]:
         """What an evaluation's float rounding depends on (encoder / policy batch composition)."""
