@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from eval.features import policy_inputs
-from eval.rollout_worker import EnvHost, EnvSpec, worker
+from eval.rollout_worker import EnvHost, EnvSpec, embed_frames, worker
 from eval.suites.base import Observation
 
 __all__ = ["EnvPool", "EnvSpec", "EpisodeResult", "PolicyAgent", "episode_seeds", "summarize"]
@@ -113,14 +113,6 @@ class _RemoteHost:
         if self.process.is_alive():
             self.process.terminate()
         self.conn.close()
-
-
-def embed_frames(encoder: Any, observations: Sequence[Observation], cameras: Sequence[str]) -> list[torch.Tensor]:
-    """One encoder call for every camera frame of every observation; (B, D) float32 per camera."""
-    frames = np.stack([obs.images[camera] for camera in cameras for obs in observations])
-    with torch.inference_mode():
-        embeddings = encoder(encoder.preprocess(frames)).float()
-    return list(embeddings.split(len(observations)))
 
 
 def _on_cpu(module: Any) -> bool:

@@ -52,6 +52,17 @@ def handle(env, command: str, arg: Any) -> Any:
     raise ValueError(f"unknown command {command!r}")
 
 
+def embed_frames(encoder: Any, observations: list, cameras: tuple[str, ...]) -> list:
+    """One encoder call for every camera frame of every observation; (B, D) float32 tensors per camera.
+    The same call in a worker and in the main process (eval.rollout.PolicyAgent.embed)."""
+    import torch  # here, not at module level: a worker without an encoder never imports it
+
+    frames = np.stack([obs.images[camera] for camera in cameras for obs in observations])
+    with torch.inference_mode():
+        embeddings = encoder(encoder.preprocess(frames)).float()
+    return list(embeddings.split(len(observations)))
+
+
 class EnvHost:
     """The envs of one process. Each env keeps its own `np.random` state, so envs sharing a process
     step exactly as they would alone (the reference seeds the global generator at every reset)."""
@@ -93,8 +104,6 @@ class EnvHost:
             self.random_states[index] = np.random.get_state()
         if self.encoder is None or not replies:
             return replies, None
-        from eval.rollout import embed_frames
-
         observations = [r if command == "reset" else r[0] for r, (_, command, _, _) in zip(replies, commands)]
         embeddings = np.stack([e.numpy() for e in embed_frames(self.encoder, observations, self.spec.cameras)])
         for i, (_, command, _, keep) in enumerate(commands):
