@@ -581,18 +581,17 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     sizing_path = out / "sizing.json"
     if sizing_path.is_file():
         lines += ["", "## Sizing (episodes per evaluation from measured variance)", "",
-                  "The random-init floor is evaluated on the first tasks of each suite; its per-episode std (0-100) gives "
+                  "The random-init floor is evaluated on each suite's tasks; its per-episode std (0-100, pooled within tasks) gives "
                   "the episodes per evaluation at which the suite average's paired difference to random init has a 95% "
                   "half-width at most the target (variance of a paired episode difference <= 2 std^2; "
                   "`eval.benchmark.episodes_for`), clipped to the configured range.", "",
                   "| suite | measured tasks, episodes | floor mean | std (pooled within tasks) | rule | needed | chosen | tasks x seeds | half-width | target |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for suite, s in json.loads(sizing_path.read_text()).items():
-            lines.append(f"| {suite} | {s.get('measured_tasks', '-')}, {s['measured_episodes']} | {s.get('floor_mean', float('nan')):.1f} | "
-                         f"{s['std']:.1f} | {s.get('rule', '-')} | {s['needed']} | {s['episodes']} | "
+            lines.append(f"| {suite} | {s['measured_tasks']}, {s['measured_episodes']} | {s['floor_mean']:.1f} | "
+                         f"{s['std']:.1f} | {s['rule']} | {s['needed']} | {s['episodes']} | "
                          f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
-    if sizing_path.is_file():
-        lines += ["", *scale_lines(cfg, json.loads(sizing_path.read_text()))]
+        lines += ["", *scale_lines(json.loads(sizing_path.read_text()))]
     results = sorted(out.glob("bc/*/*/results.jsonl"))
     if results:
         lines += ["", *verdict_lines(cfg, results)]
@@ -622,9 +621,10 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
 
 
 PAPER_GAPS = (4.1, 3.9)  # STP paper Table 1: STP - MAE on the weighted average, frozen (59.6 -> 63.7) and post-PT (72.5 -> 76.4)
+PAPER_GAP_HALF_WIDTH = 4.0  # the half-width that resolves a gap of about that size
 
 
-def scale_lines(cfg: BenchmarkConfig, sizing: dict[str, Any]) -> list[str]:
+def scale_lines(sizing: dict[str, Any]) -> list[str]:
     """Markdown: this run's scale against the paper's, and the episodes a paper-sized gap would need."""
     lines = ["## This scale and the paper's", "",
              "The STP paper pre-trains ViT-B/16 at 224 px on 3.8M EgoClip clips for 50 epochs at batch 4096 (its Table 4), "
@@ -633,11 +633,11 @@ def scale_lines(cfg: BenchmarkConfig, sizing: dict[str, Any]) -> list[str]:
              f"+{PAPER_GAPS[0]} (frozen) and +{PAPER_GAPS[1]} (post-pre-trained) on its weighted average (Table 1). "
              "Resolving a gap that size (95% half-width at most the gap) with this run's floor variance and tasks x seeds "
              "would take, per evaluation:", "",
-             "| suite | floor std | tasks x seeds | episodes for a half-width of 4 points | this run's episodes | its half-width |",
+             f"| suite | floor std | tasks x seeds | episodes for a half-width of {PAPER_GAP_HALF_WIDTH:g} points | this run's episodes | its half-width |",
              "|---|---|---|---|---|---|"]
     for suite, s in sizing.items():
         lines.append(f"| {suite} | {s['std']:.1f} | {s['tasks']} x {s['seeds']} | "
-                     f"{episodes_for(s['std'], s['tasks'], s['seeds'], 4.0)} | {s['episodes']} | {s['half_width']:.1f} |")
+                     f"{episodes_for(s['std'], s['tasks'], s['seeds'], PAPER_GAP_HALF_WIDTH)} | {s['episodes']} | {s['half_width']:.1f} |")
     lines += ["", "(The bound assumes uncorrelated paired episodes; shared scenes make the true interval narrower, and "
               "seed-to-seed BC variance, which it leaves out, wider.)"]
     return lines
@@ -664,7 +664,7 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
         if len(found) != 1:
             lines.append(f"| {run.suite} | - | - | {len(found)} protocols among its results: not compared | - | - |")
             continue
-        rows = {found[0].labels[r].split(" [")[0]: r for r in found[0].rows}
+        rows = {r.name: r.row for r in suite_runs}  # the benchmark's encoder names; one checkpoint each per suite
         for name, base in pairs:
             if name not in rows or base not in rows:
                 continue
@@ -740,6 +740,7 @@ def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
     CPU time, not wall time, so that a shared machine's load does not inflate them (renderer threads count)."""
     import torch
 
+    from eval.bc import BCConfig
     from eval.suites.base import get_suite
     from eval.suites.motions import split_task
     from stp.config import load_config
@@ -752,7 +753,7 @@ def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
     clock = time.process_time  # this process' CPU seconds: what a quiet core would take, whatever the machine's load
     costs: dict[str, float] = {}
     encoder = load_encoder(f"random:{cfg.random_arch}:{cfg.image_size}")
-    encoder.set_precision(resolve_precision("auto", "cpu"))  # what `stp bc` runs at (amp: auto)
+    encoder.set_precision(resolve_precision(BCConfig.amp, "cpu"))  # what `stp bc` runs at by default
     images = torch.rand(8, 3, cfg.image_size, cfg.image_size)
     with torch.no_grad():
         encoder(images)

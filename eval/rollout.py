@@ -200,6 +200,7 @@ class EnvPool:
         self.action_dim, self.env_horizon = self.hosts[0].info
         self._envs_per_host = [1] * len(self.hosts)
         self.encode_in = "workers" if self.remote and self.encode_in_workers else "main"  # of the last evaluation (a GPU encoder stays in main)
+        self._shipped: Any = None  # the frozen encoder the workers hold (kept referenced, so `is` cannot see a new one)
 
     def schedule(self, episodes: int) -> dict[str, Any]:
         """What an evaluation's float rounding depends on (encoder / policy batch composition)."""
@@ -226,7 +227,11 @@ class EnvPool:
             return self._evaluate(agent, [int(s) for s in seeds], horizon, progress, record_episodes)
 
     def _ship_encoder(self, encoder: Any) -> None:
-        """Hand the workers a copy of a CPU encoder (every evaluation: a fine-tuned encoder changes between them)."""
+        """Hand the workers a copy of a CPU encoder: once for a frozen one, at every evaluation for one being
+        fine-tuned (its weights change between evaluations)."""
+        frozen = not any(p.requires_grad for p in getattr(encoder, "parameters", lambda: [])())
+        if frozen and encoder is self._shipped:
+            return
         payload = None
         if self.remote and self.encode_in_workers and _on_cpu(encoder):
             try:
@@ -238,6 +243,7 @@ class EnvPool:
         for host in self.hosts:
             host.recv()
         self.encode_in = "workers" if payload is not None else "main"
+        self._shipped = encoder if frozen else None
 
     @property
     def active_groups(self) -> int:

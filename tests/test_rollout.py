@@ -90,6 +90,24 @@ def test_an_encoder_that_cannot_be_pickled_is_run_in_the_main_process(pool):
     assert pool.schedule(3)["encoder"] == "workers"
 
 
+def test_a_frozen_encoder_is_sent_to_the_workers_once(pool, monkeypatch):
+    """A frozen encoder is pickled for the workers once; one being fine-tuned at every evaluation (its weights change)."""
+    import eval.rollout
+
+    pickled = []
+    dumps = eval.rollout.pickle.dumps
+    monkeypatch.setattr(eval.rollout.pickle, "dumps", lambda obj: pickled.append(obj) or dumps(obj))
+    seeds = episode_seeds(100, 2)
+    frozen = agent()
+    first = pool.evaluate(frozen, seeds, horizon=3)
+    assert pool.evaluate(frozen, seeds, horizon=3) == first and len(pickled) == 1
+    tuned = agent()
+    tuned.encoder.requires_grad_(True)
+    pool.evaluate(tuned, seeds, horizon=3)
+    pool.evaluate(tuned, seeds, horizon=3)
+    assert len(pickled) == 3 and pool.schedule(2)["encoder"] == "workers"
+
+
 def test_fewer_env_slots_than_episodes():
     """3 slots for 5 episodes: a finished slot takes the next seed; reruns agree bit for bit, and the episodes
     match the envs-in-this-process run and the all-at-once run up to float rounding (other batches)."""
