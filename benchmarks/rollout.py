@@ -6,7 +6,8 @@ Per suite, in one run, with the suite's `cpu` protocol (task below, its cameras 
 history, proprio and policy; a random-init ViT-tiny/16 at 112 px; torch 1 thread):
 reference: one env in this process, shadows and reflections on (the reference's render setting,
            MSAA and the rest the model's own), one encoder call per camera per step (batch of 1),
-           history fusion and policy per step: the CortexBench / R3M evaluation loop.
+           history fusion and policy per step: the CortexBench / R3M evaluation loop (timed after
+           an untimed reset, encoder call, policy call and step, as the toolkit's loop is warmed).
 limit:     one process per CPU, each stepping one env with uniform random actions and rendering its
            cameras with the toolkit's render settings (RenderConfig()), no encoder, no policy: what
            the cores can simulate and render (env start-up excluded).
@@ -19,7 +20,9 @@ work limit: what the cores can do when every step must also be encoded: a step's
 main encodes: the same pool with the encoder in the main process (two alternating groups), as the
            loop was before the workers encoded.
 Ratios: toolkit / reference (target >= 10x), toolkit / limit (target >= 70%), toolkit / work
-limit (the work the limit leaves out: the encoder is not free) and toolkit / main encodes.
+limit (the work the limit leaves out: the encoder is not free) and toolkit / main encodes. An env
+lives in one worker, so with E episodes on W workers the busiest holds ceil(E / W) envs and the
+toolkit can reach at most E / (W ceil(E / W)) of the work limit (5 episodes on 2 workers: 83%).
 """
 
 from __future__ import annotations
@@ -45,13 +48,16 @@ TASKS = {"metaworld": "drawer-open", "dmcontrol": "reacher-hard", "kitchen": "mi
 def reference_loop(encoder, policy, spec: EnvSpec, seeds, steps: int, k: int, use_proprio: bool) -> tuple[int, float]:
     """One env, one encoder call per camera and step: (env steps, seconds) for `steps` steps over `seeds`."""
     env = get_suite(spec.suite).make_env(spec.task, cameras=spec.cameras, image_size=spec.image_size, render=spec.render)
-    done_steps, start = 0, time.perf_counter()
 
     def embed(obs):
         return [encoder(encoder.preprocess(obs.images[c])) for c in spec.cameras]
 
     try:
         with torch.inference_mode():
+            obs = env.reset(seeds[0])  # untimed warm-up: the first render and encoder call pay one-time costs
+            policy(policy_inputs(History(k).reset(embed(obs)), torch.from_numpy(obs.proprio)[None] if use_proprio else None))
+            env.step(np.zeros(env.action_dim))
+            done_steps, start = 0, time.perf_counter()
             for seed in seeds:
                 np.random.seed(seed)
                 obs = env.reset(seed)
@@ -138,7 +144,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--suites", nargs="+", default=list(TASKS), choices=list(TASKS))
     parser.add_argument("--horizon", type=int, default=50, help="steps per episode of the toolkit's loop")
-    parser.add_argument("--reference-steps", type=int, default=20, help="env steps of the reference loop")
+    parser.add_argument("--reference-steps", type=int, default=50, help="env steps of the reference loop")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="env processes (limit and toolkit)")
     parser.add_argument("--limit-steps", type=int, default=400, help="env steps per process of the limit loop (at least)")
     parser.add_argument("--amp", default="auto", help="the toolkit loop's encoder precision (stp bc's default: auto); the reference runs fp32")
@@ -184,9 +190,11 @@ def main() -> None:
         print(f"  main encodes (the loop before 2026-12-15: 2 groups, batched encoder in the main process): {main_rate:7.1f} steps/s")
         steps, seconds, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
         rate = steps / seconds
+        balance = len(seeds) / (args.workers * -(-len(seeds) // args.workers))
         print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
               f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference, "
-              f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit, "
+              f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit "
+              f"(at most {100 * balance:.0f}% with {-(-len(seeds) // args.workers)} of {len(seeds)} envs in the busiest worker), "
               f"{rate / main_rate:.2f}x main-process encoding")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end")
 
