@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import json
 import os
 import resource
 import subprocess
@@ -28,6 +27,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from eval_rates import eval_rate  # benchmarks/ (this script's folder)
+
+from stp.io import read_jsonl
 
 ROOT = Path(__file__).resolve().parents[1]
 STP = "import sys; from stp.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -47,7 +49,7 @@ def export(revision: str, folder: Path) -> Path:
 def stp(source: Path, args: list[str], log: Path, cache: Path) -> tuple[float, float]:
     """Run `stp ARGS` from the code in `source` with its cache in `cache` (STP_CACHE, and STP_CACHE_DIR for
     revisions before it); (wall s, CPU s of it and its waited-for children)."""
-    env = {**os.environ, **{k: os.environ.get(k, v) for k, v in ENV.items()}, "PYTHONPATH": str(source),
+    env = {**ENV, **os.environ, "PYTHONPATH": str(source),
            "STP_CACHE": str(cache), "STP_CACHE_DIR": str(cache)}
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
@@ -74,19 +76,16 @@ def measure(label: str, source: Path, suite: str, out: Path, workers: int) -> di
                                    "--demos", str(folder / "demos"), "--suite", suite, "--profile", "cpu",
                                    "--out", str(folder / "bc"), "--workers", str(workers), "--no-progress"],
                                log, folder / "cache")
-    records = [json.loads(line) for line in (folder / "bc" / "results.jsonl").read_text().splitlines() if line.strip()]
-    rates = [r["episodes"] * r["episode_length"] / r["eval_time"] for r in records]
+    records = read_jsonl(folder / "bc" / "results.jsonl")
     last_epoch = max(r["epoch"] for r in records)
-    last = [r["value"] for r in records if r["epoch"] == last_epoch]
-    runs = {(r["task"], r["seed"]) for r in records}
-    row = {"demos_wall": demos_wall, "demos_cpu": demos_cpu, "bc_wall": bc_wall, "bc_cpu": bc_cpu,
-           "eval_rate": float(np.median(rates)), "eval_seconds": float(sum(r["eval_time"] for r in records)),
-           "last": float(np.mean(last)), "runs": len(runs), "evaluations": len(records)}
+    last = np.mean([r["value"] for r in records if r["epoch"] == last_epoch])
+    eval_seconds = sum(r["eval_time"] for r in records)
     print(f"{label:>9}: demos {demos_wall:6.0f} s wall ({demos_cpu:6.0f} s CPU); BC {bc_wall:6.0f} s wall "
-          f"({bc_cpu:6.0f} s CPU) for {len(runs)} (task, seed) runs, {len(records)} evaluations taking "
-          f"{row['eval_seconds']:.0f} s at a median {row['eval_rate']:.1f} env steps/s; success at the last "
-          f"evaluation {row['last']:.1f}% (mean over runs)", flush=True)
-    return row
+          f"({bc_cpu:6.0f} s CPU) for {len({(r['task'], r['seed']) for r in records})} (task, seed) runs, "
+          f"{len(records)} evaluations taking {eval_seconds:.0f} s at a median "
+          f"{np.median([eval_rate(r) for r in records]):.1f} env steps/s; success at the last evaluation "
+          f"{last:.1f}% (mean over runs)", flush=True)
+    return {"demos_wall": demos_wall, "bc_wall": bc_wall, "bc_cpu": bc_cpu, "eval_seconds": eval_seconds}
 
 
 def main() -> None:

@@ -17,6 +17,11 @@ import numpy as np
 from stp.io import read_jsonl
 
 
+def eval_rate(record: dict) -> float:
+    """Env steps per second of one evaluation record (episodes x mean episode length / eval_time)."""
+    return record["episodes"] * record["episode_length"] / record["eval_time"]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("results", nargs="*", help="results.jsonl files written by stp bc (default: the committed "
@@ -26,7 +31,7 @@ def main() -> None:
     rates: dict[str, list[float]] = defaultdict(list)
     for path in args.results:
         for record in read_jsonl(path):
-            rates[record["suite"]].append(record["episodes"] * record["episode_length"] / record["eval_time"])
+            rates[record["suite"]].append(eval_rate(record))
     for suite, values in rates.items():
         print(f"{suite}: {len(values)} evaluations, {np.min(values):.1f} / {np.median(values):.1f} / {np.max(values):.1f} "
               "env steps/s (min / median / max)")

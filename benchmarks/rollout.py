@@ -181,7 +181,8 @@ def main() -> None:
         print(f"  limit     ({args.workers} env processes, no encoder)          : {lim_rate:7.1f} steps/s  "
               f"({lim_steps} steps, {lim_seconds:.1f} s)")
         encoder.set_precision(toolkit_precision)
-        batch = -(-len(seeds) // args.workers) * len(cameras)
+        busiest = -(-len(seeds) // args.workers)  # envs of the busiest worker
+        batch = busiest * len(cameras)
         per_frame = encoder_seconds(encoder, batch, protocol.image_size)
         work_rate = args.workers / (args.workers / lim_rate + len(cameras) * per_frame)
         print(f"  work limit (limit + {len(cameras)} x {1000 * per_frame:.2f} ms encoder/frame at batch {batch}): {work_rate:7.1f} steps/s")
@@ -190,11 +191,11 @@ def main() -> None:
         print(f"  main encodes (the loop before 2026-12-15: 2 groups, batched encoder in the main process): {main_rate:7.1f} steps/s")
         steps, seconds, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
         rate = steps / seconds
-        balance = len(seeds) / (args.workers * -(-len(seeds) // args.workers))
+        balance = len(seeds) / (args.workers * busiest)
         print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
               f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference, "
               f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit "
-              f"(at most {100 * balance:.0f}% with {-(-len(seeds) // args.workers)} of {len(seeds)} envs in the busiest worker), "
+              f"(at most {100 * balance:.0f}% with {busiest} of {len(seeds)} envs in the busiest worker), "
               f"{rate / main_rate:.2f}x main-process encoding")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end")
 
