@@ -6,7 +6,7 @@
 #      SDPA and with explicit attention (benchmarks/pretrain_step.py);
 #   2. frozen-encoder inference fp32 vs bf16, ViT-tiny 112 px and ViT-B 224 px (benchmarks/encoder_inference.py);
 #   3. one MaskViT training step of the GPU profile (configs/maskvit/gpu.yaml, built by maskvit's code:
-#      768 dim, 6 blocks, 16 frames x 16 x 16 tokens, batch 64), fp32 and bf16 autocast;
+#      768 dim, 8 blocks, 12 frames x 16 x 16 tokens, batch 224), fp32 and bf16 autocast;
 #   4. a short BC evaluation (stp demos + stp bc, MetaWorld reach, GPU protocol shrunk to 4 demos,
 #      4 episodes, 20 epochs) with a ViT-B/16 encoder in bf16 on the GPU: env steps/s of the rollouts.
 #

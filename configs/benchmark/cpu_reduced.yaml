@@ -4,7 +4,7 @@
 # steps, 10 demos per MetaWorld task and 5 elsewhere, one evaluation point (the last epoch, so "best" = "last"), at
 # most 6 episodes per evaluation on MetaWorld and DMControl and 2 on the kitchen (whose steps cost 4x; sizing still
 # measures the floor and reports the half-width those episodes reach), DMControl episodes of
-# 250 steps (score = return / 10 over 250 steps, so at most 25), and no MaskViT trunk (its CPU stages take ~36 min).
+# 250 steps (score = return / 10 over 250 steps, so at most 25), and no MaskViT trunk (its CPU stages take ~2.5 h: docs/maskvit.md).
 _base_: cpu.yaml
 out: runs/benchmark_cpu_reduced
 corpus:

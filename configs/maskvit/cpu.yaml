@@ -1,7 +1,8 @@
 # MaskViT on a 2-core CPU: the paper's design at toy width. 64 px frames (corner camera) -> 16 x 16
 # codes (x4 tokenizer), 6-frame clips (1 context + 5 predicted), 2 blocks of spatial (1x16x16) +
 # spatiotemporal (6x4x4) window layers at 64 dim, action-conditioned, 256 random-action MetaWorld
-# reach videos; tokenizer ~1 min, transformer 2400 steps of batch 8 ~35 min. CEM sized down
+# reach videos; on the shared 2-core AMD EPYC (fp32) videos 105 s, tokenizer 87 s, transformer 2985 s for
+# 800 steps of batch 8 (docs/maskvit.md, Commands), so ~2.5 h for the profile's 2400. CEM sized down
 # (docs/maskvit.md): 32 samples, horizon 5, 2 iterations, 10% elites, 3 decoding steps, 15 control
 # steps of 4 physics steps (the paper's T = 15), replanning every 3.
 _base_: gpu.yaml
