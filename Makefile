@@ -14,12 +14,12 @@ PYTHON312 := $(shell command -v python3.12 >/dev/null 2>&1 && python3.12 -c 'imp
 
 .PHONY: setup test test-fast demo bench results-cpu benchmark-cpu maskvit-cpu clean-venv system-deps
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml .ci/constraints.txt
 	@if [ -z "$(PYTHON312)" ]; then echo "error: Python 3.12 not found (install it, e.g. 'pyenv install 3.12')" >&2; exit 1; fi
 	@$(MAKE) --no-print-directory system-deps
 	$(PYTHON312) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q -e '.[dev]' -c .ci/constraints.txt  # ranges from pyproject, versions from the tested stack
 	@touch $@
 
 setup: $(VENV)/.installed

@@ -229,7 +229,7 @@ def train_bc(
     `features(rows)` gives the policy inputs of demo rows (cached embeddings, or the encoder for
     fine-tuning). Returns the mean training loss of every epoch.
     """
-    from tqdm import tqdm
+    from stp.progress import bar
 
     optimizer = torch.optim.Adam(parameters)
     n = actions.shape[0]
@@ -239,7 +239,7 @@ def train_bc(
     generator = torch.Generator().manual_seed(seed)
     device = next(policy.parameters()).device
     losses = []
-    for epoch in tqdm(range(1, epochs + 1), desc=desc, unit="epoch", disable=not progress, leave=False):
+    for epoch in bar(range(1, epochs + 1), desc=desc, unit="epoch", progress=progress, leave=False):
         policy.train()
         order = torch.randperm(n, generator=generator)
         total = 0.0

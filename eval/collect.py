@@ -246,7 +246,7 @@ def collect_demos(
     Frames are stored losslessly (PNG); `video=True` stores lossy AV1 video (smaller, but the
     embeddings of decoded frames differ from those of the rendered ones: docs/evaluation.md).
     """
-    from tqdm import tqdm
+    from stp.progress import bar as progress_bar
 
     suite = get_suite(suite_name)
     protocol = suite.protocol(profile)
@@ -308,7 +308,7 @@ def collect_demos(
                 log.info("resuming: %d finished episodes in %s", resumed, episodes_dir)
             scheduler = _Scheduler(tasks, num_episodes, base_seed, max_attempts, keep_failed, finished)
             start = time.perf_counter()
-            bar = tqdm(total=num_episodes * len(tasks), desc=f"demos {suite_name}", disable=not progress, unit="ep")
+            bar = progress_bar(total=num_episodes * len(tasks), desc=f"demos {suite_name}", progress=progress, unit="ep")
             bar.update(sum(scheduler.selected_count(t) for t in tasks))
             def report(info: dict[str, Any]) -> None:
                 before = scheduler.selected_count(info["task"])

@@ -281,10 +281,10 @@ def embed_camera(
         embeddings = load_file(path)["embeddings"]
         if embeddings.shape[0] == dataset.num_frames:
             return embeddings, path, True
-    from tqdm import tqdm
+    from stp.progress import bar as progress_bar
 
     chunks = []
-    bar = tqdm(total=dataset.num_frames, desc=f"embed {Path(dataset.root).name}/{camera}", unit="frame", disable=not progress)
+    bar = progress_bar(total=dataset.num_frames, desc=f"embed {Path(dataset.root).name}/{camera}", unit="frame", progress=progress)
     for frames in iter_frames(dataset, camera):
         chunks.append(encode_frames(encoder, frames, batch_size))
         bar.update(len(frames))

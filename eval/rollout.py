@@ -280,13 +280,13 @@ class EnvPool:
             self._envs_per_host[h] = need[h]
 
     def _evaluate(self, agent: PolicyAgent, seeds: list[int], horizon: int, progress: bool, record: int) -> list[EpisodeResult]:
-        from tqdm import tqdm
+        from stp.progress import bar as progress_bar
 
         slots, groups = min(len(seeds), self.max_envs), self.active_groups
         self._grow(slots)
         place = self._places(slots)
         group_slots = [[s for s in range(slots) if s % groups == g] for g in range(groups)]
-        bar = tqdm(total=len(seeds), desc=f"eval {self.spec.task}", unit="ep", disable=not progress, leave=False)
+        bar = progress_bar(total=len(seeds), desc=f"eval {self.spec.task}", unit="ep", progress=progress, leave=False)
         results: list[EpisodeResult | None] = [None] * len(seeds)
         running: dict[int, _Episode] = {}  # slot -> its episode
         next_episode = 0

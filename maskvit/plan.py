@@ -27,7 +27,7 @@ from typing import Callable
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from stp.progress import bar
 
 from maskvit.sim import VideoConfig, approach_action, frame_of, goal_distance, make_env, step_env
 from maskvit.tokenizer import to_model_range
@@ -287,7 +287,7 @@ def evaluate_planning(model, tokenizer, video_cfg: VideoConfig, plan_cfg, result
     records = list(done)
     try:
         jobs = [(p, plan_cfg.seed + i) for i in range(plan_cfg.episodes) for p in plan_cfg.policies]
-        for policy, seed in tqdm([j for j in jobs if j not in seen], desc="visual MPC"):
+        for policy, seed in bar([j for j in jobs if j not in seen], desc="visual MPC"):
             goal, goal_dist = goal_image(env, seed, video_cfg.action_repeat, plan_cfg.goal_tolerance)
             generator = torch.Generator().manual_seed(seed)  # each episode reproducible on its own (resume, policy subsets)
             if policy == "maskvit_cem":

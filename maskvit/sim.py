@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
+from stp.progress import bar
 from stp.io import atomic_write
 
 
@@ -101,7 +101,7 @@ def collect_random_videos(cfg: VideoConfig, path: str | Path | None = None, firs
     frames, actions, seeds, approach, distances = [], [], [], [], []
     env = make_env(cfg)
     try:
-        for ep in tqdm(range(cfg.episodes), desc=f"{cfg.suite}/{cfg.task} videos", leave=False):
+        for ep in bar(range(cfg.episodes), desc=f"{cfg.suite}/{cfg.task} videos", leave=False):
             seed = seed0 + ep
             rng = np.random.default_rng(seed)
             obs = env.reset(seed)

@@ -11,6 +11,7 @@ A YAML file may start with `_base_: other.yaml` (relative to itself) to inherit 
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import json
 import re
 import types
@@ -25,7 +26,18 @@ from stp.errors import ConfigError
 
 T = TypeVar("T")
 
-CONFIG_ROOT = Path(__file__).resolve().parents[1] / "configs"
+
+
+def config_root() -> Path:
+    """The shipped configs: the repository's configs/ in a source checkout (stp/ beside pyproject.toml),
+    else the installed package data `stp.configs` (pyproject.toml maps configs/ into the wheel there)."""
+    checkout = Path(__file__).resolve().parents[1]
+    if (checkout / "pyproject.toml").is_file() and (checkout / "configs").is_dir():
+        return checkout / "configs"
+    return Path(str(importlib.resources.files("stp.configs")))
+
+
+CONFIG_ROOT = config_root()
 
 
 class _Loader(yaml.SafeLoader):

@@ -120,7 +120,8 @@ def requested_objective(args: argparse.Namespace, cfg: TrainConfig) -> str | Non
 # Commands
 # --------------------------------------------------------------------------------------------
 def _common_arguments(parser: argparse.ArgumentParser, default_config: str | None) -> None:
-    add_config_arguments(parser, default_config, [Shortcut("--run-dir", "run_dir", "output folder")],
+    add_config_arguments(parser, default_config, [Shortcut("--run-dir", "run_dir", "output folder"),
+                                                  Shortcut("--no-progress", "progress", "no progress bar", "false")],
                          "optim.base_lr=3e-4 max_steps=100")
     parser.add_argument("--data", action="append", default=[], metavar="PATH",
                         help="data source (repeatable; = data.sources): a video folder, a LeRobot dataset root, "

@@ -40,7 +40,6 @@ import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn as nn
-from tqdm import tqdm
 
 from stp.checkpoint import read_checkpoint, save_checkpoint
 from stp.config import ConfigError, save_config, to_dict
@@ -49,6 +48,7 @@ from stp.io import append_jsonl
 from stp.models import objective_of
 from stp.precision import DTYPES, autocast, resolve_precision
 from stp.preview import save_preview
+from stp.progress import bar
 from stp.train_config import ModelConfig, OptimConfig, TrainConfig
 
 log = logging.getLogger("stp.train")
@@ -233,7 +233,7 @@ class MetricLogger:
     """Running means of the model's metrics over the logged steps -> metrics.jsonl, TensorBoard, the bar."""
 
     def __init__(self, run_dir: Path, dist_info: Distributed, total_steps: int, start_step: int, objective: str,
-                 precision: str = "fp32"):
+                 precision: str = "fp32", progress: bool = True):
         self.path = run_dir / "metrics.jsonl"
         self.precision = precision
         self.dist_info = dist_info
@@ -242,8 +242,8 @@ class MetricLogger:
             from torch.utils.tensorboard import SummaryWriter
 
             self.writer = SummaryWriter(str(run_dir / "tb"))
-        self.bar = tqdm(total=total_steps, initial=start_step, desc=f"{objective} pre-training",
-                        disable=not dist_info.is_main, dynamic_ncols=True)
+        self.bar = bar(total=total_steps, initial=start_step, desc=f"{objective} pre-training",
+                       progress=progress and dist_info.is_main)
         self.reset()
 
     def reset(self) -> None:
@@ -275,6 +275,9 @@ class MetricLogger:
                 if key not in ("step", "time", "epoch", "precision"):
                     self.writer.add_scalar(f"train/{key}", value, step)
             self.bar.set_postfix(loss=f"{record['loss']:.4f}", lr=f"{lr:.2e}")
+            if self.bar.disable:  # no bar (--no-progress, or a log file): a line per log step instead
+                log.info("step %d/%d loss %.4f lr %.2e %.1f samples/s", step, self.bar.total, record["loss"], lr,
+                         record["samples_per_s"])
         self.reset()
 
     def close(self) -> None:
@@ -390,7 +393,7 @@ def train(
             objective, schedule.total_steps, schedule.steps_per_epoch, schedule.effective_batch, cfg.batch_size,
             dist_info.world_size, schedule.accum, schedule.peak_lr, schedule.warmup, precision, device,
         )
-    metrics = MetricLogger(run_dir, dist_info, schedule.total_steps, progress.step, objective, precision)
+    metrics = MetricLogger(run_dir, dist_info, schedule.total_steps, progress.step, objective, precision, cfg.progress)
     last_checkpoint: Path | None = None
 
     def write_checkpoint() -> Path:

@@ -47,6 +47,7 @@ class TrainConfig:
     preview_every: int = 500
     deterministic: bool = False
     threads: int | None = None  # intra-op threads of the main process (default: torch's)
+    progress: bool = True  # a progress bar (never when the output is not a terminal)
 
     def validate(self) -> None:
         if self.amp not in AMP_CHOICES:

@@ -42,7 +42,7 @@ def evaluate_experts(
     """One record per task: seeds base_seed .. base_seed + episodes - 1, the protocol's horizon and metric.
 
     Episodes run in the demo collection's worker pool (eval.collect.run_episodes, the one episode loop)."""
-    from tqdm import tqdm
+    from stp.progress import bar as progress_bar
 
     suite = get_suite(suite_name)
     protocol = suite.protocol(profile)
@@ -52,7 +52,7 @@ def evaluate_experts(
                           float(action_noise), horizon, None)
     jobs = iter([(task, seed) for task in tasks for seed in range(base_seed, base_seed + episodes)])
     results: dict[tuple[str, int], dict[str, Any]] = {}
-    bar = tqdm(total=len(tasks) * episodes, desc=f"experts {suite_name}", disable=not progress, leave=False)
+    bar = progress_bar(total=len(tasks) * episodes, desc=f"experts {suite_name}", progress=progress, leave=False)
 
     def report(info: dict[str, Any]) -> None:
         results[info["task"], info["seed"]] = info

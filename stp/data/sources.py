@@ -411,9 +411,9 @@ class LeRobotSource(FrameSource):
 def _progress(items: list, desc: str, min_count: int):
     if len(items) < min_count:
         return items
-    from tqdm import tqdm
+    from stp.progress import bar
 
-    return tqdm(items, desc=desc, unit="file")
+    return bar(items, desc=desc, unit="file")
 
 
 def open_source(kind: str, path: str, manifest: str | None = None, camera_keys: Sequence[str] = (),

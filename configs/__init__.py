@@ -1,0 +1,1 @@
+"""The shipped configs: installed as the package `stp.configs` (pyproject.toml), read by stp.config.config_root."""
