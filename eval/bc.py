@@ -95,8 +95,12 @@ def build_encoder(spec: str, image_size: int, name: str = "", precision: str = "
     encoder_image_size), whatever the size a checkpoint was trained at, so every encoder of a comparison sees the
     same pixels and tokens. Formats with a fixed input (MaskViT's tokenizer) and an explicit `random:ARCH:SIZE`
     keep theirs; the record says what each encoder saw. `settings`: format, pooling, architecture of foreign encoders."""
+    from eval.controls import control_encoder, is_control
     from stp.formats import load_encoder, split_spec
 
+    if is_control(spec):  # state / blind / pixels rows (eval/controls.py)
+        encoder = control_encoder(spec)
+        return encoder, encoder.info(name)
     fmt, path = split_spec(spec)
     encoder = load_encoder(spec, image_size=image_size, **(options or {}))
     path = None if fmt is not None and fmt.name == "random" else (str(Path(path).resolve()) if Path(path).exists() else str(path))
@@ -306,8 +310,11 @@ def run_task(
 SUMMARY_KEYS = ("value", "success", "success_any", "score", "return", "episode_length")
 
 
-def view_sets(protocol: SuiteProtocol) -> list[tuple[str, ...]]:
-    """The camera sets that get a policy each: every camera alone ("per_view", R3M) or all together ("concat")."""
+def view_sets(protocol: SuiteProtocol, encoder: Any = None) -> list[tuple[str, ...]]:
+    """The camera sets that get a policy each: every camera alone ("per_view", R3M) or all together ("concat");
+    a control row's own (state and blind: one, they do not depend on the camera)."""
+    if hasattr(encoder, "views") and not getattr(encoder, "uses_images", True):
+        return encoder.views(protocol.cameras)
     return [(camera,) for camera in protocol.cameras] if protocol.views == "per_view" else [tuple(protocol.cameras)]
 
 
@@ -316,7 +323,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
     """Train and evaluate one policy per view set (`view_sets`); one record per evaluation epoch, its
     numbers the mean over the view sets (per view in `view_results` when there are several)."""
     start = time.perf_counter()
-    views = view_sets(protocol)
+    views = view_sets(protocol, encoder)
     seeds = episode_seeds(seed, protocol.episodes)
     marks = evaluation_epochs(protocol.bc_epochs, protocol.bc_eval_every)
     evaluations: dict[int, dict[str, tuple[dict[str, Any], float, float]]] = {}
@@ -459,6 +466,8 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
 
         encoder, info = build_encoder(config.encoder, protocol.encoder_image_size, config.name,
                                       resolve_precision(config.amp, device), config.encoder_options)
+        if config.finetune and info.get("control"):
+            raise ConfigError(f"--finetune needs an image encoder; {config.encoder!r} is a control row with nothing to train")
         tasks = list(config.tasks or protocol.tasks)
         seeds = [int(s) for s in (config.seeds or protocol.seeds)]
         log.info("bc: encoder %s (%s), %s tasks %s, seeds %s, mode %s, device %s", info["name"], info["hash"], config.suite,

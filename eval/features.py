@@ -272,6 +272,8 @@ def embed_camera(
 
     Returns (embeddings, cache file, hit). Writes are atomic (temp file + rename in the cache dir).
     """
+    if hasattr(encoder, "embed_dataset"):  # a control row (eval/controls.py): read, not encoded, so not cached
+        return encoder.embed_dataset(dataset, camera), Path(f"(no cache: {encoder.name})"), True
     encoder_hash = encoder_hash or encoder_fingerprint(encoder)
     dataset_hash = dataset_fingerprint(dataset.root)
     key = cache_key(encoder_hash, dataset_hash, camera, encoder.image_size, getattr(encoder, "precision", "fp32"))

@@ -57,6 +57,8 @@ def embed_frames(encoder: Any, observations: list, cameras: tuple[str, ...]) -> 
     The same call in a worker and in the main process (eval.rollout.PolicyAgent.embed)."""
     import torch  # here, not at module level: a worker without an encoder never imports it
 
+    if hasattr(encoder, "embed_observations"):  # a control row (eval/controls.py): the state, a constant or pixels
+        return encoder.embed_observations(observations, cameras)
     frames = np.stack([obs.images[camera] for camera in cameras for obs in observations])
     with torch.inference_mode():
         embeddings = encoder(encoder.preprocess(frames)).float()
