@@ -173,10 +173,18 @@ def check_demo_seeds(root: Path, task: str, protocol: SuiteProtocol, seeds: Sequ
                         f"default base_seed (the protocol's demo_base_seed {protocol.demo_base_seed})")
 
 
+# Protocol fields added after records existed: left out of a record (and so of its run_id) at their default,
+# so runs recorded before them still resume.
+LATER_FIELDS = {"score": "return/10", "expert_returns": {}, "demo_min_fraction": 0.0, "demo_expert": ""}
+
+
 def protocol_record(protocol: SuiteProtocol) -> dict[str, Any]:
     data = to_dict(protocol)
     data.pop("tasks", None)
     data.pop("seeds", None)
+    for key, default in LATER_FIELDS.items():
+        if data.get(key) == default:
+            data.pop(key, None)
     return data
 
 
@@ -287,6 +295,8 @@ def run_task(
         return []
     check_demos(root, protocol)
     check_demo_seeds(root, task, protocol, seeds)
+    if protocol.metric == "score" and protocol.score == "expert":
+        protocol.expert_return(task)  # fail before any work when the protocol lacks it
     cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
     demos = load_demos(encoder, root, protocol.cameras, cache_dir, encoder_info["hash"], progress=config.progress, task=task)
     if demos.num_episodes < protocol.num_demos:
@@ -355,6 +365,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             "epochs": protocol.bc_epochs,
             "final": epoch == protocol.bc_epochs,
             "metric": protocol.metric,
+            **({"score_kind": protocol.score, "expert_return": protocol.expert_returns.get(task)} if protocol.metric == "score" else {}),
             **mean,
             "train_loss": float(np.mean([loss for _, loss, _ in done.values()])),
             "wall_time": time.perf_counter() - start,
@@ -409,6 +420,9 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             episodes = pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress,
                                      record_episodes=record_videos)
             summary = summarize(episodes, protocol.metric)
+            if protocol.metric == "score":  # the protocol's score: return / 10, or % of the expert's return
+                summary["score"] = protocol.normalised_score(task, summary["return"])
+                summary["value"] = summary["score"]
             if record_videos:
                 save_videos(episodes, out / "videos", encoder_info["name"], task)
             if config.finetune:

@@ -75,6 +75,16 @@ class CollectionSpec:
     horizon: int
     stop_after_success: int | None
     expert_options: tuple[tuple[str, Any], ...] = ()  # extra keyword arguments of Suite.make_expert (e.g. DMControl's replay_from)
+    # (task, return): an episode succeeds when its return reaches it (the protocol's demo_min_fraction x the
+    # expert's return over the horizon), instead of the suite's success signal
+    min_returns: tuple[tuple[str, float], ...] = ()
+
+    def as_dict(self) -> dict[str, Any]:
+        """The stored form; without min_returns when there are none (datasets written before it still match)."""
+        data = dataclasses.asdict(self)
+        if not self.min_returns:
+            data.pop("min_returns")
+        return data
 
 
 class _Worker:
@@ -101,6 +111,9 @@ class _Worker:
         frames, info = rollout_expert(env, expert, seed, self.spec.horizon, self.spec.stop_after_success,
                                       record=self.episodes_dir is not None)
         info.update(task=task, seed=int(seed), seconds=time.perf_counter() - start, fps=int(getattr(env, "fps", 30)))
+        min_return = dict(self.spec.min_returns).get(task)
+        if min_return is not None:  # demo filtering by return (SuiteProtocol.demo_min_fraction)
+            info.update(success=bool(info["return"] >= min_return), min_return=float(min_return))
         info["kept"] = bool(info["success"] or self.keep_failed)
         if self.episodes_dir is None:
             return info
@@ -237,6 +250,7 @@ def collect_demos(
     progress: bool = True,
     video: bool = False,
     expert_options: dict[str, Any] | None = None,
+    protocol: Any = None,
 ) -> dict[str, Any]:
     """Roll out the suite's expert and write one LeRobot dataset at `root`; returns a summary.
 
@@ -245,11 +259,13 @@ def collect_demos(
     base_seed, base_seed + 1, ... per task (at most `max_attempts`, default 3 * num_episodes + 10).
     Frames are stored losslessly (PNG); `video=True` stores lossy AV1 video (smaller, but the
     embeddings of decoded frames differ from those of the rendered ones: docs/evaluation.md).
+    `protocol` (a SuiteProtocol) replaces the profile's. With the protocol's `demo_min_fraction`, an episode
+    is kept when its return reaches that fraction of the expert's return over the horizon (`expert_returns`).
     """
     from stp.progress import bar as progress_bar
 
     suite = get_suite(suite_name)
-    protocol = suite.protocol(profile)
+    protocol = suite.protocol(profile) if protocol is None else protocol
     tasks = [tasks] if isinstance(tasks, str) else list(tasks)
     if not tasks:
         raise ConfigError("no tasks given")
@@ -261,6 +277,16 @@ def collect_demos(
         raise ConfigError(f"num_episodes must be >= 1, got {num_episodes}")
     render = protocol.render if render is None else render
     base_seed = protocol.demo_base_seed if base_seed is None else int(base_seed)
+    horizon = int(protocol.horizon if horizon is None else horizon)
+    expert_options = dict(expert_options or {})
+    if protocol.demo_expert and "replay_from" not in expert_options:
+        expert_options.setdefault("expert", protocol.demo_expert)
+    min_returns = ()
+    if protocol.demo_min_fraction > 0 and not keep_failed:
+        if horizon != protocol.horizon:
+            raise ConfigError(f"demo_min_fraction keeps demos by the expert's return over the protocol's horizon "
+                              f"{protocol.horizon}; these demos have horizon {horizon} (pass keep_failed or the protocol's horizon)")
+        min_returns = tuple((task, protocol.demo_min_fraction * protocol.expert_return(task)) for task in tasks)
     spec = CollectionSpec(
         suite=suite_name,
         cameras=tuple(protocol.cameras if cameras is None else cameras),
@@ -268,9 +294,10 @@ def collect_demos(
         render=render.resolve(suite_name),
         render_version=render.version(suite_name),
         action_noise=float(action_noise),
-        horizon=int(protocol.horizon if horizon is None else horizon),
+        horizon=horizon,
         stop_after_success=stop_after_success,
-        expert_options=tuple(sorted((expert_options or {}).items())),
+        expert_options=tuple(sorted(expert_options.items())),
+        min_returns=min_returns,
     )
     if not spec.cameras:
         raise ConfigError("a demo dataset needs at least one camera")
@@ -292,7 +319,7 @@ def collect_demos(
             raise DatasetExists(f"{root} exists and is not a dataset; choose another root or pass --overwrite")
         episodes_dir = partial / "episodes"
         spec_path = partial / SPEC_FILE
-        spec_json = json.dumps(dataclasses.asdict(spec), sort_keys=True)
+        spec_json = json.dumps(spec.as_dict(), sort_keys=True)
         if spec_path.is_file() and spec_path.read_text() != spec_json:
             log.warning("%s was collected with other settings; discarding its episodes", partial)
             shutil.rmtree(partial)
@@ -382,7 +409,7 @@ def _same_collection(root: Path, spec: CollectionSpec, tasks: Sequence[str], num
     if not path.is_file():
         return None
     summary = json.loads(path.read_text())
-    same = (summary.get("spec") == json.loads(json.dumps(dataclasses.asdict(spec)))
+    same = (summary.get("spec") == json.loads(json.dumps(spec.as_dict()))
             and list(summary.get("tasks", {})) == list(tasks)
             and summary.get("storage", "png") == ("video" if video else "png")
             and all(info["kept"] == num_episodes and all(base_seed <= s < base_seed + max_attempts for s in info["seeds"])
@@ -471,6 +498,6 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
         "frames": frames_total,
         "fps": fps,
         "storage": "video" if video else "png",
-        "spec": dataclasses.asdict(spec),
+        "spec": spec.as_dict(),
         "tasks": per_task,
     }

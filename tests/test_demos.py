@@ -132,7 +132,7 @@ def test_interrupted_collection_resumes(tmp_path):
     spec = collect.CollectionSpec("metaworld", ("top_cap2",), SIZE, render.resolve("metaworld"), render.version("metaworld"), 0.0, 12, None)
     episodes = root.with_name("resumed.partial") / "episodes"
     episodes.mkdir(parents=True)
-    (episodes.parent / collect.SPEC_FILE).write_text(json.dumps(__import__("dataclasses").asdict(spec), sort_keys=True))
+    (episodes.parent / collect.SPEC_FILE).write_text(json.dumps(spec.as_dict(), sort_keys=True))
     worker = collect._Worker(spec, episodes, keep_failed=True)
     worker.run("reach", DEMO_BASE_SEED)  # what a killed run had finished
     worker.close()

@@ -23,6 +23,7 @@ RENDER_VERSION = 2  # bump when a suite applies a RenderConfig field differently
 # kitchen), the default corpus' (10_000 + attempts) and MaskViT's videos (1000 + episodes).
 DEMO_BASE_SEED = 100_000
 VIEW_MODES = ("per_view", "concat")
+SCORES = ("return/10", "expert")  # SuiteProtocol.score
 
 
 @dataclass(frozen=True)
@@ -175,6 +176,12 @@ class SuiteProtocol:
     `views`: "per_view" trains one policy per camera and reports the mean over the views (R3M's
     kitchen protocol); "concat" concatenates the views' features into one policy.
     `bc_small_init`: the policy's "make weights small" rule (eval/policy.py); "" = its reference's.
+    `score` (metric "score"): "return/10" (the paper's DMControl score at 1000 steps) or "expert":
+    100 x return / `expert_returns[task]`, the expert's mean return over this protocol's horizon
+    (measured, docs/evaluation.md "Calibration"), so a score is a percentage of the expert at any horizon.
+    `demo_min_fraction`: keep only demos whose return reaches this fraction of `expert_returns[task]`
+    (0: the suite's success signal decides). `demo_expert`: the suite's expert option for demos ("" = its default;
+    DMControl: "planner" or "mlp", the distilled deterministic expert of eval/experts/distill.py).
     """
 
     suite: str
@@ -201,10 +208,18 @@ class SuiteProtocol:
     bc_small_init: str = ""
     finetune_batch_size: int = 64
     finetune_lr: float = 5e-5
+    score: str = "return/10"
+    expert_returns: dict[str, float] = field(default_factory=dict)
+    demo_min_fraction: float = 0.0
+    demo_expert: str = ""
 
     def validate(self) -> None:
         if self.metric not in ("success", "score"):
             raise ValueError(f"metric must be 'success' or 'score', got {self.metric!r}")
+        if self.score not in SCORES:
+            raise ValueError(f"score must be one of {list(SCORES)}, got {self.score!r}")
+        if not 0.0 <= self.demo_min_fraction <= 1.0:
+            raise ValueError(f"demo_min_fraction must be in [0, 1], got {self.demo_min_fraction}")
         if self.history_window < 1 or self.episodes < 1 or self.horizon < 1 or self.encoder_image_size < 1:
             raise ValueError("history_window, episodes, horizon and encoder_image_size must be >= 1")
         if not self.cameras:
@@ -215,6 +230,22 @@ class SuiteProtocol:
         if overlap:
             raise ValueError(f"demo_base_seed {self.demo_base_seed}: demo seeds {self.demo_seed_range().start}.."
                              f"{self.demo_seed_range().stop - 1} include evaluation seeds {overlap[:5]}")
+
+    def expert_return(self, task: str) -> float:
+        """The expert's return on `task` over this horizon (`expert_returns`), or a ConfigError naming what is missing."""
+        from stp.errors import ConfigError
+
+        if task not in self.expert_returns:
+            raise ConfigError(f"{self.suite}: no expert_returns entry for task {task!r} (the protocol has "
+                              f"{sorted(self.expert_returns) or 'none'}); score=expert and demo_min_fraction need the "
+                              f"expert's return over the horizon {self.horizon}")
+        return float(self.expert_returns[task])
+
+    def normalised_score(self, task: str, episode_return: float) -> float:
+        """The record's `score` of a return: return / 10, or 100 x return / the expert's return (`score`)."""
+        if self.score == "expert":
+            return 100.0 * float(episode_return) / self.expert_return(task)
+        return float(episode_return) / 10.0
 
     def evaluation_seeds(self, base_seeds: tuple[int, ...] | None = None) -> list[int]:
         """Every episode seed of the evaluations (`base + ep` for each base seed)."""

@@ -208,13 +208,22 @@ class DMControlSuite(Suite):
             raise KeyError(f"unknown dmcontrol task {task!r}; expected one of {list(TASKS)}")
         return DMControlEnv(task, cameras=("0",) if cameras is None else tuple(cameras), image_size=image_size, render=render)
 
-    def make_expert(self, env: TaskEnv, action_noise: float = 0.0, replay_from: str | None = None) -> Expert:
-        """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml;
-        with `replay_from` (a demo dataset, `rerender_dataset`), one that plays that dataset's actions."""
+    def make_expert(self, env: TaskEnv, action_noise: float = 0.0, replay_from: str | None = None,
+                    expert: str = "planner") -> Expert:
+        """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml
+        (`expert="planner"`), or the planner distilled into a deterministic state MLP (`expert="mlp"`,
+        eval/experts/distill.py, weights in eval/experts/distilled/{task}); with `replay_from` (a demo
+        dataset, `rerender_dataset`), one that plays that dataset's actions."""
         from eval.experts.planner import PlanningExpert
 
         if not isinstance(env, DMControlEnv):
             raise TypeError(f"the dmcontrol expert needs a DMControlEnv, got {type(env).__name__}")
+        if expert not in ("planner", "mlp"):
+            raise ValueError(f"dmcontrol expert must be 'planner' or 'mlp', got {expert!r}")
+        if expert == "mlp" and not replay_from:
+            from eval.experts.distill import MLPExpert, distilled_folder, load_mlp
+
+            return MLPExpert(load_mlp(distilled_folder(env.task)), action_noise=action_noise)
         planner = PlanningExpert(env, action_noise=action_noise)
         if replay_from:  # rerender_dataset: play the source dataset's actions
             return ReplayExpert(env, recorded_actions(replay_from), planner)
