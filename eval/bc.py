@@ -301,11 +301,14 @@ def run_task(
     demos = load_demos(encoder, root, protocol.cameras, cache_dir, encoder_info["hash"], progress=config.progress, task=task)
     if demos.num_episodes < protocol.num_demos:
         log.warning("%s: %s has %d demos, the protocol asks for %d; using all", task, root, demos.num_episodes, protocol.num_demos)
+    heldout = _heldout_episodes(demos, protocol.num_demos)
     demos = demos.first_episodes(protocol.num_demos)
     log.info("%s: %d demos, %d frames from %s (embedding cache %s: %s)", task, demos.num_episodes, len(demos.actions), root,
              "hit" if all(demos.cache_hits.values()) else "miss", ", ".join(str(p) for p in demos.cache_files.values()))
     frames = load_frames(root, protocol.cameras) if config.finetune else None
-    spec = EnvSpec(config.suite, task, tuple(protocol.cameras), protocol.image_size, protocol.render)
+    # State and blind rows render nothing (their rollouts read the state; frames would only cost time).
+    rendered = tuple(protocol.cameras) if getattr(encoder, "uses_images", True) or config.videos else ()
+    spec = EnvSpec(config.suite, task, rendered, protocol.image_size, protocol.render)
     records: list[dict[str, Any]] = []
     with EnvPool(spec, config.workers) as pool:
         if pool.action_dim != demos.actions.shape[1]:
@@ -313,8 +316,16 @@ def run_task(
         for seed in pending:
             records += _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results,
                                  mode, proto, run_id(encoder_info, task, seed, mode, config.profile, proto, demos_hash), device, out,
-                                 first_seed=seeds[0], demos_hash=demos_hash)
+                                 first_seed=seeds[0], demos_hash=demos_hash, heldout=heldout)
     return records
+
+
+def _heldout_episodes(demos: DemoData, num_demos: int) -> DemoData | None:
+    """The episodes after the protocol's first `num_demos` (held out for `heldout_action_error`), or None."""
+    episodes = torch.unique_consecutive(demos.episode_index)
+    if len(episodes) <= num_demos:
+        return None
+    return demos.select(torch.isin(demos.episode_index, episodes[num_demos:]))
 
 
 SUMMARY_KEYS = ("value", "success", "success_any", "score", "return", "episode_length")
@@ -329,7 +340,7 @@ def view_sets(protocol: SuiteProtocol, encoder: Any = None) -> list[tuple[str, .
 
 
 def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out,
-              first_seed=None, demos_hash=None):
+              first_seed=None, demos_hash=None, heldout=None):
     """Train and evaluate one policy per view set (`view_sets`); one record per evaluation epoch, its
     numbers the mean over the view sets (per view in `view_results` when there are several)."""
     start = time.perf_counter()
@@ -337,6 +348,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
     seeds = episode_seeds(seed, protocol.episodes)
     marks = evaluation_epochs(protocol.bc_epochs, protocol.bc_eval_every)
     evaluations: dict[int, dict[str, tuple[dict[str, Any], float, float]]] = {}
+    errors: dict[int, list[float]] = {}  # epoch -> held-out action error of each view's policy (eval/probe.py)
     records = []
 
     def write_record(epoch: int) -> None:
@@ -368,6 +380,8 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             **({"score_kind": protocol.score, "expert_return": protocol.expert_returns.get(task)} if protocol.metric == "score" else {}),
             **mean,
             "train_loss": float(np.mean([loss for _, loss, _ in done.values()])),
+            "heldout_action_error": float(np.mean(errors[epoch])) if errors.get(epoch) else None,
+            "heldout_episodes": heldout.num_episodes if heldout is not None else 0,
             "wall_time": time.perf_counter() - start,
             "eval_time": float(sum(seconds for _, _, seconds in done.values())),
             "profile": config.profile,
@@ -420,6 +434,11 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             episodes = pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress,
                                      record_episodes=record_videos)
             summary = summarize(episodes, protocol.metric)
+            if heldout is not None and not config.finetune:
+                from eval.probe import action_error
+
+                held = heldout.inputs(cameras, protocol.history_window, protocol.use_proprio)
+                errors.setdefault(epoch, []).append(action_error(policy, held, heldout.actions))
             if protocol.metric == "score":  # the protocol's score: return / 10, or % of the expert's return
                 summary["score"] = protocol.normalised_score(task, summary["return"])
                 summary["value"] = summary["score"]

@@ -74,7 +74,7 @@ class ControlEncoder(torch.nn.Module):
             vector = torch.from_numpy(np.stack([np.asarray(obs.state, np.float32) for obs in observations]))
         else:
             vector = torch.zeros(len(observations), 1)
-        return [vector for _ in cameras]
+        return [vector for _ in cameras[:1] or ("none",)]  # one view; rollouts of these rows render no camera
 
     def embed_dataset(self, dataset: Any, camera: str) -> torch.Tensor:
         """(N, D) for every frame of a demo dataset (eval.features.embed_camera)."""

@@ -43,7 +43,7 @@ def test_state_rows_read_the_privileged_state_of_demos_and_rollouts(demos):
     assert len(embedded) == 1 and embedded[0].shape == (2, 39)
     np.testing.assert_allclose(embedded[0][0].numpy(), state[0], atol=1e-5)
     blind = embed_frames(ControlEncoder("blind"), [observation], ("top_cap2", "corner"))
-    assert [e.tolist() for e in blind] == [[[0.0]], [[0.0]]]
+    assert [e.tolist() for e in blind] == [[[0.0]]]  # one view whatever the cameras
     pixels = embed_frames(ControlEncoder("pixels"), [observation], ("top_cap2",))[0]
     assert pixels.shape == (1, 768) and 0.0 <= float(pixels.min()) and float(pixels.max()) <= 1.0
 
@@ -54,15 +54,18 @@ def test_state_and_blind_through_stp_bc(demos, tmp_path):
     for kind in ("state", "blind"):
         out = tmp_path / kind
         run_bc(BCConfig(encoder=kind, demos=str(demos), out=str(out), tasks=("drawer-open",), seeds=(100,),
-                        protocol_overrides=_overrides(), workers=0,
+                        protocol_overrides=_overrides(num_demos=1), workers=1 if kind == "state" else 0,
                         cache_dir=str(tmp_path / "cache"), progress=False))
         records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
         assert [r["epoch"] for r in records] == [1, 2]
         assert records[-1]["encoder"]["control"] == kind and records[-1]["encoder"]["name"] == f"{kind} (control)"
         assert [e[0] for e in records[-1]["episode_results"]] == [100, 101]
+        # The second demo episode is held out: the policy's action error on it is recorded at every evaluation.
+        assert all(r["heldout_episodes"] == 1 and r["heldout_action_error"] > 0 for r in records)
+        assert records[-1]["demos"]["episodes"] == 1
         policy = load_file(out / "policies" / "drawer-open" / "seed100.safetensors")
         inputs[kind] = policy["input_batchnorm.weight"].shape[0]
     assert inputs == {"state": 3 * 39 + 4, "blind": 3 * 1 + 4}  # flare history of 3 + MetaWorld's 4-D proprio
     with pytest.raises(ConfigError, match="control row"):
         run_bc(BCConfig(encoder="blind", demos=str(demos), out=str(tmp_path / "ft"), finetune=True,
-                        protocol_overrides=_overrides(), workers=0, progress=False))
+                        protocol_overrides=_overrides(num_demos=1), workers=1 if kind == "state" else 0, progress=False))

@@ -4,11 +4,12 @@ The planner's action at a state is noisy (re-planning from one state spreads it 
 action variance) and depends on its hidden warm-started plan, so demos recorded from it carry
 label noise that no policy can fit. Distillation removes it:
 
-1. Round 0: `label_seeds` planners (other random seeds) drive an episode in turn-free lockstep:
+1. Round 0: `label_seeds` planners (other random seeds) drive `first_episodes` episodes in lockstep:
    the applied action is their mean, and every planner keeps its own warm-started plan.
-2. Rounds 1..R (DAgger, Ross et al. 2011): the current MLP drives; the planners still plan at every
-   visited state (their plans shifted as if their own action had been applied) and the label is
-   the mean of their actions. States and labels of all rounds are aggregated.
+2. Rounds 1..R (DAgger, Ross et al. 2011): the current MLP drives each step with probability
+   1 - beta^i; the planners still plan at every visited state (their plans shifted as if their own
+   action had been applied) and the label is the mean of their actions. States and labels of all
+   rounds are aggregated.
 3. After each round a fresh MLP (state -> tanh action, hidden 256 x 2) is trained on everything.
 
 The MLP is a function of the dm_control observation (`Observation.state`) alone, so demos
@@ -46,8 +47,10 @@ BASE_SEED = 200_000  # distillation scenes: apart from demos (100_000 / 5000) an
 class DistillConfig:
     task: str
     horizon: int = 250
+    first_episodes: int = 24  # round 0: episodes driven by the planners (the bulk of the state coverage)
     rounds: int = 3  # DAgger rounds after round 0
-    episodes: int = 6  # episodes per round
+    episodes: int = 8  # episodes per DAgger round
+    beta: float = 0.5  # DAgger mixing: in round i a step is driven by the planners with probability beta ** i
     label_seeds: int = 3  # planners whose actions are averaged into a label
     eval_episodes: int = 10  # MLP (and planner-mean) returns measured on seeds BASE_SEED + 10_000 + i
     hidden: int = 256
@@ -142,10 +145,12 @@ def distilled_folder(task: str) -> Path:
     return DISTILLED_DIR / task
 
 
-def _episode(env, planners: list, seed: int, horizon: int, driver: StateMLP | None) -> dict[str, Any]:
+def _episode(env, planners: list, seed: int, horizon: int, driver: StateMLP | None, beta: float = 0.0) -> dict[str, Any]:
     """One episode from `env.reset(seed)`: the planners label every state (mean and spread of their
-    actions); the label mean is applied, or the MLP's action when `driver` is given."""
+    actions); the label mean is applied, or the MLP's action when `driver` is given (with probability
+    1 - beta per step: DAgger's mixture)."""
     observation = env.reset(seed)
+    rng = np.random.default_rng(seed)
     for i, planner in enumerate(planners):
         planner.reset(seed * 131 + i)
     states, labels, spreads, total = [], [], [], 0.0
@@ -155,7 +160,7 @@ def _episode(env, planners: list, seed: int, horizon: int, driver: StateMLP | No
             states.append(observation.state)
             labels.append(actions.mean(0))
             spreads.append(actions.var(0).sum() if len(planners) > 1 else 0.0)
-        if driver is None:
+        if driver is None or (actions is not None and rng.random() < beta):
             action = actions.mean(0)
         else:
             with torch.inference_mode():
@@ -180,7 +185,9 @@ def distill(config: DistillConfig, out: Path) -> dict[str, Any]:
     states, labels, rounds = [], [], []
     model = None
     for round_ in range(config.rounds + 1):
-        episodes = [_episode(env, planners, BASE_SEED + round_ * 1000 + e, config.horizon, model) for e in range(config.episodes)]
+        count = config.first_episodes if round_ == 0 else config.episodes
+        episodes = [_episode(env, planners, BASE_SEED + round_ * 1000 + e, config.horizon, model, config.beta ** round_)
+                    for e in range(count)]
         states += [e["states"] for e in episodes]
         labels += [e["labels"] for e in episodes]
         x, y = np.concatenate(states), np.concatenate(labels)
