@@ -75,14 +75,20 @@ def read_records(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
 
 
 def episode_outcomes(record: dict[str, Any]) -> dict[int, float] | None:
-    """Episode seed -> the metric of that episode (success in %, or return / 10), or None if not recorded."""
+    """Episode seed -> the metric of that episode (success in %, or the record's score: return / 10, or
+    100 x return / the expert's return where `score_kind` is "expert"), or None if not recorded."""
     rows = record.get("episode_results") or record.get("episodes_detail")
     if not rows:
         return None
     outcomes = {}
     for row in rows:
         seed, success, ret = (row["seed"], row["success"], row["episode_return"]) if isinstance(row, dict) else (row[0], row[1], row[3])
-        outcomes[int(seed)] = 100.0 * float(success) if record.get("metric", "success") == "success" else float(ret) / 10.0
+        if record.get("metric", "success") == "success":
+            outcomes[int(seed)] = 100.0 * float(success)
+        elif record.get("score_kind") == "expert":
+            outcomes[int(seed)] = 100.0 * float(ret) / float(record["expert_return"])
+        else:
+            outcomes[int(seed)] = float(ret) / 10.0
     return outcomes
 
 

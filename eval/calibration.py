@@ -1,0 +1,186 @@
+"""The calibration gate: which tasks of a protocol can tell encoders apart (`stp calibrate`).
+
+    stp calibrate RESULTS.jsonl ... [--out page.md] [--json gate.json]
+
+A task is admitted when, with 95% intervals (stratified bootstrap over episodes, rliable, as
+eval/report.py computes its cells):
+- the privileged-state row (`stp bc --encoder state`) reaches >= STATE_SHARE (60%) of the expert's
+  score: the interval's lower end, and
+- state beats the blind row (`--encoder blind`) by >= MIN_GAP (30) normalised points: the lower end
+  of the paired interval (pairs: same BC seed and episode seed).
+Normalised points are success in % (MetaWorld, kitchen) or the DMControl score as a % of the
+expert's return (`score=expert`; a record with the paper's return / 10 is refused here, its scale
+is not the expert's). The expert's score is 100 for a normalised score; for success it is the
+expert's success rate in the demo collection (meta/stp_demos.json) when the record's demos have
+it, else 100. The random-init row (`random:ARCH`) is listed beside them when present.
+Every task is listed, admitted or not, with the reason.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from eval.report import Run, collect_runs, estimate, read_records
+
+STATE_SHARE = 0.6
+MIN_GAP = 30.0
+ROWS = ("state", "blind", "random")
+
+
+@dataclass
+class Estimate:
+    mean: float
+    low: float
+    high: float
+    episodes: int
+
+    def text(self) -> str:
+        return f"{self.mean:.1f} [{self.low:.1f}, {self.high:.1f}]"
+
+
+@dataclass
+class TaskGate:
+    suite: str
+    task: str
+    expert: float  # the expert's score in normalised points
+    rows: dict[str, Estimate] = field(default_factory=dict)  # state / blind / random
+    gap: Estimate | None = None  # state - blind, paired
+    admitted: bool = False
+    reasons: list[str] = field(default_factory=list)
+
+
+def row_kind(run: Run) -> str | None:
+    """'state', 'blind', 'random' (a random-init encoder) or None for any other encoder."""
+    encoder = run.evaluations[0]["encoder"]
+    if encoder.get("control") in ("state", "blind"):
+        return encoder["control"]
+    return "random" if encoder.get("path") is None and not encoder.get("control") and run.row[1] == "frozen" else None
+
+
+def expert_score(record: dict[str, Any]) -> float:
+    """The expert's score in the record's normalised points (see the module docstring)."""
+    if record.get("metric") == "score":
+        if record.get("score_kind") != "expert":
+            raise ValueError(f"{record['suite']}/{record['task']}: score {record.get('score_kind', 'return/10')!r} is not "
+                             "normalised by the expert's return; calibrate with the protocol's score=expert")
+        return 100.0
+    summary = Path((record.get("demos") or {}).get("root", "")) / "meta" / "stp_demos.json"
+    if summary.is_file():
+        tasks = json.loads(summary.read_text()).get("tasks", {})
+        if record["task"] in tasks and tasks[record["task"]].get("expert_success_rate") is not None:
+            return 100.0 * float(tasks[record["task"]]["expert_success_rate"])
+    return 100.0
+
+
+def _pooled(runs: Sequence[Run]) -> dict[tuple[int, int], float]:
+    """(BC seed, episode seed) -> outcome of the final evaluations."""
+    out = {}
+    for run in runs:
+        for episode, value in (run.outcomes("last") or {}).items():
+            out[(run.seed, episode)] = value
+    return out
+
+
+def gate_task(suite: str, task: str, runs: dict[str, list[Run]], expert: float) -> TaskGate:
+    gate = TaskGate(suite, task, expert)
+    pooled = {kind: _pooled(runs.get(kind, [])) for kind in ROWS}
+    for kind in ROWS:
+        if pooled[kind]:
+            values = np.array(list(pooled[kind].values()))
+            gate.rows[kind] = Estimate(*estimate([values], lambda c: float(np.mean(c[0]))), len(values))
+    for kind in ("state", "blind"):
+        if kind not in gate.rows:
+            gate.reasons.append(f"no {kind} row")
+    if gate.reasons:
+        return gate
+    pairs = sorted(set(pooled["state"]) & set(pooled["blind"]))
+    if not pairs:
+        gate.reasons.append("state and blind share no (BC seed, episode seed) pair")
+        return gate
+    differences = np.array([pooled["state"][p] - pooled["blind"][p] for p in pairs])
+    gate.gap = Estimate(*estimate([differences], lambda c: float(np.mean(c[0]))), len(pairs))
+    state, need = gate.rows["state"], STATE_SHARE * expert
+    state_ok, gap_ok = state.low >= need, gate.gap.low >= MIN_GAP
+    gate.reasons.append(f"state {'reaches' if state_ok else 'misses'} {STATE_SHARE:.0%} of the expert ({need:.1f}): "
+                        f"lower end {state.low:.1f}")
+    gate.reasons.append(f"state - blind {'>=' if gap_ok else '<'} {MIN_GAP:.0f} points: lower end {gate.gap.low:.1f}")
+    gate.admitted = state_ok and gap_ok
+    return gate
+
+
+def calibrate(records: Sequence[dict[str, Any]]) -> list[TaskGate]:
+    """One TaskGate per (suite, task) of the records, in record order."""
+    runs, _ = collect_runs(records)
+    grouped: dict[tuple[str, str], dict[str, list[Run]]] = {}
+    experts: dict[tuple[str, str], float] = {}
+    for run in runs:
+        kind = row_kind(run)
+        key = (run.suite, run.task)
+        grouped.setdefault(key, {})
+        if kind is not None:
+            grouped[key].setdefault(kind, []).append(run)
+            if kind == "state":
+                experts[key] = expert_score(run.evaluations[-1])
+    order = list(dict.fromkeys((r["suite"], r["task"]) for r in records))
+    return [gate_task(suite, task, grouped[suite, task], experts.get((suite, task), 100.0))
+            for suite, task in order if (suite, task) in grouped]
+
+
+def markdown(gates: Sequence[TaskGate]) -> str:
+    lines = [f"Gate: state >= {STATE_SHARE:.0%} of the expert and state - blind >= {MIN_GAP:.0f} normalised points, "
+             "both at the lower end of a 95% interval (final evaluations, episodes pooled over BC seeds).", "",
+             "| suite | task | expert | state | blind | random-init | state - blind (paired) | admitted | why |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for g in gates:
+        cells = [g.rows[k].text() if k in g.rows else "-" for k in ROWS]
+        lines.append(f"| {g.suite} | {g.task} | {g.expert:.0f} | {' | '.join(cells)} | {g.gap.text() if g.gap else '-'} | "
+                     f"{'yes' if g.admitted else 'no'} | {'; '.join(g.reasons)} |")
+    by_suite: dict[str, list[TaskGate]] = {}
+    for g in gates:
+        by_suite.setdefault(g.suite, []).append(g)
+    lines.append("")
+    for suite, items in by_suite.items():
+        admitted = [g.task for g in items if g.admitted]
+        lines.append(f"- {suite}: {len(admitted)} of {len(items)} tasks admitted{': ' + ', '.join(admitted) if admitted else ''}")
+    return "\n".join(lines)
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    """Admit the tasks where a privileged-state policy succeeds and a blind one does not (the calibration gate)."""
+    parser.add_argument("results", nargs="+", help="BC results JSONL files (or run folders) of the state, blind and random-init rows")
+    parser.add_argument("--out", default="", help="write the markdown table here too")
+    parser.add_argument("--json", default="", help="write the gate per task as JSON")
+    parser.set_defaults(func=_main)
+
+
+def _main(args: argparse.Namespace) -> int:
+    from stp.io import atomic_write
+
+    gates = calibrate(read_records(args.results))
+    text = markdown(gates)
+    print(text)
+    for path, content in ((args.out, text + "\n"), (args.json, json.dumps([asdict(g) for g in gates], indent=1))):
+        if path:
+            with atomic_write(Path(path)) as tmp:
+                Path(tmp).write_text(content)
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    from stp.errors import UserError
+
+    parser = argparse.ArgumentParser(prog="python -m eval.calibration", description=register.__doc__)
+    register(parser)
+    try:
+        raise SystemExit(_main(parser.parse_args()))
+    except UserError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2)
