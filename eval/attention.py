@@ -174,21 +174,21 @@ class AttentionConfig:
 
     encoders: tuple[str, ...] = ()  # checkpoints or specs (random:vit_tiny_patch16 for a random init)
     labels: tuple[str, ...] = ()  # row labels, one per encoder (default: file names)
-    images: tuple[str, ...] = ()
-    video: str = ""
-    dataset: str = ""
+    images: tuple[str, ...] = ()  # image files
+    video: str = ""  # a video file (with frames)
+    dataset: str = ""  # a LeRobot dataset root (with frames, camera)
     task: str = ""  # render the initial scenes of a suite task
-    frames: tuple[int, ...] = (0,)
-    camera: str | None = None
-    suite: str = "metaworld"
-    seeds: tuple[int, ...] = (100, 101, 102, 103)
+    frames: tuple[int, ...] = (0,)  # frame indices of video / dataset
+    camera: str | None = None  # dataset / task camera (default: the first)
+    suite: str = "metaworld"  # suite of task
+    seeds: tuple[int, ...] = (100, 101, 102, 103)  # scene seeds of task
     image_size: int = 224  # render size for `task`
     encoder_image_size: int | None = None  # resize every encoder's position embedding to this size
-    layer: int = -1
+    layer: int = -1  # block whose [CLS] attention is drawn (-1: the last)
     mode: str = "bicubic"  # bilinear | bicubic
-    alpha: float = 0.5
+    alpha: float = 0.5  # heat-map opacity over the image
     cmap: str = "jet"
-    out: str = "runs/attention"
+    out: str = "runs/attention"  # output folder: attention.png, attention_maps.npz
 
     def validate(self) -> None:
         if not self.encoders:
@@ -232,18 +232,18 @@ def run_attention(cfg: AttentionConfig) -> Path:
 
 
 SHORTCUTS = (
-    Shortcut("--encoder", "encoders", "checkpoint (random:vit_tiny_patch16 for a random init)", "append"),
-    Shortcut("--labels", "labels", "row labels, one per --encoder", "list"),
-    Shortcut("--images", "images", "image files", "list"),
+    Shortcut("--encoder", "encoders", "checkpoint, run folder (its latest) or random:vit_tiny_patch16 for a random init", "append", metavar="ENCODER"),
+    Shortcut("--labels", "labels", "row labels, one per --encoder", "list", metavar="LABEL"),
+    Shortcut("--images", "images", "image files", "list", metavar="IMAGE"),
     Shortcut("--video", "video", "a video file (with --frames)"),
     Shortcut("--dataset", "dataset", "a LeRobot dataset root (with --frames, --camera)"),
     Shortcut("--task", "task", "render the initial scenes of a suite task (with --suite, --seeds)"),
-    Shortcut("--frames", "frames", "frame indices", "list", int),
+    Shortcut("--frames", "frames", "frame indices", "list", int, metavar="INDEX"),
     Shortcut("--camera", "camera", "camera"),
     Shortcut("--suite", "suite", "suite of --task"),
-    Shortcut("--seeds", "seeds", "scene seeds of --task", "list", int),
-    Shortcut("--image-size", "image_size", "render size for --task", type=int),
-    Shortcut("--encoder-image-size", "encoder_image_size", "resize every encoder's position embedding to this size", type=int),
+    Shortcut("--seeds", "seeds", "scene seeds of --task", "list", int, metavar="SEED"),
+    Shortcut("--image-size", "image_size", "render size for --task", type=int, metavar="PX"),
+    Shortcut("--encoder-image-size", "encoder_image_size", "resize every encoder's position embedding to this size", type=int, metavar="PX"),
     Shortcut("--out", "out", "output folder"),
 )
 
@@ -255,5 +255,5 @@ def _main(args: argparse.Namespace) -> int:
 
 def register(parser: argparse.ArgumentParser) -> None:
     """[CLS] attention maps of encoders, as a PNG grid."""
-    add_config_arguments(parser, "attention/default", SHORTCUTS, "layer=-2 alpha=0.4 cmap=viridis")
+    add_config_arguments(parser, "attention/default", SHORTCUTS, "layer=-2 alpha=0.4 cmap=viridis", cls=AttentionConfig)
     parser.set_defaults(func=_main)

@@ -39,7 +39,7 @@ import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
-from eval.suites.base import SuiteProtocol
+from eval.suites.base import SUITES, SuiteProtocol, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
 from stp.data.lerobot import open_dataset
 from stp.errors import ConfigError, DataError
@@ -54,9 +54,9 @@ class BCConfig:
 
     encoder: str  # checkpoint path, FORMAT:PATH or random:<arch>[:<image_size>] (docs/encoders.md)
     demos: str  # a LeRobot dataset, or a folder of them named by task (demos/{suite}/{task})
-    out: str = "runs/bc"
-    suite: str = "metaworld"
-    profile: str = "cpu"
+    out: str = "runs/bc"  # run folder: config.yaml, bc.log, results.jsonl, policies/
+    suite: str = "metaworld"  # metaworld | dmcontrol | kitchen (or a registered suite)
+    profile: str = "cpu"  # protocol configs/suites/{suite}/{profile}.yaml: cpu or gpu
     protocol_file: str = ""  # a SuiteProtocol YAML instead of configs/suites/{suite}/{profile}.yaml
     protocol_overrides: tuple[str, ...] = ()  # SuiteProtocol key=value, e.g. ("bc_epochs=10", "episodes=2")
     tasks: tuple[str, ...] = ()  # default: the protocol's tasks
@@ -64,17 +64,19 @@ class BCConfig:
     name: str = ""  # encoder name in results (default: from the checkpoint)
     encoder_options: dict[str, Any] = field(default_factory=dict)  # the format's load options, e.g. {model: ..., pool: mean}
     videos: int = 0  # MP4s of the first k episodes of the final evaluation + a PNG grid, under {out}/videos/ (first seed)
-    finetune: bool = False
+    finetune: bool = False  # train the encoder end to end (protocol finetune_lr / finetune_batch_size)
     workers: int = 2  # env worker processes (0: envs in this process)
     cache_dir: str = ""  # embedding cache (default: $STP_CACHE/embeddings, see stp.io.cache_root)
-    device: str = "auto"
+    device: str = "auto"  # auto (CUDA if available) | cpu | cuda[:N]
     amp: str = "auto"  # frozen-encoder inference precision: auto (bf16 on CUDA / AMX CPUs, else fp32) | bf16 | fp16 | none
     threads: int = 1  # torch intra-op threads for embedding and BC training: float sums, and so the trained policy,
     #                   depend on it; fixed so a run gives the same policy from `stp bc`, `stp demo` or a sweep job
-    progress: bool = True
+    progress: bool = True  # progress bars (never when the output is not a terminal)
 
 
 def load_protocol(config: BCConfig) -> SuiteProtocol:
+    if not config.protocol_file:
+        SUITES.get(config.suite)  # an unknown suite: the error lists the known ones (and the closest name)
     source = config.protocol_file or f"suites/{config.suite}/{config.profile}"
     protocol = load_config(SuiteProtocol, source, list(config.protocol_overrides))
     if protocol.suite != config.suite:
@@ -481,6 +483,7 @@ def save_policy(path: Path, policy: torch.nn.Module, meta: dict[str, Any]) -> No
 def run_bc(config: BCConfig) -> list[dict[str, Any]]:
     """Run every (task, seed) of `config` not already complete; returns the new records."""
     protocol = load_protocol(config)
+    get_suite(config.suite).check_tasks(config.tasks or protocol.tasks)  # before any folder or encoder
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     handler = logging.FileHandler(out / "bc.log")
@@ -516,18 +519,19 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
 
 
 SHORTCUTS = (
-    Shortcut("--encoder", "encoder", "checkpoint (folder/.pth/.safetensors), FORMAT:PATH or random:<arch>[:<image_size>]"),
-    Shortcut("--demos", "demos", "a LeRobot demo dataset, or a folder of them per task (demos/{suite})"),
-    Shortcut("--out", "out", "run folder: config.yaml, bc.log, results.jsonl, policies/"),
+    Shortcut("--encoder", "encoder", "checkpoint (folder/.pth/.safetensors), a pre-training run folder (its latest checkpoint), "
+             "FORMAT:PATH or random:<arch>[:<image_size>]", metavar="ENCODER"),
+    Shortcut("--demos", "demos", "a LeRobot demo dataset, or a folder of them per task (demos/{suite})", metavar="PATH"),
+    Shortcut("--out", "out", "run folder: config.yaml, bc.log, results.jsonl, policies/", metavar="RUN_DIR"),
     Shortcut("--suite", "suite", "suite name"),
     Shortcut("--profile", "profile", "protocol configs/suites/{suite}/{profile}.yaml"),
     Shortcut("--task", "tasks", "task (default: the protocol's)", "append"),
     Shortcut("--seed", "seeds", "base seed (default: the protocol's)", "append", int),
-    Shortcut("--set", "protocol_overrides", "protocol override KEY=VALUE, e.g. --set bc_epochs=10", "append"),
+    Shortcut("--set", "protocol_overrides", "protocol override KEY=VALUE, e.g. --set bc_epochs=10", "append", metavar="KEY=VALUE"),
     Shortcut("--name", "name", "encoder name in the results"),
     Shortcut("--finetune", "finetune", "train the encoder end to end (protocol finetune_lr / finetune_batch_size)", "true"),
-    Shortcut("--videos", "videos", "save the first K episodes of the final evaluation as MP4 + a PNG grid", type=int),
-    Shortcut("--workers", "workers", "env worker processes for the rollouts (0: in this process)", type=int),
+    Shortcut("--videos", "videos", "save the first K episodes of the final evaluation as MP4 + a PNG grid", type=int, metavar="K"),
+    Shortcut("--workers", "workers", "env worker processes for the rollouts (0: in this process)", type=int, metavar="N"),
     Shortcut("--amp", "amp", "frozen-encoder precision: auto (bf16 on CUDA and AMX / AVX512-BF16 CPUs, else fp32) | bf16 | fp16 | none"),
     Shortcut("--no-progress", "progress", "no progress bars", "false"),
 )
@@ -535,7 +539,7 @@ SHORTCUTS = (
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Train and evaluate behaviour cloning on a frozen encoder."""
-    add_config_arguments(parser, "bc/default", SHORTCUTS, "encoder=random:vit_tiny_patch16 protocol_overrides=[episodes=2]")
+    add_config_arguments(parser, "bc/default", SHORTCUTS, "encoder=random:vit_tiny_patch16 protocol_overrides=[episodes=2]", cls=BCConfig)
     parser.set_defaults(func=_main)
 
 

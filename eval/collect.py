@@ -269,9 +269,7 @@ def collect_demos(
     tasks = [tasks] if isinstance(tasks, str) else list(tasks)
     if not tasks:
         raise ConfigError("no tasks given")
-    unknown = [t for t in tasks if t not in suite.available_tasks()]
-    if unknown:
-        raise ConfigError(f"unknown {suite_name} task(s) {unknown}; expected some of {sorted(suite.available_tasks())}")
+    suite.check_tasks(tasks)
     num_episodes = protocol.num_demos if num_episodes is None else int(num_episodes)
     if num_episodes < 1:
         raise ConfigError(f"num_episodes must be >= 1, got {num_episodes}")

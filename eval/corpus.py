@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import sys
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -92,7 +93,10 @@ def ensure_corpus(root: str | Path | None = None, workers: int = 2) -> Path:
             log.warning("%s was rendered with other corpus settings (%s); `stp demos --corpus --overwrite` rebuilds it",
                         root, spec)
     if not is_dataset(root):
-        log.info("rendering the default video corpus into %s (first use)", root)
+        # Said on stderr whatever the log level: the first pre-training would otherwise sit silent for a minute.
+        print(f"building the default pre-training corpus in {root} (first use only: {len(CORPUS_TASKS) * CORPUS_EPISODES} "
+              f"noisy-expert episodes of {len(CORPUS_TASKS)} MetaWorld tasks, about 1-2 min on 2 CPU cores; "
+              "cached for every later run)", file=sys.stderr, flush=True)
         try:
             build_corpus(root, workers=workers)
         except FileExistsError:  # another process finished it while we waited for the lock

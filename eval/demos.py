@@ -10,6 +10,7 @@ import argparse
 import json
 import logging
 from dataclasses import dataclass
+from typing import ClassVar
 from pathlib import Path
 
 from eval.collect import collect_demos
@@ -25,24 +26,27 @@ class DemosConfig:
     """What `stp demos` collects (configs/demos/default.yaml + overrides). Unset (None / empty) settings
     come from the suite's protocol configs/suites/{suite}/{profile}.yaml."""
 
-    suite: str = "metaworld"
+    KEY_ALIASES: ClassVar[dict[str, str]] = {"out": "root"}  # `out` is every command's output key
+
+    suite: str = "metaworld"  # metaworld | dmcontrol | kitchen (or a registered suite)
     tasks: tuple[str, ...] = ()  # default: the suite's evaluation tasks
-    root: str = ""  # with several tasks one dataset per task under it, unless one_dataset (default demos/{suite})
-    profile: str = "cpu"
+    root: str = ""  # with several tasks one dataset per task under it, unless one_dataset (default demos/{suite}; alias: out)
+    profile: str = "cpu"  # the protocol giving the unset settings (configs/suites/{suite}/{profile}.yaml)
     episodes: int | None = None  # kept episodes per task (default: the protocol's num_demos)
     base_seed: int | None = None  # episode seeds base_seed, +1, ... (default: the protocol's demo_base_seed)
-    cameras: tuple[str, ...] = ()
-    image_size: int | None = None
-    horizon: int | None = None
+    cameras: tuple[str, ...] = ()  # cameras to render (default: the protocol's)
+    image_size: int | None = None  # frame size in px (default: the protocol's)
+    horizon: int | None = None  # steps per episode at most (default: the protocol's)
     shadows: bool | None = None  # None (both): the protocol's render settings; use the same for evaluation
-    reflections: bool | None = None
+    reflections: bool | None = None  # render reflections (None: the protocol's render settings)
     action_noise: float = 0.0  # std of Gaussian noise added to expert actions
     stop_after_success: int | None = None  # end an episode this many steps after the first success
-    keep_failed: bool = False
+    keep_failed: bool = False  # keep unsuccessful episodes too
     video: bool = False  # store frames as lossy AV1 video instead of lossless PNG (docs/evaluation.md)
     one_dataset: bool = False  # all tasks in one dataset at root
     workers: int = 1  # worker processes rendering in parallel
-    overwrite: bool = False
+    overwrite: bool = False  # replace an existing dataset (else an interrupted collection resumes)
+    progress: bool = True  # a progress bar (never when the output is not a terminal)
     corpus: bool = False  # build the default pre-training video corpus instead
 
     def validate(self) -> None:
@@ -53,7 +57,8 @@ class DemosConfig:
 SHORTCUTS = (
     Shortcut("--suite", "suite", "suite name"),
     Shortcut("--task", "tasks", "task name (default: the suite's evaluation tasks)", "append"),
-    Shortcut("--root", "root", "dataset folder (default demos/{suite})"),
+    Shortcut("--out", "root", "dataset folder: one dataset per task under it (default demos/{suite})", metavar="ROOT"),
+    Shortcut("--root", "root", "the older name of --out", metavar="ROOT"),
     Shortcut("--profile", "profile", "protocol giving the defaults (configs/suites/{suite}/{profile}.yaml)"),
     Shortcut("--episodes", "episodes", "kept episodes per task", type=int),
     Shortcut("--base-seed", "base_seed", "first episode seed (default: the protocol's demo_base_seed)", type=int),
@@ -64,12 +69,13 @@ SHORTCUTS = (
     Shortcut("--workers", "workers", "worker processes rendering in parallel", type=int),
     Shortcut("--overwrite", "overwrite", "replace an existing dataset", "true"),
     Shortcut("--corpus", "corpus", "build the default pre-training video corpus instead", "true"),
+    Shortcut("--no-progress", "progress", "no progress bar (also off when the output is not a terminal)", "false"),
 )
 
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Collect expert demonstrations (or the default video corpus) into LeRobot datasets."""
-    add_config_arguments(parser, "demos/default", SHORTCUTS, "action_noise=0.1 stop_after_success=10 shadows=true")
+    add_config_arguments(parser, "demos/default", SHORTCUTS, "action_noise=0.1 stop_after_success=10 shadows=true", cls=DemosConfig)
     parser.set_defaults(func=_main)
 
 
@@ -80,7 +86,7 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
         if is_dataset(root) and not cfg.overwrite:
             print(f"{root}: the corpus is already built (overwrite=true rebuilds it)")
             return []
-        summary = build_corpus(root, workers=cfg.workers, overwrite=cfg.overwrite)
+        summary = build_corpus(root, workers=cfg.workers, overwrite=cfg.overwrite, progress=cfg.progress)
         print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"],
                           "seconds": round(summary["collect_seconds"], 1)}))
         return [summary]
@@ -97,7 +103,7 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
             cfg.suite, group, root, num_episodes=cfg.episodes, base_seed=cfg.base_seed,
             cameras=cfg.cameras or None, image_size=cfg.image_size, render=render, action_noise=cfg.action_noise,
             horizon=cfg.horizon, stop_after_success=cfg.stop_after_success, workers=cfg.workers,
-            keep_failed=cfg.keep_failed, profile=cfg.profile, overwrite=cfg.overwrite, video=cfg.video,
+            keep_failed=cfg.keep_failed, profile=cfg.profile, overwrite=cfg.overwrite, video=cfg.video, progress=cfg.progress,
         )
         rates = ", ".join(f"{t}: {v['expert_success_rate']:.2f} ({v['kept']} kept)" for t, v in summary["tasks"].items())
         print(f"{summary['root']}: {summary['episodes']} episodes, {summary['frames']} frames; expert success {rates}")

@@ -23,18 +23,18 @@ log = logging.getLogger("stp.pipeline")
 
 @dataclass
 class PipelineConfig:
-    out: str = "runs/demo"
-    suite: str = "metaworld"
-    task: str = "button-press-topdown"
-    profile: str = "cpu"
-    pretrain_config: str = "pretrain/cpu_stp"
-    pretrain_overrides: list[str] = field(default_factory=list)
-    random_arch: str = "vit_tiny_patch16"
+    out: str = "runs/demo"  # run folder: pretrain/, demos/, bc/, report/
+    suite: str = "metaworld"  # suite of the BC task
+    task: str = "button-press-topdown"  # the one BC task
+    profile: str = "cpu"  # protocol configs/suites/{suite}/{profile}.yaml
+    pretrain_config: str = "pretrain/cpu_stp"  # the pre-training config
+    pretrain_overrides: list[str] = field(default_factory=list)  # its key=value overrides
+    random_arch: str = "vit_tiny_patch16"  # architecture of the random-init floor
     demo_base_seed: int | None = None  # default: the protocol's (far from every evaluation seed)
     protocol_overrides: list[str] = field(default_factory=list)  # SuiteProtocol key=value, for demos and BC
     pretrain_data: list[str] = field(default_factory=list)  # pre-train on these sources instead of the corpus
     seeds: list[int] = field(default_factory=list)  # default: the protocol's
-    workers: int = 2
+    workers: int = 2  # worker processes for demos and rollouts
 
 
 def _stage(number: int, text: str) -> None:
@@ -117,5 +117,5 @@ def register(parser: argparse.ArgumentParser) -> None:
     """The default pipeline: corpus -> tiny STP -> demos -> BC vs random init -> table."""
     from stp.config import add_config_arguments
 
-    add_config_arguments(parser, "pipeline/demo", example="task=drawer-open out=runs/demo2")
+    add_config_arguments(parser, "pipeline/demo", example="task=drawer-open out=runs/demo2", cls=PipelineConfig)
     parser.set_defaults(func=_main)

@@ -25,6 +25,7 @@ from typing import Any
 
 from eval.bc import SHORTCUTS as BC_SHORTCUTS
 from eval.bc import BCConfig, load_protocol, protocol_record, run_bc
+from eval.suites.base import get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args, save_config
 from stp.errors import ConfigError
 from stp.io import read_jsonl
@@ -43,21 +44,21 @@ class SweepEncoder:
 class LocalConfig:
     parallel: int = 1  # jobs running at once on this machine
     threads: int = 0  # torch threads per job (0: torch's default, all cores; set cores / parallel to avoid oversubscription)
-    timeout_min: int = 600
+    timeout_min: int = 600  # per-job time limit, minutes
 
 
 @dataclass
 class SlurmConfig:
     """submitit.SlurmExecutor parameters (sbatch options)."""
 
-    partition: str = ""
+    partition: str = ""  # SLURM partition (--partition)
     time_min: int = 240  # --time, minutes
-    gpus_per_node: int = 1
-    cpus_per_task: int = 10
-    mem_gb: int = 64
-    account: str = ""
-    qos: str = ""
-    constraint: str = ""
+    gpus_per_node: int = 1  # GPUs per job
+    cpus_per_task: int = 10  # CPU cores per job
+    mem_gb: int = 64  # memory per job, GB
+    account: str = ""  # SLURM account (--account), if your cluster needs one
+    qos: str = ""  # SLURM quality of service (--qos)
+    constraint: str = ""  # SLURM node constraint (--constraint), e.g. volta32gb
     array_parallelism: int = 64  # jobs of the array running at once
     setup: tuple[str, ...] = ()  # shell lines before each job, e.g. ["source .venv/bin/activate"]
     additional_parameters: dict[str, str] = field(default_factory=dict)  # other sbatch options, e.g. {exclude: node12}
@@ -67,17 +68,17 @@ class SlurmConfig:
 class SweepConfig:
     """What `stp sweep` runs (configs/sweep/default.yaml + overrides); saved as {out}/sweep.yaml."""
 
-    encoders: list[SweepEncoder]
+    encoders: list[SweepEncoder]  # [{spec (as stp bc --encoder), name, options}]
     demos: str  # as `stp bc --demos`: a LeRobot dataset, or a folder of them per task
-    out: str = "runs/sweep"
-    suite: str = "metaworld"
-    profile: str = "cpu"
-    protocol_overrides: tuple[str, ...] = ()
+    out: str = "runs/sweep"  # sweep folder: runs/, submitit/, report/
+    suite: str = "metaworld"  # metaworld | dmcontrol | kitchen (or a registered suite)
+    profile: str = "cpu"  # protocol configs/suites/{suite}/{profile}.yaml: cpu or gpu
+    protocol_overrides: tuple[str, ...] = ()  # SuiteProtocol key=value for every run
     tasks: tuple[str, ...] = ()  # default: the protocol's
     seeds: tuple[int, ...] = ()  # default: the protocol's
     videos: int = 0  # stp bc's videos: k
     workers: int = 2  # env worker processes per run
-    device: str = "auto"
+    device: str = "auto"  # auto (CUDA if available) | cpu | cuda[:N]
     cache_dir: str = ""  # the shared embedding cache (default $STP_CACHE/embeddings, which jobs inherit)
     executor: str = "local"  # local | slurm
     local: LocalConfig = field(default_factory=LocalConfig)
@@ -108,6 +109,7 @@ def run_configs(config: SweepConfig) -> list[BCConfig]:
                      protocol_overrides=tuple(config.protocol_overrides))
     protocol = load_protocol(first)
     tasks = list(config.tasks or protocol.tasks)
+    get_suite(config.suite).check_tasks(tasks)
     seeds = [int(s) for s in (config.seeds or protocol.seeds)]
     runs = []
     for encoder in config.encoders:
@@ -223,7 +225,7 @@ SHORTCUTS = (  # stp bc's flags for the keys a sweep shares with it, plus its ow
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Run stp bc for every (encoder, task, seed) through submitit (local or SLURM), then stp report."""
-    add_config_arguments(parser, "sweep/default", SHORTCUTS, "executor=slurm slurm.partition=gpu --demos demos/metaworld")
+    add_config_arguments(parser, "sweep/default", SHORTCUTS, "executor=slurm slurm.partition=gpu --demos demos/metaworld", cls=SweepConfig)
     parser.set_defaults(func=_main)
 
 

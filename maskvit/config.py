@@ -8,6 +8,7 @@ clip), so that a profile cannot fail hours in.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from maskvit.decode import SCHEDULES
 from maskvit.metrics import LPIPS_NETS
@@ -92,7 +93,9 @@ class MetricsConfig:
 
 @dataclass
 class MaskViTRunConfig:
-    run_dir: str = "runs/maskvit_cpu"
+    KEY_ALIASES: ClassVar[dict[str, str]] = {"out": "run_dir"}  # `out` is every command's output key
+
+    run_dir: str = "runs/maskvit_cpu"  # every stage's output folder (alias: out)
     frames_from: str = "videos"  # "videos" (random-action sim videos) or "data" (stp.data sources)
     videos: VideoConfig = field(default_factory=VideoConfig)
     held_out_episodes: int = 8  # evaluation videos, seeds after the training ones

@@ -96,9 +96,26 @@ def _as_int_size(size: int | list[int] | tuple[int, ...]) -> int:
     return int(size if isinstance(size, int) else size[0])
 
 
+def resolve_checkpoint_path(path: str | Path) -> Path:
+    """A pre-training run folder or `RUN_DIR/checkpoints/latest` -> its newest checkpoint folder
+    (`checkpoints/step_*` holding model.safetensors); any other path is returned as it is."""
+    path = Path(path).expanduser()
+    if path.name == "latest" and path.parent.name == "checkpoints" and not path.exists():
+        folder = path.parent
+    elif path.is_dir() and not (path / "model.safetensors").exists() and (path / "checkpoints").is_dir():
+        folder = path / "checkpoints"
+    else:
+        return path
+    steps = sorted(f for f in folder.glob("step_*") if (f / "model.safetensors").is_file())
+    if not steps:
+        raise CheckpointError(f"{folder} holds no checkpoint (no step_*/model.safetensors)")
+    return steps[-1]
+
+
 def read_checkpoint(path: str | Path, weights_only: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None]:
-    """(state dict, project config or None for foreign files) of any supported checkpoint file/folder."""
-    path = Path(path)
+    """(state dict, project config or None for foreign files) of any supported checkpoint file/folder
+    (a run folder or RUN_DIR/checkpoints/latest: its newest checkpoint)."""
+    path = resolve_checkpoint_path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
     if path.is_dir():

@@ -29,6 +29,20 @@ def command_help(register) -> str:
     return text.strip().splitlines()[0].replace("`", "").rstrip(". ") if text.strip() else ""
 
 
+def version() -> str:
+    """The installed distribution's version (stp-toolkit), else pyproject.toml's in a source checkout."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as installed
+
+    try:
+        return installed("stp-toolkit")
+    except PackageNotFoundError:
+        import tomllib
+        from pathlib import Path
+
+        return tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())["project"]["version"]
+
+
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     names = sorted(entry_point_names(GROUP))
     parser = argparse.ArgumentParser(
@@ -37,12 +51,13 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         epilog="commands: " + ", ".join(names) + "\n`stp COMMAND --help` for a command's options; --debug shows tracebacks",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"stp {version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="command")
     chosen = [argv[0]] if argv and argv[0] in names else names if not argv or argv[0] in ("-h", "--help") else []
     for name in chosen:
         register = load_entry_point(GROUP, name)
         text = command_help(register)
-        sub = subparsers.add_parser(name, help=text, description=text)
+        sub = subparsers.add_parser(name, help=text, description=text, formatter_class=argparse.RawDescriptionHelpFormatter)
         if name == (argv[0] if argv else None):
             register(sub)
     return parser

@@ -10,10 +10,13 @@ A YAML file may start with `_base_: other.yaml` (relative to itself) to inherit 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib.resources
+import inspect
 import json
 import re
+import sys
 import types
 import typing
 from pathlib import Path
@@ -22,7 +25,7 @@ from typing import Any, Sequence, TypeVar
 import dacite
 import yaml
 
-from stp.errors import ConfigError
+from stp.errors import ConfigError, did_you_mean
 
 T = TypeVar("T")
 
@@ -143,11 +146,25 @@ def unknown_keys(cls: type, data: Any, prefix: str = "") -> list[str]:
     return found
 
 
+def key_paths(cls: type, prefix: str = "") -> list[str]:
+    """Every dotted key of dataclass `cls`, nested dataclasses included (`data.image_size`)."""
+    hints = typing.get_type_hints(cls)
+    paths = []
+    for f in dataclasses.fields(cls):
+        paths.append(prefix + f.name)
+        nested = [h for h in _alternatives(hints[f.name]) if dataclasses.is_dataclass(h)]
+        if nested:
+            paths += key_paths(nested[0], f"{prefix}{f.name}.")
+    return paths
+
+
 def from_dict(cls: type[T], data: dict[str, Any], source: str = "config") -> T:
     """Build a dataclass strictly (unknown keys and wrong types are errors naming the key)."""
     unknown = unknown_keys(cls, data)
     if unknown:
-        raise ConfigError(f"{source}: unknown key(s) {', '.join(unknown)} for {cls.__name__}")
+        known = key_paths(cls)
+        named = ", ".join(f"{key}{did_you_mean(key, known)}" for key in unknown)
+        raise ConfigError(f"{source}: unknown key(s) {named} for {cls.__name__}")
     try:
         return dacite.from_dict(cls, data, config=dacite.Config(strict=True, cast=[tuple, Path]))
     except dacite.UnexpectedDataError as error:
@@ -172,8 +189,10 @@ def load_config(cls: type[T], name: str | Path | None = None, overrides: Sequenc
         path = resolve_config_path(name)
         data = read_yaml(path)
         source = str(path)
+    aliases = getattr(cls, "KEY_ALIASES", {})
+    data = {aliases.get(key, key): value for key, value in data.items()}
     if overrides:
-        data = apply_overrides(data, overrides)
+        data = apply_overrides(data, [_unalias(o, aliases) for o in overrides])
         source += " + overrides"
     config = from_dict(cls, data, source)
     validate = getattr(config, "validate", None)
@@ -183,6 +202,13 @@ def load_config(cls: type[T], name: str | Path | None = None, overrides: Sequenc
         except ValueError as error:
             raise ConfigError(f"{source}: {error}") from None
     return config
+
+
+def _unalias(override: str, aliases: dict[str, str]) -> str:
+    """`out=x` -> `run_dir=x` for a config whose KEY_ALIASES maps the shared name `out` to its own key."""
+    key, sep, rest = override.partition("=")
+    head, dot, tail = key.strip().partition(".")
+    return f"{aliases.get(head, head)}{dot}{tail}{sep}{rest}" if sep else override
 
 
 def to_dict(config: Any) -> dict[str, Any]:
@@ -201,31 +227,109 @@ def save_config(config: Any, path: str | Path) -> None:
 class Shortcut:
     """A flag that stands for one config key: `--task a --task b` is `tasks=[a, b]` (action "append"),
     `--frames 0 60` is `frames=[0, 60]` ("list"), `--keep-failed` is `keep_failed=true` ("true"),
-    `--no-progress` is `progress=false` ("false")."""
+    `--no-progress` is `progress=false` ("false"). Several flags may stand for one key (`--out` and
+    the older `--run-dir`)."""
 
     flag: str
     key: str
     help: str = ""
     action: str = "value"  # value | append | list | true | false
     type: type = str
+    metavar: str | None = None  # default: the key's last part in capitals (`--task TASK`)
 
 
-def add_config_arguments(parser: Any, default: str | None, shortcuts: Sequence[Shortcut] = (), example: str = "") -> None:
-    """`--config` (a YAML under configs/ or a path), the shortcut flags and trailing `key=value` overrides."""
-    parser.add_argument("--config", default=default, help=f"config under configs/ or a YAML path (default {default})")
+def _type_name(hint: Any) -> str:
+    if isinstance(hint, type) and not typing.get_args(hint):
+        return hint.__name__
+    return re.sub(r"\b(?:\w+\.)+(\w+)", r"\1", str(hint)).replace("NoneType", "None")  # stp.data.X -> X
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """One line per field: the comment on the field's line of the dataclass source (`x: int = 1  # what`)."""
+    try:
+        source = inspect.getsource(cls)
+    except (OSError, TypeError):
+        return {}
+    return {m[1]: m[2].strip() for m in re.finditer(r"^\s+(\w+)\s*:[^\n#]*?\s#\s*(.+)$", source, re.M)}
+
+
+def config_keys(cls: type, instance: Any = None, prefix: str = "") -> list[tuple[str, str, Any, str]]:
+    """(dotted key, type, value in `instance` or the default, description) for every key of `cls`."""
+    hints, docs = typing.get_type_hints(cls), field_docs(cls)
+    rows = []
+    for f in dataclasses.fields(cls):
+        value = getattr(instance, f.name) if instance is not None else (
+            f.default if f.default is not dataclasses.MISSING else
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else dataclasses.MISSING)
+        nested = [h for h in _alternatives(hints[f.name]) if dataclasses.is_dataclass(h)]
+        if nested and dataclasses.is_dataclass(value):
+            rows += config_keys(nested[0], value, f"{prefix}{f.name}.")
+        else:
+            rows.append((prefix + f.name, _type_name(hints[f.name]), value, docs.get(f.name, "")))
+    return rows
+
+
+def _shown(value: Any, width: int = 28) -> str:
+    if value is dataclasses.MISSING:
+        return "(required)"
+    text = json.dumps(value, default=str) if not dataclasses.is_dataclass(value) else json.dumps(to_dict(value))
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def _flatten(data: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat = {}
+    for key, value in data.items():
+        if isinstance(value, dict) and value:
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def config_help(cls: type, default: str | None) -> str:
+    """The config keys of a command: key, type, value in the default config, description (for --help)."""
+    instance, origin, given = None, "defaults", {}
+    if default is not None:
+        try:
+            instance, origin = load_config(cls, default), f"configs/{default}.yaml"
+        except ConfigError:  # a config with required keys left to the command line: show what its YAML sets
+            with contextlib.suppress(ConfigError):
+                given, origin = _flatten(read_yaml(resolve_config_path(default))), f"configs/{default}.yaml"
+    rows = [(key, t, given.get(key, value), doc) for key, t, value, doc in config_keys(cls, instance)]
+    width = max(len(key) for key, *_ in rows)
+    kind = max(len(t) for _, t, *_ in rows)
+    lines = [f"config keys (key=value overrides; values of {origin}):"]
+    for key, type_name, value, doc in rows:
+        lines.append(f"  {key:<{width}}  {type_name:<{kind}}  {_shown(value):<28}  {doc}".rstrip())
+    aliases = getattr(cls, "KEY_ALIASES", {})
+    if aliases:
+        lines.append("aliases: " + ", ".join(f"{a} = {k}" for a, k in aliases.items()))
+    return "\n".join(lines)
+
+
+def add_config_arguments(parser: Any, default: str | None, shortcuts: Sequence[Shortcut] = (), example: str = "",
+                         cls: type | None = None) -> None:
+    """`--config` (a YAML under configs/ or a path), `--print-config`, the shortcut flags and trailing
+    `key=value` overrides; with `cls`, --help lists its keys with types, defaults and descriptions."""
+    parser.add_argument("--config", default=default, metavar="NAME|PATH",
+                        help=f"config under configs/ or a YAML path (default {default})")
+    parser.add_argument("--print-config", action="store_true", help="print the resolved config (YAML) and exit")
     for s in shortcuts:
         dest = f"shortcut:{s.key}"
+        metavar = s.metavar or s.key.split(".")[-1].upper()
         if s.action in ("true", "false"):
             parser.add_argument(s.flag, dest=dest, action="store_const", const=s.action == "true", default=None,
                                 help=f"{s.help} (= {s.key}={s.action})")
         elif s.action == "list":
-            parser.add_argument(s.flag, dest=dest, type=s.type, nargs="+", default=None, help=f"{s.help} (= {s.key}=[...])")
+            parser.add_argument(s.flag, dest=dest, type=s.type, nargs="+", default=None, metavar=metavar,
+                                help=f"{s.help} (= {s.key}=[...])")
         else:
             parser.add_argument(s.flag, dest=dest, type=s.type, default=[] if s.action == "append" else None,
-                                action="append" if s.action == "append" else "store",
+                                action="append" if s.action == "append" else "store", metavar=metavar,
                                 help=f"{s.help} (= {s.key}=[...], repeatable)" if s.action == "append" else f"{s.help} (= {s.key}=...)")
     parser.add_argument("overrides", nargs="*", metavar="key=value", help=f"config overrides{', e.g. ' + example if example else ''}")
     parser.set_defaults(config_shortcuts=tuple(shortcuts))
+    if cls is not None:
+        parser.epilog = config_help(cls, default)
 
 
 def _yaml_value(value: Any) -> str:
@@ -235,14 +339,21 @@ def _yaml_value(value: Any) -> str:
 def overrides_from_args(args: Any) -> list[str]:
     """The shortcut flags given as overrides, then the explicit `key=value` ones (which win)."""
     found = []
-    for s in getattr(args, "config_shortcuts", ()):
-        value = getattr(args, f"shortcut:{s.key}")
+    for key in dict.fromkeys(s.key for s in getattr(args, "config_shortcuts", ())):  # flags sharing a key share its dest
+        value = getattr(args, f"shortcut:{key}")
         if value is None or value == []:
             continue
-        found.append(f"{s.key}={_yaml_value(value)}")
+        found.append(f"{key}={_yaml_value(value)}")
     return [*found, *args.overrides]
 
 
-def config_from_args(cls: type[T], args: Any, extra: Sequence[str] = ()) -> T:
-    """`cls` from `--config`, `extra` overrides (a command's own), the shortcut flags and `key=value` overrides."""
-    return load_config(cls, args.config, [*extra, *overrides_from_args(args)])
+def config_from_args(cls: type[T], args: Any, extra: Sequence[str] = (), adjust: Any = None) -> T:
+    """`cls` from `--config`, `extra` overrides (a command's own), the shortcut flags and `key=value` overrides,
+    then `adjust(cfg)` (a command's own flags). With `--print-config`: print it as YAML and exit."""
+    cfg = load_config(cls, args.config, [*extra, *overrides_from_args(args)])
+    if adjust is not None:
+        adjust(cfg)
+    if getattr(args, "print_config", False):
+        sys.stdout.write(yaml.safe_dump(to_dict(cfg), sort_keys=False))
+        raise SystemExit(0)
+    return cfg

@@ -4,6 +4,15 @@
 shows the traceback. Every other exception is a bug and keeps its traceback.
 """
 
+import difflib
+from typing import Iterable
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """` (did you mean 'x'?)` for the closest of `known` (difflib), else the empty string."""
+    close = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
 
 class UserError(ValueError):
     """Bad input from the user: the message names the file / key / value and what was expected."""

@@ -19,7 +19,7 @@ import torch
 import torch.nn as nn
 
 from stp.checkpoint import CheckpointError, infer_vit_arguments, read_checkpoint, resample_pos_embed
-from stp.config import CONFIG_ROOT, ConfigError, Shortcut, add_config_arguments, config_from_args
+from stp.config import CONFIG_ROOT, ConfigError, Shortcut, add_config_arguments, config_from_args, config_help
 from stp.data import SourceConfig, build_dataset
 from stp.data.corpus import default_sources
 from stp.data.lerobot import is_dataset
@@ -120,9 +120,11 @@ def requested_objective(args: argparse.Namespace, cfg: TrainConfig) -> str | Non
 # Commands
 # --------------------------------------------------------------------------------------------
 def _common_arguments(parser: argparse.ArgumentParser, default_config: str | None) -> None:
-    add_config_arguments(parser, default_config, [Shortcut("--run-dir", "run_dir", "output folder"),
-                                                  Shortcut("--no-progress", "progress", "no progress bar", "false")],
-                         "optim.base_lr=3e-4 max_steps=100")
+    add_config_arguments(parser, default_config, [
+        Shortcut("--out", "run_dir", "run folder", metavar="RUN_DIR"),
+        Shortcut("--run-dir", "run_dir", "run folder (the older name of --out)", metavar="RUN_DIR"),
+        Shortcut("--no-progress", "progress", "no progress bar (also off when the output is not a terminal)", "false"),
+    ], "optim.base_lr=3e-4 max_steps=100", cls=TrainConfig)
     parser.add_argument("--data", action="append", default=[], metavar="PATH",
                         help="data source (repeatable; = data.sources): a video folder, a LeRobot dataset root, "
                              "or MANIFEST.csv@FRAME_ROOT for EgoClip frames")
@@ -141,14 +143,27 @@ def source_from_argument(text: str) -> SourceConfig:
 
 
 def _load(args: argparse.Namespace, extra_overrides: list[str]) -> TrainConfig:
-    cfg = config_from_args(TrainConfig, args, extra_overrides)
-    if args.data:
-        cfg.data.sources = [source_from_argument(text) for text in args.data]
-    return cfg
+    def add_data(cfg: TrainConfig) -> None:
+        if args.data:
+            cfg.data.sources = [source_from_argument(text) for text in args.data]
+
+    return config_from_args(TrainConfig, args, extra_overrides, adjust=add_data)
+
+
+def console_logging(cfg: TrainConfig) -> None:
+    """Log lines on stderr: warnings under a progress bar, every INFO line (a line per logged step) without one."""
+    from stp.progress import interactive
+
+    handler = logging.StreamHandler()
+    handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
+    handler.setLevel(logging.WARNING if cfg.progress and interactive() else logging.INFO)
+    logging.getLogger().addHandler(handler)
+    logging.getLogger().setLevel(logging.INFO)
 
 
 def _pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [])
+    console_logging(cfg)
     path = run_training(cfg, resume=args.resume, objective=requested_objective(args, cfg))
     print(f"checkpoint: {path}")
     return 0
@@ -160,6 +175,7 @@ def _post_pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [f"init_from={args.init}"])
     if not args.data and not cfg.data.sources:
         raise ConfigError("post-pretrain needs demonstration datasets: --data PATH (LeRobot demos from `stp demos`)")
+    console_logging(cfg)
     path = run_training(cfg, resume=args.resume, objective=requested_objective(args, cfg))
     print(f"checkpoint: {path}")
     return 0
@@ -179,7 +195,10 @@ def post_pretrain_suites() -> list[str]:
 def register_post_pretrain(parser: argparse.ArgumentParser) -> None:
     """Continue pre-training a checkpoint on task demonstrations."""
     _common_arguments(parser, None)  # default post_pretrain/{suite}_{profile}
-    parser.add_argument("--init", required=True, help="checkpoint to start from (any ViT checkpoint load_encoder accepts)")
-    parser.add_argument("--suite", default="metaworld", choices=post_pretrain_suites())
-    parser.add_argument("--profile", default="cpu", choices=["cpu", "gpu"])
+    parser.epilog = config_help(TrainConfig, "post_pretrain/metaworld_cpu")
+    parser.add_argument("--init", required=True, metavar="CHECKPOINT",
+                        help="checkpoint to start from (any ViT checkpoint load_encoder accepts; a run folder: its latest)")
+    parser.add_argument("--suite", default="metaworld", choices=post_pretrain_suites(),
+                        help="the recipe configs/post_pretrain/{suite}_{profile}.yaml (default metaworld)")
+    parser.add_argument("--profile", default="cpu", choices=["cpu", "gpu"], help="recipe profile (default cpu)")
     parser.set_defaults(func=_post_pretrain)

@@ -22,7 +22,7 @@ import warnings
 from importlib.metadata import entry_points
 from typing import Any, Callable, Iterable, Iterator
 
-from stp.errors import UserError
+from stp.errors import UserError, did_you_mean
 
 
 class RegistryError(UserError, KeyError):
@@ -76,7 +76,8 @@ class Registry:
         if name not in self._items:
             self._discover()
         if name not in self._items:
-            raise RegistryError(f"unknown {self.kind} {name!r}; known: {', '.join(self.names()) or 'none'}")
+            raise RegistryError(f"unknown {self.kind} {name!r}{did_you_mean(name, self.names())}; "
+                                f"known: {', '.join(self.names()) or 'none'}")
         return self._items[name]
 
     def names(self) -> list[str]:
@@ -100,4 +101,5 @@ def entry_point_names(group: str) -> list[str]:
 def load_entry_point(group: str, name: str) -> Callable[..., Any]:
     for point in entry_points(group=group, name=name):
         return point.load()
-    raise RegistryError(f"unknown {group} entry {name!r}; known: {', '.join(entry_point_names(group)) or 'none'}")
+    known = entry_point_names(group)
+    raise RegistryError(f"unknown {group} entry {name!r}{did_you_mean(name, known)}; known: {', '.join(known) or 'none'}")

@@ -195,6 +195,7 @@ class Schedule:
     warmup: int
     peak_lr: float
     min_lr: float
+    requested_warmup: int = 0  # warm-up steps asked for (warmup is clipped to total_steps)
 
     def lr(self, step: int) -> float:
         return learning_rate(step, self.peak_lr, self.min_lr, self.warmup, self.total_steps)
@@ -217,7 +218,8 @@ def make_schedule(cfg: TrainConfig, num_samples: int, world_size: int) -> Schedu
     total_steps = cfg.max_steps or max(1, int(round(cfg.epochs * steps_per_epoch)))
     warmup = cfg.optim.warmup_steps if cfg.optim.warmup_steps is not None else int(cfg.optim.warmup_epochs * steps_per_epoch)
     peak_lr = cfg.optim.lr if cfg.optim.lr is not None else cfg.optim.base_lr * effective_batch / 256
-    return Schedule(accum, effective_batch, steps_per_epoch, total_steps, min(warmup, total_steps), peak_lr, cfg.optim.min_lr)
+    return Schedule(accum, effective_batch, steps_per_epoch, total_steps, min(warmup, total_steps), peak_lr, cfg.optim.min_lr,
+                    warmup)
 
 
 @dataclass
@@ -386,6 +388,10 @@ def train(
         ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     loader = make_loader(dataset, cfg.batch_size, sampler=sampler, num_workers=cfg.data.num_workers)
     loader.generator = torch.Generator().manual_seed(cfg.seed)  # keep the global RNG out of the loader
+    if dist_info.is_main and schedule.requested_warmup > schedule.total_steps:
+        log.warning("the warm-up (%d steps) is longer than the run (%d steps): clipped, so the lr ramps up to its peak "
+                    "%.3g over the whole run and never decays (set optim.warmup_steps below max_steps)",
+                    schedule.requested_warmup, schedule.total_steps, schedule.peak_lr)
     if dist_info.is_main:
         log.info(
             "training %s: %d steps (%d per epoch), effective batch %d (%d x %d processes x %d accumulation), "

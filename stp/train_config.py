@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from stp.data import DataConfig
 from stp.precision import AMP_CHOICES
@@ -19,33 +19,35 @@ class ModelConfig:
 class OptimConfig:
     base_lr: float = 1.5e-4  # lr = base_lr * effective_batch_size / 256
     lr: float | None = None  # absolute peak lr (overrides base_lr)
-    min_lr: float = 0.0
-    weight_decay: float = 0.05
-    betas: tuple[float, float] = (0.9, 0.95)
-    warmup_epochs: float = 5.0
+    min_lr: float = 0.0  # floor of the cosine decay
+    weight_decay: float = 0.05  # AdamW decay (not on biases, norms, tokens, position embeddings)
+    betas: tuple[float, float] = (0.9, 0.95)  # AdamW betas (MAE's)
+    warmup_epochs: float = 5.0  # linear warm-up length in epochs
     warmup_steps: int | None = None  # overrides warmup_epochs
-    clip_grad: float | None = None
+    clip_grad: float | None = None  # max gradient norm (None: no clipping)
 
 
 @dataclass
 class TrainConfig:
+    KEY_ALIASES: ClassVar[dict[str, str]] = {"out": "run_dir"}  # `out` is every command's output key
+
     model: ModelConfig = field(default_factory=ModelConfig)
     data: DataConfig = field(default_factory=DataConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     batch_size: int = 64  # per process and micro-step
     effective_batch_size: int | None = None  # if set, accumulation = effective / (batch_size * world size)
-    accum_iter: int = 1
-    epochs: float = 1.0
+    accum_iter: int = 1  # micro-steps per optimizer step (ignored when effective_batch_size is set)
+    epochs: float = 1.0  # passes over the data (fractions allowed) unless max_steps is set
     max_steps: int | None = None  # optimizer steps; overrides epochs
     amp: str = "auto"  # auto (bf16 on CUDA and on CPUs with AMX / AVX512-BF16, else fp32) | bf16 | fp16 | none
-    seed: int = 0
-    run_dir: str = "runs/pretrain"
+    seed: int = 0  # initial weights, sampling, masks and augmentation (a rerun is bit-exact)
+    run_dir: str = "runs/pretrain"  # the run folder: config, logs, metrics, TensorBoard, previews, checkpoints (alias: out)
     init_from: str | None = None  # start from a checkpoint (post-pre-training)
-    checkpoint_every: int = 500
-    keep_last: int = 2
-    log_every: int = 10
-    preview_every: int = 500
-    deterministic: bool = False
+    checkpoint_every: int = 500  # steps between checkpoints (the last step always writes one)
+    keep_last: int = 2  # checkpoints kept in run_dir/checkpoints
+    log_every: int = 10  # steps between metrics.jsonl / TensorBoard records
+    preview_every: int = 500  # steps between reconstruction previews (previews/*.png, TensorBoard images)
+    deterministic: bool = False  # torch deterministic algorithms (slower; warn-only where none exists)
     threads: int | None = None  # intra-op threads of the main process (default: torch's)
     progress: bool = True  # a progress bar (never when the output is not a terminal)
 

@@ -4,6 +4,7 @@ mistake as one `error:` line (a traceback only with --debug / STP_DEBUG=1)."""
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -95,3 +96,99 @@ def test_flags_are_shortcuts_for_config_keys(tmp_path):
     assert flags == keys and flags.tasks == ("reach", "hammer") and flags.name == "123" and not flags.progress
     explicit = config_from_args(BCConfig, parser.parse_args(["--encoder", "a", "--demos", "d", "--workers", "3", "workers=1"]))
     assert explicit.workers == 1  # key=value wins over the flag
+
+
+# --------------------------------------------------------------------------------------------
+# A CLI that explains itself: metavars, config keys in --help, --print-config, did you mean, `out`
+# --------------------------------------------------------------------------------------------
+CONFIG_COMMANDS = ("pretrain", "post-pretrain", "bc", "demos", "experts", "attention", "sweep", "demo")
+
+
+def run_main(capsys, *argv: str) -> tuple[int, str, str]:
+    """`stp ARGV` in this process: (exit status, stdout, stderr); --help / --print-config exit 0."""
+    try:
+        code = main(list(argv))
+    except SystemExit as exit_:
+        code = exit_.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_help_lists_config_keys_with_types_defaults_and_descriptions(capsys):
+    for command in CONFIG_COMMANDS:
+        code, out, _ = run_main(capsys, command, "--help")
+        assert code == 0 and "config keys" in out and "SHORTCUT:" not in out, command
+    _, out, _ = run_main(capsys, "pretrain", "--help")
+    assert "--out RUN_DIR" in out and "--config NAME|PATH" in out and "--print-config" in out
+    lines = {line.split()[0]: line for line in out.splitlines() if line.startswith("  ") and not line.lstrip().startswith("-")}
+    # key, type, the value in the default config (configs/pretrain/cpu_stp.yaml), the field's description
+    assert lines["max_steps"].split()[1:5] == ["int", "|", "None", "400"] and "optimizer steps" in lines["max_steps"]
+    assert "float" in lines["optim.base_lr"] and "0.0015" in lines["optim.base_lr"] and "base_lr *" in lines["optim.base_lr"]
+    _, out, _ = run_main(capsys, "bc", "--help")
+    assert "(required)" in out.split("config keys")[1].splitlines()[1] and "--encoder ENCODER" in out
+
+
+def test_print_config_prints_the_resolved_config_and_exits(capsys, tmp_path):
+    import yaml
+
+    code, out, _ = run_main(capsys, "pretrain", "--print-config", "--data", str(tmp_path), "--out", str(tmp_path / "run"),
+                            "max_steps=7", "optim.base_lr=1e-3")
+    cfg = yaml.safe_load(out)
+    assert code == 0 and cfg["max_steps"] == 7 and cfg["optim"]["base_lr"] == 1e-3 and cfg["run_dir"] == str(tmp_path / "run")
+    assert cfg["data"]["sources"] == [{"kind": "videos", "path": str(tmp_path), "manifest": None, "camera_keys": [],
+                                       "repo_id": None, "fps": None, "verify_files": True}]
+    assert not (tmp_path / "run").exists()  # nothing ran
+    code, out, _ = run_main(capsys, "bc", "--print-config", "--encoder", "random:vit_tiny_patch16", "--demos", "d", "--task", "reach")
+    assert code == 0 and yaml.safe_load(out)["tasks"] == ["reach"]
+
+
+def test_out_is_every_commands_output_key_and_the_old_names_still_work(capsys, tmp_path):
+    import yaml
+
+    for argv, key in [(("pretrain", "out=a"), "run_dir"), (("pretrain", "--run-dir", "a"), "run_dir"),
+                      (("demos", "--out", "a"), "root"), (("demos", "root=a"), "root"), (("experts", "out=a"), "json"),
+                      (("experts", "--json", "a"), "json"), (("bc", "--out", "a", "--encoder", "e", "--demos", "d"), "out"),
+                      (("attention", "--out", "a", "--encoder", "e", "--task", "reach"), "out"), (("demo", "out=a"), "out")]:
+        code, out, err = run_main(capsys, argv[0], "--print-config", *argv[1:])
+        assert code == 0 and yaml.safe_load(out)[key] == "a", (argv, err)
+
+
+def test_did_you_mean_for_keys_tasks_and_suites(capsys, tmp_path):
+    code, _, err = run_main(capsys, "pretrain", "--print-config", "max_step=3", "optim.base_lrr=1")
+    assert code == 2 and "max_step (did you mean 'max_steps'?)" in err and "optim.base_lrr (did you mean 'optim.base_lr'?)" in err
+    code, _, err = run_main(capsys, "demos", "--task", "hamer", "--out", str(tmp_path / "d"), "--episodes", "1")
+    assert code == 2 and "'hamer' (did you mean 'hammer'?)" in err and not (tmp_path / "d").exists()
+    code, _, err = run_main(capsys, "bc", "--encoder", "random:vit_tiny_patch16", "--demos", str(tmp_path), "--suite", "metawold",
+                            "--out", str(tmp_path / "bc"))
+    assert code == 2 and "'metawold' (did you mean 'metaworld'?)" in err
+    # tasks are checked before the run folder or the encoder exists
+    code, _, err = run_main(capsys, "bc", "--encoder", str(tmp_path / "missing.pth"), "--demos", str(tmp_path), "--task",
+                            "drawer-opne", "--out", str(tmp_path / "bc"))
+    assert code == 2 and "did you mean 'drawer-open'?" in err and not (tmp_path / "bc").exists()
+
+
+def test_version(capsys):
+    code, out, _ = run_main(capsys, "--version")
+    assert code == 0 and out.strip() == f"stp {tomllib.loads((ROOT / 'pyproject.toml').read_text())['project']['version']}"
+
+
+def test_encoder_takes_a_run_folder_and_checkpoints_latest(tmp_path):
+    from stp import load_encoder
+    from stp.checkpoint import save_checkpoint
+    from stp.models import create_model
+
+    run = tmp_path / "run"
+    for step in (1, 2):
+        model = create_model("vit_tiny_patch16", img_size=32, depth=1)
+        torch.nn.init.constant_(model.cls_token, float(step))
+        save_checkpoint(run / "checkpoints" / f"step_{step:08d}", model, objective="vit", step=step)
+    for spec in (run, run / "checkpoints" / "latest"):
+        encoder = load_encoder(str(spec))
+        assert float(encoder.backbone.cls_token.flatten()[0]) == 2.0, spec
+
+
+def test_progress_bars_are_off_when_the_output_is_not_a_terminal():
+    from stp.progress import bar
+
+    assert bar(range(3)).disable  # pytest captures stdout / stderr: not a terminal
+    assert bar(range(3), progress=False).disable

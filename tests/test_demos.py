@@ -291,3 +291,13 @@ def test_episode_loop_gives_a_goal_image():
         assert frames["action"].shape[0] == info["length"] and not frames["success"][:-1].any() and frames["success"][-1]
         assert last.images["top_cap2"].shape == (SIZE, SIZE, 3)
         assert not np.array_equal(last.images["top_cap2"], frames["image.top_cap2"][-1])  # one step later
+
+
+def test_first_use_announces_the_corpus_build_with_its_path_and_time(tmp_path, monkeypatch, capsys):
+    real = corpus.build_corpus  # the real build, at a tiny size
+    monkeypatch.setattr(corpus, "build_corpus", lambda root, workers: real(root, tasks=["reach"], episodes=1, horizon=8,
+                                                                            image_size=SIZE, workers=1, progress=False))
+    root = tmp_path / "corpus"
+    assert corpus.ensure_corpus(root) == root.resolve()
+    err = capsys.readouterr().err
+    assert f"building the default pre-training corpus in {root.resolve()}" in err and "min on 2 CPU cores" in err

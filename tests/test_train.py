@@ -264,3 +264,12 @@ def test_mae_profiles_crop_scale():
     assert load_config(TrainConfig, "pretrain/gpu_stp").data.augment.scale == (0.8, 1.0)
     cpu = yaml.safe_load((CONFIG_ROOT / "pretrain" / "cpu_mae.yaml").read_text())
     assert cpu["data"]["augment"]["scale"] == [0.8, 1.0]
+
+
+def test_a_warm_up_longer_than_the_run_is_clipped_with_a_warning(video_folder, tmp_path, caplog):
+    cfg = make_config(video_folder, tmp_path / "run", "mae", max_steps=2, log_every=1)  # warmup_steps 3
+    with caplog.at_level("WARNING", logger="stp.train"):
+        run_training(cfg)
+    assert any("warm-up (3 steps) is longer than the run (2 steps)" in r.getMessage() for r in caplog.records)
+    lrs = [record["lr"] for record in read_metrics(tmp_path / "run")]
+    assert lrs[0] < lrs[-1] == pytest.approx(1e-3)  # a ramp over the whole run, no cosine decay

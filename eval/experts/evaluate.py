@@ -12,7 +12,7 @@ import argparse
 import json
 import logging
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
@@ -45,6 +45,7 @@ def evaluate_experts(
     from stp.progress import bar as progress_bar
 
     suite = get_suite(suite_name)
+    suite.check_tasks(tasks or ())
     protocol = suite.protocol(profile)
     tasks = list(suite.evaluation_tasks if tasks is None else tasks)
     horizon = protocol.horizon if horizon is None else int(horizon)
@@ -113,18 +114,21 @@ def markdown_table(records: list[dict[str, Any]]) -> str:
 class ExpertsConfig:
     """What `stp experts` measures (configs/experts/evaluate.yaml + overrides)."""
 
-    suite: str = "metaworld"
+    KEY_ALIASES: ClassVar[dict[str, str]] = {"out": "json"}  # `out` is every command's output key
+
+    suite: str = "metaworld"  # metaworld | dmcontrol | kitchen (or a registered suite)
     tasks: tuple[str, ...] = ()  # default: the suite's evaluation tasks
     episodes: int = 50  # seeds per task
-    base_seed: int = 0
+    base_seed: int = 0  # seeds base_seed, +1, ...
     profile: str = "cpu"  # the protocol giving the horizon and metric
-    horizon: int | None = None
+    horizon: int | None = None  # steps per episode at most (default: the protocol's)
     cameras: tuple[str, ...] = ()  # render these cameras too (none: the experts' own cost)
-    image_size: int = 112
-    shadows: bool = False
-    action_noise: float = 0.0
+    image_size: int = 112  # render size of `cameras`
+    shadows: bool = False  # render shadows
+    action_noise: float = 0.0  # std of Gaussian noise added to the expert actions
     workers: int = 1  # episode worker processes (eval.collect.run_episodes)
-    json: str = ""  # write the records here
+    json: str = ""  # write the records to this JSON file (alias: out)
+    progress: bool = True  # a progress bar (never when the output is not a terminal)
 
 
 SHORTCUTS = (
@@ -135,13 +139,15 @@ SHORTCUTS = (
     Shortcut("--profile", "profile", "protocol giving the horizon and metric"),
     Shortcut("--camera", "cameras", "render this camera too", "append"),
     Shortcut("--workers", "workers", "episode worker processes", type=int),
-    Shortcut("--json", "json", "write the records to this file"),
+    Shortcut("--out", "json", "write the records to this JSON file", metavar="FILE"),
+    Shortcut("--json", "json", "the older name of --out", metavar="FILE"),
+    Shortcut("--no-progress", "progress", "no progress bar (also off when the output is not a terminal)", "false"),
 )
 
 
 def register(parser: argparse.ArgumentParser) -> None:
     """Measure the experts of a suite (success / return, time)."""
-    add_config_arguments(parser, "experts/evaluate", SHORTCUTS, "horizon=500 action_noise=0.1 shadows=true")
+    add_config_arguments(parser, "experts/evaluate", SHORTCUTS, "horizon=500 action_noise=0.1 shadows=true", cls=ExpertsConfig)
     parser.set_defaults(func=_main)
 
 
@@ -151,7 +157,7 @@ def _main(args: argparse.Namespace) -> int:
     records = evaluate_experts(
         cfg.suite, list(cfg.tasks) or None, episodes=cfg.episodes, base_seed=cfg.base_seed, horizon=cfg.horizon,
         profile=cfg.profile, cameras=cfg.cameras, image_size=cfg.image_size, render=RenderConfig(shadows=cfg.shadows),
-        action_noise=cfg.action_noise, workers=cfg.workers,
+        action_noise=cfg.action_noise, workers=cfg.workers, progress=cfg.progress,
     )
     print(markdown_table(records))
     if cfg.json:

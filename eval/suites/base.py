@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from stp.errors import ConfigError, did_you_mean
 from stp.registry import Registry
 
 
@@ -336,6 +337,14 @@ class Suite(abc.ABC):
     @abc.abstractmethod
     def available_tasks(self) -> tuple[str, ...]:
         """Every task name `make_env` accepts."""
+
+    def check_tasks(self, tasks: Any) -> None:
+        """A ConfigError naming each unknown task and the closest known name, before any work starts."""
+        known = self.available_tasks()
+        unknown = [t for t in ([tasks] if isinstance(tasks, str) else tasks) if t not in known]
+        if unknown:
+            named = ", ".join(f"{t!r}{did_you_mean(t, known)}" for t in unknown)
+            raise ConfigError(f"unknown {self.name} task(s) {named}; expected some of {', '.join(sorted(known))}")
 
     @abc.abstractmethod
     def make_env(

@@ -40,17 +40,17 @@ class SourceConfig:
 
 @dataclass
 class AugmentConfig:
-    enabled: bool = True
+    enabled: bool = True  # RandomResizedCrop + flip on the training frames (the same crop for every frame of a sample)
     scale: tuple[float, float] = (0.8, 1.0)  # RandomResizedCrop area fraction (STP release: 0.8-1)
-    ratio: tuple[float, float] = (3 / 4, 4 / 3)
+    ratio: tuple[float, float] = (3 / 4, 4 / 3)  # RandomResizedCrop aspect-ratio range
     hflip: float = 0.5  # probability of a horizontal flip
     interpolation: str = "bicubic"  # the release uses bicubic (interpolation=3); or "bilinear"
 
 
 @dataclass
 class DataConfig:
-    sources: list[SourceConfig] = field(default_factory=list)
-    image_size: int = 224
+    sources: list[SourceConfig] = field(default_factory=list)  # [{kind: videos|egoclip|lerobot, path: ...}]; `--data PATH` fills it; empty: the default corpus
+    image_size: int = 224  # square training resolution (px)
     num_frames: int = 2  # STP 2, MAE 1, MaskViT 16
     frame_interval: int = 16  # frames between consecutive sampled frames (STP: 16; post-pre-training: 4)
     interval_range: tuple[int, int] | None = None  # draw the interval per sample from [low, high] instead
@@ -59,10 +59,10 @@ class DataConfig:
     frames_per_sample: int = 0  # 0: one sample per clip per epoch (EgoClip); N: a clip of n frames gives n // N
     with_actions: bool = False  # return each frame's action (LeRobot sources with `action`)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    mean: tuple[float, float, float] = IMAGENET_MEAN
-    std: tuple[float, float, float] = IMAGENET_STD
+    mean: tuple[float, float, float] = IMAGENET_MEAN  # normalisation mean (ImageNet)
+    std: tuple[float, float, float] = IMAGENET_STD  # normalisation std (ImageNet)
     max_unreadable_fraction: float = 0.1  # stop at start when more of a source's clips than this are unreadable
-    num_workers: int = 4
+    num_workers: int = 4  # DataLoader worker processes (0: load in the main process)
     cache_dir: str | None = None  # video frame-count index (default $STP_CACHE/index, see stp.io.cache_root)
 
     def validate(self, require_sources: bool = True) -> None:

@@ -47,10 +47,16 @@ def write_dataset(
 
     root = Path(root)
     shutil.rmtree(root, ignore_errors=True)  # a write killed half-way starts over
-    dataset = LeRobotDataset.create(
-        repo_id=f"local/{name}", fps=fps, features=features, root=root,
-        use_videos=any(f["dtype"] == "video" for f in features.values()), image_writer_threads=2,
-    )
+    use_videos = any(f["dtype"] == "video" for f in features.values())
+    codec_log = logging.getLogger("lerobot.configs.video")  # "Using video codec ..." even when frames are PNGs
+    level = codec_log.level
+    if not use_videos:
+        codec_log.setLevel(logging.WARNING)
+    try:
+        dataset = LeRobotDataset.create(repo_id=f"local/{name}", fps=fps, features=features, root=root,
+                                        use_videos=use_videos, image_writer_threads=2)
+    finally:
+        codec_log.setLevel(level)
     frames = 0
     try:
         for episode in episodes:

@@ -72,7 +72,11 @@ def load_encoder(spec: str | Path, **options: Any) -> Encoder:
     Options go to the format's `load`; the ViT formats take image_size, num_heads, mean, std and
     weights_only (see stp.checkpoint.encoder_from_state).
     """
+    from stp.checkpoint import resolve_checkpoint_path
+
     fmt, path = split_spec(spec)
+    if fmt is None or fmt.name == "project":
+        path = resolve_checkpoint_path(path)  # a run folder, or RUN_DIR/checkpoints/latest: its newest checkpoint
     if fmt is None:
         fmt = detect_format(path)
     return fmt.load(path, **options)
