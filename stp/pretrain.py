@@ -161,12 +161,27 @@ def console_logging(cfg: TrainConfig) -> None:
     logging.getLogger().setLevel(logging.INFO)
 
 
+def train_or_launch(cfg: TrainConfig, resume: bool, objective: str | None) -> int:
+    """Train here, or submit through submitit (`launch.executor`, stp/launch.py): wait for a local job,
+    return after submitting a SLURM one."""
+    console_logging(cfg)
+    if cfg.launch.executor == "none":
+        print(f"checkpoint: {run_training(cfg, resume=resume, objective=objective)}")
+        return 0
+    from stp.launch import submit
+
+    job = submit(cfg, resume, objective)
+    if cfg.launch.executor == "slurm":
+        print(f"submitted SLURM job {job.job_id} ({cfg.launch.nodes} x {cfg.launch.gpus_per_node} GPUs); "
+              f"logs in {job.paths.folder}, checkpoints in {Path(cfg.run_dir) / 'checkpoints'}")
+        return 0
+    print(f"checkpoint: {job.results()[0]}")  # every task returns the same folder; rank 0 wrote it
+    return 0
+
+
 def _pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [])
-    console_logging(cfg)
-    path = run_training(cfg, resume=args.resume, objective=requested_objective(args, cfg))
-    print(f"checkpoint: {path}")
-    return 0
+    return train_or_launch(cfg, args.resume, requested_objective(args, cfg))
 
 
 def _post_pretrain(args: argparse.Namespace) -> int:
@@ -175,10 +190,7 @@ def _post_pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [f"init_from={args.init}"])
     if not args.data and not cfg.data.sources:
         raise ConfigError("post-pretrain needs demonstration datasets: --data PATH (LeRobot demos from `stp demos`)")
-    console_logging(cfg)
-    path = run_training(cfg, resume=args.resume, objective=requested_objective(args, cfg))
-    print(f"checkpoint: {path}")
-    return 0
+    return train_or_launch(cfg, args.resume, requested_objective(args, cfg))
 
 
 def register_pretrain(parser: argparse.ArgumentParser) -> None:

@@ -28,6 +28,36 @@ class OptimConfig:
 
 
 @dataclass
+class LaunchConfig:
+    """Where the run executes (stp/launch.py): here, or as a submitit job (MAE's submitit_pretrain.py pattern)."""
+
+    executor: str = "none"  # none: this process (or torchrun's) | local: submitit processes on this machine | slurm
+    nodes: int = 1  # SLURM nodes
+    gpus_per_node: int = 1  # processes per node, one per GPU (local on a CPU: that many gloo processes)
+    partition: str = ""  # SLURM partition (required for slurm)
+    time_min: int = 4320  # job time limit, minutes; at the limit (or on preemption) the job requeues and resumes
+    cpus_per_task: int = 10  # CPU cores per process (data-loader workers)
+    mem_gb: int = 0  # memory per node, GB (0: 40 per GPU, MAE's)
+    account: str = ""  # SLURM account (--account), if the cluster needs one
+    qos: str = ""  # SLURM quality of service (--qos)
+    constraint: str = ""  # SLURM node constraint (--constraint), e.g. volta32gb
+    max_requeues: int = 10  # timeouts after which the job is not requeued again (preemptions do not count)
+    setup: tuple[str, ...] = ()  # shell lines before the job, e.g. ["source /path/to/.venv/bin/activate"]
+    additional_parameters: dict[str, str] = field(default_factory=dict)  # other sbatch options, e.g. {exclude: node12}
+
+    def validate(self) -> None:
+        if self.executor not in ("none", "local", "slurm"):
+            raise ValueError(f"launch.executor must be none, local or slurm, got {self.executor!r}")
+        if self.executor == "slurm" and not self.partition:
+            raise ValueError("launch.partition is required with launch.executor=slurm")
+        if self.executor == "local" and self.nodes != 1:
+            raise ValueError(f"launch.nodes must be 1 with launch.executor=local, got {self.nodes}")
+        for key in ("nodes", "gpus_per_node", "time_min", "cpus_per_task"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"launch.{key} must be >= 1, got {getattr(self, key)}")
+
+
+@dataclass
 class TrainConfig:
     KEY_ALIASES: ClassVar[dict[str, str]] = {"out": "run_dir"}  # `out` is every command's output key
 
@@ -50,6 +80,7 @@ class TrainConfig:
     deterministic: bool = False  # torch deterministic algorithms (slower; warn-only where none exists)
     threads: int | None = None  # intra-op threads of the main process (default: torch's)
     progress: bool = True  # a progress bar (never when the output is not a terminal)
+    launch: LaunchConfig = field(default_factory=LaunchConfig)  # run here, or through submitit (local / SLURM)
 
     def validate(self) -> None:
         if self.amp not in AMP_CHOICES:
@@ -60,3 +91,4 @@ class TrainConfig:
         if self.max_steps is None and self.epochs <= 0:
             raise ValueError("give epochs > 0 or max_steps")
         self.data.validate(require_sources=False)  # sources may come from the command line or the default corpus
+        self.launch.validate()
