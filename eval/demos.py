@@ -48,6 +48,7 @@ class DemosConfig:
     overwrite: bool = False  # replace an existing dataset (else an interrupted collection resumes)
     progress: bool = True  # a progress bar (never when the output is not a terminal)
     corpus: bool = False  # build the default pre-training video corpus instead
+    protocol_overrides: tuple[str, ...] = ()  # SuiteProtocol key=value of the profile, e.g. demo_min_fraction=0.9
 
     def validate(self) -> None:
         if self.workers < 1:
@@ -70,6 +71,7 @@ SHORTCUTS = (
     Shortcut("--overwrite", "overwrite", "replace an existing dataset", "true"),
     Shortcut("--corpus", "corpus", "build the default pre-training video corpus instead", "true"),
     Shortcut("--no-progress", "progress", "no progress bar (also off when the output is not a terminal)", "false"),
+    Shortcut("--set", "protocol_overrides", "protocol override KEY=VALUE (as stp bc's), e.g. --set expert_returns.reacher-hard=200", "append"),
 )
 
 
@@ -91,6 +93,12 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
                           "seconds": round(summary["collect_seconds"], 1)}))
         return [summary]
     suite = get_suite(cfg.suite)
+    protocol = None
+    if cfg.protocol_overrides:
+        from eval.suites.base import SuiteProtocol
+        from stp.config import load_config
+
+        protocol = load_config(SuiteProtocol, f"suites/{cfg.suite}/{cfg.profile}", list(cfg.protocol_overrides))
     tasks = list(cfg.tasks) or list(suite.evaluation_tasks)
     base = Path(cfg.root) if cfg.root else Path("demos") / cfg.suite
     groups = [(tasks, base)] if cfg.one_dataset or cfg.root and len(tasks) == 1 else [([t], base / t) for t in tasks]
@@ -104,6 +112,7 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
             cameras=cfg.cameras or None, image_size=cfg.image_size, render=render, action_noise=cfg.action_noise,
             horizon=cfg.horizon, stop_after_success=cfg.stop_after_success, workers=cfg.workers,
             keep_failed=cfg.keep_failed, profile=cfg.profile, overwrite=cfg.overwrite, video=cfg.video, progress=cfg.progress,
+            protocol=protocol,
         )
         rates = ", ".join(f"{t}: {v['expert_success_rate']:.2f} ({v['kept']} kept)" for t, v in summary["tasks"].items())
         print(f"{summary['root']}: {summary['episodes']} episodes, {summary['frames']} frames; expert success {rates}")

@@ -19,3 +19,4 @@ one_dataset: false
 workers: 1
 overwrite: false
 corpus: false             # build the default pre-training corpus instead
+protocol_overrides: []  # SuiteProtocol key=value, e.g. [demo_min_fraction=0.9, "expert_returns.reacher-hard=200"]

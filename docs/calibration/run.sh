@@ -1,0 +1,56 @@
+#!/bin/bash
+# The calibration measurements of docs/evaluation.md ("Calibration"): the state and blind control rows of
+# `stp bc` per task, then the gate (`stp calibrate`). Records land in docs/calibration/; work files in
+# runs/calibration/. State and blind need no frames of the rollouts (none are rendered) and read no demo
+# frames, so the demos are rendered at 16 px (`--set image_size=16`): what the controls see is the same.
+# Usage: docs/calibration/run.sh [dmcontrol] [metaworld] [kitchen]   (each part resumes where it stopped)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+export PYTHONPATH=$PWD MUJOCO_GL=egl PYOPENGL_PLATFORM=egl HF_HUB_OFFLINE=1 OMP_NUM_THREADS=1
+PY=${PY:-/work/main/.venv/bin/python}
+STP="nice -n 10 $PY -m stp.cli"
+RUNS=runs/calibration
+DOCS=docs/calibration
+mkdir -p $RUNS $DOCS
+
+bc_controls() {  # suite task demos "overrides..."
+  local suite=$1 task=$2 demos=$3; shift 3
+  for row in state blind; do
+    $STP bc --encoder $row --suite $suite --task $task --demos $demos --out $RUNS/bc/$suite/$row \
+      --workers 1 --no-progress "$@"
+    cp $RUNS/bc/$suite/$row/results.jsonl $DOCS/bc_${suite}_${row}.jsonl
+  done
+}
+
+parts=("$@")
+[ ${#parts[@]} -gt 0 ] || parts=(dmcontrol metaworld kitchen)
+for part in "${parts[@]}"; do
+case $part in
+dmcontrol)
+  # 250-step episodes; the planner expert's return over them on 8 seeds of its own; demos kept at >= 90% of it.
+  for task in reacher-hard walker-walk; do
+    json=$DOCS/experts_dmcontrol_$task.json
+    [ -f $json ] || $STP experts --suite dmcontrol --task $task --episodes 8 --base-seed 300000 horizon=250 --json $json
+    ret=$($PY -c "import json; print(json.load(open('$json'))[0]['return_mean'])")
+    sets=(--set horizon=250 --set score=expert --set "expert_returns.$task=$ret" --set demo_min_fraction=0.9
+          --set demo_expert=planner)
+    $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol/$task --episodes 30 --image-size 16 \
+      --horizon 250 "${sets[@]}"
+    bc_controls dmcontrol $task $RUNS/demos/dmcontrol "${sets[@]}" --set image_size=16 --set num_demos=25 \
+      --set episodes=10 --set bc_eval_every=100
+  done ;;
+metaworld)
+  for task in button-press-topdown hammer assembly; do
+    $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld/$task --episodes 30 --image-size 16
+    bc_controls metaworld $task $RUNS/demos/metaworld --set image_size=16 --set num_demos=25 --set episodes=10 \
+      --set bc_eval_every=100
+  done ;;
+kitchen)
+  for task in slide-cabinet microwave; do
+    $STP demos --suite kitchen --task $task --root $RUNS/demos/kitchen/$task --episodes 30 --image-size 16
+    bc_controls kitchen $task $RUNS/demos/kitchen --set image_size=16 --set num_demos=25 --set episodes=10 \
+      --set bc_epochs=480 --set bc_eval_every=480 --set bc_batch_size=32
+  done ;;
+esac
+done
+$PY -m eval.calibration $DOCS/bc_*.jsonl --out $DOCS/gate.md --json $DOCS/gate.json
