@@ -37,7 +37,7 @@ import torch.nn.functional as F
 
 import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
-from eval.policy import make_policy
+from eval.policy import action_error, make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
 from eval.suites.base import SUITES, SuiteProtocol, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
@@ -437,8 +437,6 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
                                      record_episodes=record_videos)
             summary = summarize(episodes, protocol.metric)
             if heldout is not None and not config.finetune:
-                from eval.probe import action_error
-
                 held = heldout.inputs(cameras, protocol.history_window, protocol.use_proprio)
                 errors.setdefault(epoch, []).append(action_error(policy, held, heldout.actions))
             if protocol.metric == "score":  # the protocol's score: return / 10, or % of the expert's return

@@ -86,3 +86,13 @@ def make_policy(name: str, input_dim: int, action_dim: int, small_init: str = ""
         raise ValueError(f"unknown policy {name!r}; expected one of {sorted(POLICIES)}")
     spec = POLICIES[name]
     return BatchNormMLP(input_dim, action_dim, spec.hidden, spec.nonlinearity, small_init=small_init or spec.small_init)
+
+
+def action_error(policy: nn.Module, inputs: torch.Tensor, actions: torch.Tensor) -> float:
+    """MSE of the policy's actions over the actions' variance (mean over dimensions of both): 1.0 is no
+    better than the mean action (the held-out demo action error of `stp bc` and `stp probe`)."""
+    policy.eval()
+    with torch.inference_mode():
+        device = next(policy.parameters()).device
+        mse = torch.mean((policy(inputs.to(device)).cpu() - actions) ** 2)
+    return float(mse / actions.var(0, unbiased=False).mean().clamp_min(1e-12))

@@ -86,20 +86,11 @@ def split_episodes(demos: DemoData, heldout: int) -> tuple[DemoData, DemoData]:
     return demos.select(train), demos.select(~train)
 
 
-def action_error(policy: torch.nn.Module, inputs: torch.Tensor, actions: torch.Tensor) -> float:
-    """MSE of the policy's actions over the actions' variance (mean over dimensions of both)."""
-    policy.eval()
-    with torch.inference_mode():
-        device = next(policy.parameters()).device
-        mse = torch.mean((policy(inputs.to(device)).cpu() - actions) ** 2)
-    return float(mse / actions.var(0, unbiased=False).mean().clamp_min(1e-12))
-
-
 def heldout_action_error(train: DemoData, heldout: DemoData, cameras: Sequence[str], protocol: SuiteProtocol,
                          seed: int = 0) -> float:
     """Train the protocol's BC policy on `train` (as `stp bc` does) and return its action error on `heldout`."""
     from eval.bc import train_bc
-    from eval.policy import make_policy
+    from eval.policy import action_error, make_policy
 
     torch.manual_seed(seed)
     inputs = train.inputs(cameras, protocol.history_window, protocol.use_proprio)

@@ -35,7 +35,7 @@ def test_maskvit_registers_itself_through_entry_points():
                                             "timm-model", "r3m", "vc1", "mvp", "python"}
     assert OBJECTIVES.get("maskvit").constructor is MaskViT and not OBJECTIVES.get("maskvit").vit_named
     assert objective_of(create_model("mae_vit_tiny_patch16", img_size=32, depth=1, decoder_depth=1)) == "mae"
-    with pytest.raises(ValueError, match=r"expected \[mae_\|stp_\]vit_"):
+    with pytest.raises(ValueError, match=r"expected \[mae_\|stp_\|state_\]vit_"):
         create_model("maskvit_vit_tiny_patch16")  # MaskViT has its own config, not a ViT name
 
 

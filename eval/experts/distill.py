@@ -176,11 +176,11 @@ def _episode(env, planners: list, seed: int, horizon: int, driver: StateMLP | No
 def distill(config: DistillConfig, out: Path) -> dict[str, Any]:
     """Run the DAgger rounds, write the MLP and its summary to `out`; returns the summary."""
     from eval.experts.planner import PlanningExpert, load_experts_config
-    from eval.suites.dmcontrol import DMControlEnv
+    from eval.suites.base import get_suite
 
     start = time.perf_counter()
     experts = load_experts_config()
-    env = DMControlEnv(config.task, cameras=(), image_size=0)
+    env = get_suite("dmcontrol").make_env(config.task, cameras=(), image_size=0)
     planners = [PlanningExpert(env, config=experts.task(config.task), nthread=1) for _ in range(config.label_seeds)]
     states, labels, rounds = [], [], []
     model = None

@@ -58,6 +58,7 @@ class DataConfig:
     alpha: float = 0.3  # released rule: span factor for clips of <= 60 frames
     frames_per_sample: int = 0  # 0: one sample per clip per epoch (EgoClip); N: a clip of n frames gives n // N
     with_actions: bool = False  # return each frame's action (LeRobot sources with `action`)
+    with_states: bool = False  # return each frame's standardised privileged state (LeRobot observation.environment_state)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     mean: tuple[float, float, float] = IMAGENET_MEAN  # normalisation mean (ImageNet)
     std: tuple[float, float, float] = IMAGENET_STD  # normalisation std (ImageNet)
@@ -134,6 +135,7 @@ def build_dataset(cfg: DataConfig, seed: int) -> ClipDataset:
         alpha=cfg.alpha,
         frames_per_sample=cfg.frames_per_sample,
         with_actions=cfg.with_actions,
+        with_states=cfg.with_states,
         seed=seed,
         max_unreadable_fraction=cfg.max_unreadable_fraction,
     )

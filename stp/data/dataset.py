@@ -79,6 +79,7 @@ class ClipDataset(torch.utils.data.Dataset):
         alpha: float = 0.3,
         frames_per_sample: int = 0,
         with_actions: bool = False,
+        with_states: bool = False,
         seed: int = 0,
         max_unreadable_fraction: float = 0.1,
         max_retries: int = 10,
@@ -105,6 +106,7 @@ class ClipDataset(torch.utils.data.Dataset):
         self.alpha = alpha
         self.frames_per_sample = frames_per_sample
         self.with_actions = with_actions
+        self.with_states = with_states
         self.seed = seed
         self.max_retries = max_retries
         self.transform = ClipTransform(image_size, augment, tuple(scale), tuple(ratio), hflip, interpolation, tuple(mean), tuple(std))
@@ -115,6 +117,10 @@ class ClipDataset(torch.utils.data.Dataset):
             lacking = [s.name for s in self.sources if not s.has_actions]
             if lacking:
                 raise DataError(f"ClipDataset: with_actions=True but these sources have no actions: {lacking}")
+        if with_states:
+            lacking = [s.name for s in self.sources if not s.has_states]
+            if lacking:
+                raise DataError(f"ClipDataset: with_states=True but these sources have no privileged state: {lacking}")
 
         # Which clips are long enough; then the unreadable-fraction check, per source.
         min_length = self.min_clip_length
@@ -222,6 +228,7 @@ class ClipDataset(torch.utils.data.Dataset):
                 if len({f.shape for f in frames}) != 1 or frames[0].ndim != 3 or frames[0].shape[2] != 3:
                     raise DataError(f"frames of unequal or non-RGB shapes {[f.shape for f in frames]}")
                 actions = source.read_actions(clip, positions) if self.with_actions else None
+                states = source.read_states(clip, positions) if self.with_states else None
             except Exception as error:  # noqa: BLE001 - any read failure: replace the sample, count it
                 self.replaced += 1
                 if self.replaced <= 20 or self.replaced % 100 == 0:
@@ -233,6 +240,8 @@ class ClipDataset(torch.utils.data.Dataset):
             sample = {"frames": self.transform(stacked, box, flip), "replaced": torch.tensor(attempt, dtype=torch.int64)}
             if actions is not None:
                 sample["actions"] = torch.from_numpy(actions)
+            if states is not None:
+                sample["states"] = torch.from_numpy(states)
             return sample
         raise DataError(
             f"ClipDataset: sample {index} and {self.max_retries} replacements could not be read "

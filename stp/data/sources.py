@@ -85,6 +85,11 @@ class FrameSource:
     def read_actions(self, clip: Clip, indices: Sequence[int]) -> np.ndarray:
         raise DataError(f"{self.name}: this source has no actions")
 
+    has_states = False
+
+    def read_states(self, clip: Clip, indices: Sequence[int]) -> np.ndarray:
+        raise DataError(f"{self.name}: this source has no privileged state (observation.environment_state)")
+
     @property
     def num_seen(self) -> int:
         """Clips found, readable or not (the denominator of the unreadable fraction)."""
@@ -326,6 +331,9 @@ class EgoClipSource(FrameSource):
 # ---------------------------------------------------------------------------------------------
 
 
+STATE_KEY = "observation.environment_state"
+
+
 class LeRobotSource(FrameSource):
     """Every episode x camera of a local LeRobot v3.0 dataset is a clip; `camera_keys` picks
     cameras (`observation.images.*`; empty: all). Videos decode with PyAV; image features are
@@ -354,6 +362,7 @@ class LeRobotSource(FrameSource):
         self.camera_keys = list(camera_keys) or available
         self.video_keys = set(meta.video_keys)
         self.has_actions = "action" in meta.features
+        self.has_states = STATE_KEY in meta.features
         self.clips = []
         for ep in range(meta.total_episodes):
             episode = meta.episodes[ep]
@@ -406,6 +415,17 @@ class LeRobotSource(FrameSource):
         _, _, first_row = clip.ref
         actions = self._column("action", [first_row + int(i) for i in indices])
         return np.asarray(actions, dtype=np.float32).reshape(len(indices), -1)
+
+    def read_states(self, clip: Clip, indices: Sequence[int]) -> np.ndarray:
+        """The frames' privileged state, standardised by the dataset's statistics (meta/stats.json), so
+        every dimension weighs the same in a regression loss (the positive-control objective)."""
+        if not self.has_states:
+            raise DataError(f"lerobot source {self.name!r}: the dataset has no `{STATE_KEY}` feature")
+        _, _, first_row = clip.ref
+        states = np.asarray(self._column(STATE_KEY, [first_row + int(i) for i in indices]), dtype=np.float32)
+        stats = self.dataset.meta.stats[STATE_KEY]
+        mean, std = np.asarray(stats["mean"], np.float32), np.asarray(stats["std"], np.float32)
+        return ((states.reshape(len(indices), -1) - mean) / np.maximum(std, 1e-6)).astype(np.float32)
 
 
 def _progress(items: list, desc: str, min_count: int):

@@ -24,6 +24,7 @@ import torch
 import torch.nn as nn
 
 from stp.models.mae import MaskedAutoencoderViT
+from stp.models.state import StateRegressionViT
 from stp.models.stp import STPViT
 from stp.models.vit import VIT_SIZES, VisionTransformer
 from stp.registry import Registry
@@ -115,6 +116,7 @@ def adapt_stp(state: dict[str, torch.Tensor], kwargs: dict[str, Any]) -> dict[st
 register_objective(Objective("vit", VisionTransformer))
 register_objective(Objective("mae", MaskedAutoencoderViT, paper_decoder, adapt_mae))
 register_objective(Objective("stp", STPViT, paper_decoder, adapt_stp))
+register_objective(Objective("state", StateRegressionViT))  # the evaluation's positive control (stp/models/state.py)
 
 
 # --------------------------------------------------------------------------------------------
