@@ -14,10 +14,18 @@ K = 1024, as in the paper's BAIR setting, on a narrow model that fits a CPU (--d
    before it (weights, gradients, optimizer state and the relative-position index caches, all
    built by a warm-up step first). On CUDA torch.cuda.max_memory_allocated; on CPU the peak
    resident set of a fresh child process (Linux VmHWM, reset through /proc/self/clear_refs after
-   the warm-up) minus its resident set before the step. Table 2b's GB are whole-training memory;
-   `state_mb` adds the model state (fp32 weights, gradients and AdamW's two moments: 16 bytes per
-   parameter) to give the comparable total.
-All variants run in the same invocation; ratios are printed.
+   the warm-up) minus its resident set before the step, in a child started with
+   MALLOC_MMAP_THRESHOLD_=131072: every allocation of 128 KiB or more is its own mmap, returned to
+   the system when freed, so the resident set before the step is what is live and the peak is the
+   step's own (with glibc's default dynamic threshold, memory the warm-up freed stays in the heap
+   and is reused unseen: repeated runs gave ratios from 0.64 to 4.54). That setting makes a step
+   ~2x slower (page faults), so the time comes from another fresh child with the defaults. Table 2b's GB are whole-training
+   memory; `state_mb` adds the model state (fp32 weights, gradients and AdamW's two moments: 16
+   bytes per parameter) to give the comparable total.
+   Each variant runs in `--runs` fresh processes (variants interleaved, so the machine's load hits
+   them alike); each figure is the median over the runs, with the min and max.
+All variants run in the same invocation; ratios (of the medians) are printed. `--table RECORDS.json`
+prints the markdown table of a `--json` record (what docs/maskvit.md shows).
 
     .venv/bin/python benchmarks/maskvit_speed.py              # CPU defaults
     .venv/bin/python benchmarks/maskvit_speed.py --device cuda --dim 768 --depth 6
@@ -28,7 +36,9 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import re
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -41,6 +51,7 @@ from maskvit.decode import autoregressive_decode, iterative_decode  # noqa: E402
 from maskvit.model import MaskViT, MaskViTConfig  # noqa: E402
 
 T, GRID, K = 16, 16, 1024
+MMAP_THRESHOLD = 131072  # bytes: glibc serves allocations from here up by mmap (and munmap on free)
 
 
 def build(attention: str, dim: int, depth: int, heads: int, device: str, grad_checkpointing: bool = False) -> MaskViT:
@@ -91,8 +102,12 @@ VARIANTS = {"window": ("window", False), "window_checkpointed": ("window", True)
             "full_checkpointed": ("full", True)}
 
 
-def train_step(variant: str, args, repeats: int) -> tuple[float, int, int]:
-    """(seconds per step, peak bytes of one step over what is live before it, model-state bytes) of forward + backward + AdamW."""
+def train_step(variant: str, args, repeats: int, memory: bool = True) -> tuple[float, int, int]:
+    """(seconds per step, peak bytes of one step over what is live before it, model-state bytes) of forward + backward + AdamW.
+
+    After a warm-up step, `repeats` timed steps, then (with `memory`) one step whose peak is measured. On CPU the
+    peak is only trustworthy in a process started with MALLOC_MMAP_THRESHOLD_ (measure_in_child), whose steps
+    are ~2x slower through page faults: there the timing is not used."""
     attention, checkpointed = VARIANTS[variant]
     model = build(attention, args.dim, args.depth, args.heads, args.device, checkpointed)
     batch = {"tokens": torch.randint(0, K, (args.batch, T, GRID, GRID), device=args.device)}
@@ -106,44 +121,110 @@ def train_step(variant: str, args, repeats: int) -> tuple[float, int, int]:
 
     step()  # warm-up: gradients, optimizer state and the relative-position index caches exist from here on
     sync(args.device)
-    if args.device == "cuda":
-        torch.cuda.reset_peak_memory_stats()
-        base = torch.cuda.memory_allocated()
-    else:
-        Path("/proc/self/clear_refs").write_text("5")  # resets VmHWM to the current resident set
-        base = resident_bytes("VmRSS")
     t0 = time.perf_counter()
     for _ in range(repeats):
         step()
     sync(args.device)
-    seconds = (time.perf_counter() - t0) / repeats
-    peak = (torch.cuda.max_memory_allocated() if args.device == "cuda" else resident_bytes("VmHWM")) - base
+    seconds = (time.perf_counter() - t0) / max(repeats, 1)
+    peak = 0
+    if memory and args.device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+        base = torch.cuda.memory_allocated()
+        step()
+        peak = torch.cuda.max_memory_allocated() - base
+    elif memory:
+        Path("/proc/self/clear_refs").write_text("5")  # resets VmHWM to the current resident set
+        base = resident_bytes("VmRSS")
+        step()
+        peak = resident_bytes("VmHWM") - base
     return seconds, peak, 16 * sum(p.numel() for p in model.parameters())
 
 
-def _child(variant: str, args, queue) -> None:
+def _child(variant: str, args, repeats: int, memory: bool, queue) -> None:
     torch.set_num_threads(args.threads)
-    queue.put(train_step(variant, args, args.repeats))
+    queue.put(train_step(variant, args, repeats, memory))
+
+
+def in_child(variant: str, args, repeats: int, memory: bool, environment: dict[str, str]) -> tuple[float, int, int]:
+    """train_step in a fresh spawned process started with `environment` added: nothing of another run stays resident."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    previous = {key: os.environ.get(key) for key in environment}
+    os.environ.update(environment)  # the child's glibc reads MALLOC_MMAP_THRESHOLD_ when it starts
+    try:
+        proc = ctx.Process(target=_child, args=(variant, args, repeats, memory, queue))
+        proc.start()
+    finally:
+        for key, value in previous.items():
+            if value is None:
+                del os.environ[key]
+            else:
+                os.environ[key] = value
+    result = queue.get()
+    proc.join()
+    return result
+
+
+def measure_in_child(variant: str, args) -> tuple[float, int, int]:
+    """(seconds per step from a child with the allocator's defaults, peak bytes from a child whose glibc maps every
+    allocation >= 128 KiB on its own and unmaps it when freed, model-state bytes)."""
+    seconds = float("nan")
+    if not args.memory_only:
+        seconds, _, _ = in_child(variant, args, args.repeats, False, {})
+    _, peak, state = in_child(variant, args, 0, True, {"MALLOC_MMAP_THRESHOLD_": str(MMAP_THRESHOLD)})
+    return seconds, peak, state
+
+
+def summary(values: list[float]) -> dict | None:
+    """Median, min, max and the values of repeated runs (None where they were not measured: NaN)."""
+    if any(v != v for v in values):
+        return None
+    return {"median": statistics.median(values), "min": min(values), "max": max(values), "runs": values}
 
 
 def attention_variants(args) -> dict:
+    runs: dict[str, list[tuple[float, int, int]]] = {v: [] for v in args.variants}
+    for run in range(args.runs):
+        for variant in args.variants:  # interleaved: run r of every variant, then run r + 1
+            runs[variant].append(train_step(variant, args, args.repeats) if args.device == "cuda" else measure_in_child(variant, args))
+            seconds, peak, _ = runs[variant][-1]
+            print(f"  run {run + 1}/{args.runs} {variant:18s} {seconds:7.2f} s  {peak / 2**20:7.0f} MB", flush=True)
     results = {}
-    for variant in args.variants:
-        if args.device == "cuda":
-            seconds, peak, state = train_step(variant, args, args.repeats)
-        else:  # a fresh process per variant: nothing of another variant stays resident
-            ctx = mp.get_context("spawn")
-            queue = ctx.Queue()
-            proc = ctx.Process(target=_child, args=(variant, args, queue))
-            proc.start()
-            seconds, peak, state = queue.get()
-            proc.join()
-        results[variant] = {"step_s": seconds, "peak_mb": peak / 2**20, "state_mb": state / 2**20, "total_mb": (peak + state) / 2**20}
+    for variant, measured in runs.items():
+        state = measured[0][2] / 2**20
+        results[variant] = {"step_s": summary([m[0] for m in measured]), "peak_mb": summary([m[1] / 2**20 for m in measured]),
+                            "state_mb": state, "total_mb": summary([m[1] / 2**20 + state for m in measured])}
     for variant in [v for v in ("window_checkpointed", "full", "full_checkpointed") if v in results and "window" in results]:
-        for key in ("peak", "total"):
-            results[f"{key}_ratio_{variant}_over_window"] = results[variant][f"{key}_mb"] / max(results["window"][f"{key}_mb"], 1e-9)
-        results[f"time_ratio_{variant}_over_window"] = results[variant]["step_s"] / results["window"]["step_s"]
+        for key, field in (("peak", "peak_mb"), ("total", "total_mb"), ("time", "step_s")):
+            if results[variant][field] is None:
+                continue
+            results[f"{key}_ratio_{variant}_over_window"] = results[variant][field]["median"] / max(results["window"][field]["median"], 1e-9)
     return results
+
+
+LABELS = {"window": "windowed (1x16x16 + 16x4x4)", "window_checkpointed": "windowed, gradient checkpointing",
+          "full": "full attention", "full_checkpointed": "full attention, gradient checkpointing"}
+
+
+def markdown_table(record: dict) -> str:
+    """The docs' table of one --json record: medians [min, max] over the runs."""
+    args, att = record["args"], record["attention"]
+
+    def cell(s: dict | None, unit: str, digits: int) -> str:
+        if s is None:
+            return "not timed"
+        return f"{s['median']:.{digits}f} {unit} [{s['min']:.{digits}f}, {s['max']:.{digits}f}]"
+
+    lines = [f"| training step, batch {args['batch']}, {args['dim']} dim, {args['depth']} blocks ({args['runs']} runs: median [min, max]) "
+             "| step time | step peak | + model state | total |", "|---|---|---|---|---|"]
+    for variant in args["variants"]:
+        r = att[variant]
+        lines.append(f"| {LABELS[variant]} | {cell(r['step_s'], 's', 2)} | {cell(r['peak_mb'], 'MB', 0)} | {r['state_mb']:.0f} MB "
+                     f"| {cell(r['total_mb'], 'MB', 0)} |")
+    ratios = [f"{v} / window: step peak {att[f'peak_ratio_{v}_over_window']:.2f}x, total {att[f'total_ratio_{v}_over_window']:.2f}x"
+              + (f", time {att[f'time_ratio_{v}_over_window']:.2f}x" if f"time_ratio_{v}_over_window" in att else "") for v in ("window_checkpointed", "full", "full_checkpointed")
+              if f"peak_ratio_{v}_over_window" in att]
+    return "\n".join(lines + [""] + [f"- {r}" for r in ratios])
 
 
 def main() -> None:
@@ -159,9 +240,15 @@ def main() -> None:
     parser.add_argument("--skip-decoding", action="store_true", help="only the training-step comparison")
     parser.add_argument("--variants", nargs="+", default=["window", "full", "full_checkpointed"], choices=list(VARIANTS),
                         help="training-step variants to measure")
+    parser.add_argument("--memory-only", action="store_true", help="CPU: no timing child (half the steps); times are NaN")
+    parser.add_argument("--runs", type=int, default=3, help="fresh processes per variant; figures are their median")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", default=None, help="also write the results here")
+    parser.add_argument("--table", default=None, metavar="RECORDS.json", help="print the markdown table of a --json record and exit")
     args = parser.parse_args()
+    if args.table:
+        print(markdown_table(json.loads(Path(args.table).read_text())))
+        return
     torch.set_num_threads(args.threads)
     print(f"MaskViT benchmark: {T} frames x {GRID}x{GRID} tokens, 1 context frame, K={K}, dim {args.dim}, "
           f"depth {args.depth} blocks, {args.heads} heads, device {args.device}, {args.threads} thread(s)")
@@ -173,18 +260,33 @@ def main() -> None:
               f"(extrapolated from {dec['autoregressive_passes_timed']} timed passes)")
         print(f"  forward-pass ratio {dec['pass_ratio']:.0f}x (paper: 160x), wall-clock ratio {dec['wall_ratio']:.0f}x")
     att = attention_variants(args)
-    print(f"training step (batch {args.batch}): time, peak memory over the live state before the step, + model state = total")
+    print(f"training step (batch {args.batch}), median [min, max] of {args.runs} runs: time, peak memory over the live state "
+          "before the step, + model state = total")
     for variant in args.variants:
         r = att[variant]
-        print(f"  {variant:18s} {r['step_s']:7.2f} s  {r['peak_mb']:7.0f} MB + {r['state_mb']:6.0f} MB = {r['total_mb']:7.0f} MB")
+        timed = r["step_s"] or {"median": float("nan"), "min": float("nan"), "max": float("nan")}
+        print(f"  {variant:18s} {timed['median']:7.2f} s [{timed['min']:.2f}, {timed['max']:.2f}]  "
+              f"{r['peak_mb']['median']:7.0f} MB [{r['peak_mb']['min']:.0f}, {r['peak_mb']['max']:.0f}] + {r['state_mb']:6.0f} MB "
+              f"= {r['total_mb']['median']:7.0f} MB")
     for variant in ("window_checkpointed", "full_checkpointed", "full"):
-        if f"time_ratio_{variant}_over_window" in att:
+        if f"peak_ratio_{variant}_over_window" in att:
             print(f"  {variant} / window: step peak {att[f'peak_ratio_{variant}_over_window']:.2f}x, total "
-                  f"{att[f'total_ratio_{variant}_over_window']:.2f}x, time {att[f'time_ratio_{variant}_over_window']:.2f}x")
+                  f"{att[f'total_ratio_{variant}_over_window']:.2f}x, time {att.get(f'time_ratio_{variant}_over_window', float('nan')):.2f}x")
     print("  (paper, Table 2b, BAIR at 768 dim, full attention with gradient checkpointing / 16x4x4 windows: "
           "16.4 / 7.0 GB = 2.34x, 40.3 / 12.5 h = 3.2x)")
     if args.json:
-        Path(args.json).write_text(json.dumps({"args": vars(args), "decoding": dec, "attention": att}, indent=2))
+        import platform
+        machine = {"cpu": _cpu_name(), "cpus": os.cpu_count(), "torch": torch.__version__, "python": platform.python_version(),
+                   "load_average_end": os.getloadavg()[0], "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                   "memory_method": f"VmHWM - VmRSS of a fresh child's step, MALLOC_MMAP_THRESHOLD_={MMAP_THRESHOLD}; time from a child with the defaults"}
+        Path(args.json).write_text(json.dumps({"args": vars(args), "machine": machine, "decoding": dec, "attention": att}, indent=2) + "\n")
+
+
+def _cpu_name() -> str:
+    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
+        if line.startswith("model name"):
+            return line.split(":", 1)[1].strip()
+    return "unknown"
 
 
 if __name__ == "__main__":

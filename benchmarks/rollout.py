@@ -8,6 +8,12 @@ reference: one env in this process, shadows and reflections on (the reference's 
            MSAA and the rest the model's own), one encoder call per camera per step (batch of 1),
            history fusion and policy per step: the CortexBench / R3M evaluation loop (timed after
            an untimed reset, encoder call, policy call and step, as the toolkit's loop is warmed).
+reference, toolkit render: the same loop, fp32 too, with the toolkit's render settings
+           (RenderConfig()). reference-toolkit-render / reference is the render factor, toolkit /
+           reference-toolkit-render the loop factor (worker pool, batching, workers encoding); their
+           product is toolkit / reference. The embedding change the render setting causes: cosine of
+           the encoder's [CLS] between the two settings' frames of the same states (each seed's reset
+           and 4 states 5 random-action steps apart), against what 5 control steps change.
 limit:     one process per CPU, each stepping one env with uniform random actions and rendering its
            cameras with the toolkit's render settings (RenderConfig()), no encoder, no policy: what
            the cores can simulate and render (env start-up excluded).
@@ -19,8 +25,9 @@ work limit: what the cores can do when every step must also be encoded: a step's
            ceil(episodes / workers) envs x cameras, measured here), spread over the cores.
 main encodes: the same pool with the encoder in the main process (two alternating groups), as the
            loop was before the workers encoded.
-Ratios: toolkit / reference (target >= 10x), toolkit / limit (target >= 70%), toolkit / work
-limit (the work the limit leaves out: the encoder is not free) and toolkit / main encodes. An env
+Ratios: toolkit / reference (target >= 10x) split into the render factor and the loop factor,
+toolkit / limit, toolkit / work limit (target >= 85%; the work the limit leaves out: the encoder is
+not free) and toolkit / main encodes. An env
 lives in one worker, so with E episodes on W workers the busiest holds ceil(E / W) envs and the
 toolkit can reach at most E / (W ceil(E / W)) of the work limit (5 episodes on 2 workers: 83%).
 """
@@ -76,6 +83,40 @@ def reference_loop(encoder, policy, spec: EnvSpec, seeds, steps: int, k: int, us
     finally:
         env.close()
     return done_steps, time.perf_counter() - start
+
+
+def embedding_change(encoder, a: EnvSpec, b: EnvSpec, seeds, states: int = 5, gap: int = 5) -> tuple[float, float]:
+    """(1 - mean cos between the [CLS] of `a`'s and `b`'s frames of the same states, 1 - mean cos between
+    `a`'s frames `gap` control steps apart): what the render setting changes, and the scale of 5 steps."""
+    suite = get_suite(a.suite)
+    env_a = suite.make_env(a.task, cameras=a.cameras, image_size=a.image_size, render=a.render)
+    env_b = suite.make_env(b.task, cameras=b.cameras, image_size=b.image_size, render=b.render)
+    frames_a, frames_b = [], []
+    try:
+        for seed in seeds[:2]:
+            rng = np.random.default_rng(seed)
+            for env in (env_a, env_b):
+                np.random.seed(seed)
+                env.reset(seed)
+            for state in range(states):
+                if state:
+                    for _ in range(gap):
+                        action = rng.uniform(env_a.action_low, env_a.action_high)
+                        env_a.step(action)
+                        env_b.step(action)
+                frames_a.append(np.stack([env_a.render()[c] for c in a.cameras]))
+                frames_b.append(np.stack([env_b.render()[c] for c in b.cameras]))
+    finally:
+        env_a.close()
+        env_b.close()
+    with torch.inference_mode():
+        ea = encoder(encoder.preprocess(np.concatenate(frames_a))).float().reshape(len(frames_a), len(a.cameras), -1)
+        eb = encoder(encoder.preprocess(np.concatenate(frames_b))).float().reshape(len(frames_b), len(b.cameras), -1)
+    cos = torch.nn.functional.cosine_similarity
+    change = 1 - cos(ea, eb, dim=-1).mean().item()
+    per_seed = ea.reshape(-1, states, len(a.cameras), ea.shape[-1])
+    steps = 1 - cos(per_seed[:, 1:], per_seed[:, :-1], dim=-1).mean().item()
+    return change, steps
 
 
 def _limit_worker(spec: EnvSpec, steps: int, seed: int, ready, go, out) -> None:
@@ -147,6 +188,7 @@ def main() -> None:
     parser.add_argument("--reference-steps", type=int, default=50, help="env steps of the reference loop")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="env processes (limit and toolkit)")
     parser.add_argument("--limit-steps", type=int, default=400, help="env steps per process of the limit loop (at least)")
+    parser.add_argument("--episodes", type=int, default=None, help="episodes at once in the toolkit loop (default: the protocol's)")
     parser.add_argument("--amp", default="auto", help="the toolkit loop's encoder precision (stp bc's default: auto); the reference runs fp32")
     args = parser.parse_args()
     from stp.formats.random_init import random_encoder
@@ -158,12 +200,13 @@ def main() -> None:
     encoder = random_encoder("vit_tiny_patch16", 112)
     print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start; torch {torch.__version__}, "
           f"1 thread; encoder {encoder.name} at {encoder.image_size} px (D={encoder.embed_dim}); reference fp32, toolkit {toolkit_precision}")
+    summary = []
     for suite in args.suites:
         protocol = get_suite(suite).protocol("cpu")
         task, cameras, k = TASKS[suite], tuple(protocol.cameras), protocol.history_window
         reference = EnvSpec(suite, task, cameras, protocol.image_size, replace(BASELINE_RENDER, shadows=True, reflections=True))
         ours = EnvSpec(suite, task, cameras, protocol.image_size, RenderConfig())
-        seeds = episode_seeds(100, protocol.episodes)
+        seeds = episode_seeds(100, args.episodes or protocol.episodes)
         with get_suite(suite).make_env(task, cameras=(), image_size=protocol.image_size) as env:
             action_dim = env.action_dim
             proprio_dim = len(env.reset(100).proprio) if protocol.use_proprio else 0
@@ -175,6 +218,12 @@ def main() -> None:
         ref_steps, ref_seconds = reference_loop(encoder, policy, reference, seeds, args.reference_steps, k, protocol.use_proprio)
         ref_rate = ref_steps / ref_seconds
         print(f"  reference (1 env, shadows on, 1 encoder call/step) : {ref_rate:7.1f} steps/s  ({ref_steps} steps, {ref_seconds:.1f} s)")
+        ref2_steps, ref2_seconds = reference_loop(encoder, policy, ours, seeds, args.reference_steps, k, protocol.use_proprio)
+        ref2_rate = ref2_steps / ref2_seconds
+        change, step_change = embedding_change(encoder, reference, ours, seeds)
+        print(f"  reference, toolkit render (1 env, {ours.render_version.split()[0]}, 1 encoder call/step): {ref2_rate:7.1f} steps/s  "
+              f"({ref2_steps} steps, {ref2_seconds:.1f} s)  render factor {ref2_rate / ref_rate:.2f}x; "
+              f"embedding change 1 - cos {change:.2e} (5 control steps: {step_change:.2e}, share {100 * change / step_change:.0f}%)")
         total = len(seeds) * args.horizon
         lim_steps, lim_seconds = limit_loop(ours, max(args.limit_steps, -(-total // args.workers)), args.workers)
         lim_rate = lim_steps / lim_seconds
@@ -193,10 +242,17 @@ def main() -> None:
         rate = steps / seconds
         balance = len(seeds) / (args.workers * busiest)
         print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
-              f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference, "
+              f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference "
+              f"(render factor {ref2_rate / ref_rate:.2f}x x loop factor {rate / ref2_rate:.2f}x), "
               f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit "
               f"(at most {100 * balance:.0f}% with {busiest} of {len(seeds)} envs in the busiest worker), "
               f"{rate / main_rate:.2f}x main-process encoding")
+        summary.append(f"{suite} {task}: reference {ref_rate:.1f}; reference, toolkit render {ref2_rate:.1f} (render factor "
+                       f"{ref2_rate / ref_rate:.2f}x, 1 - cos {change:.1e} = {100 * change / step_change:.0f}% of 5 steps'); "
+                       f"limit {lim_rate:.1f}; work limit {work_rate:.1f} ({len(cameras)} x {1000 * per_frame:.2f} ms/frame at batch {batch}); "
+                       f"main encodes {main_rate:.1f}; toolkit {rate:.1f} steps/s: loop factor {rate / ref2_rate:.2f}x, "
+                       f"{rate / ref_rate:.1f}x the reference, {100 * rate / work_rate:.0f}% of the work limit (at most {100 * balance:.0f}%)")
+    print("\nsummary (steps/s):", *summary, sep="\n")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end")
 
 
