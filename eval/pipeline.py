@@ -13,9 +13,10 @@ so an interrupted `make demo` continues where it stopped. Configured by configs/
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 log = logging.getLogger("stp.pipeline")
@@ -37,6 +38,48 @@ class PipelineConfig:
     workers: int = 2  # worker processes for demos and rollouts
 
 
+EXPECTED = "pipeline/demo_expected.json"  # the documented tables per precision (README.md quotes them)
+# Settings that change the printed table; the documented tables are for their defaults (out does not matter).
+_TABLE_SETTINGS = tuple(f.name for f in fields(PipelineConfig) if f.name != "out")
+
+
+def demo_means(records: list[dict], task: str) -> dict[str, dict[str, float]]:
+    """{encoder name: {"best", "last"}}: success at the last step, mean over the runs (seeds) of the max over a
+    run's evaluations and of its final one (every run has the same episodes, so this is the mean over episodes)."""
+    runs: dict[tuple[str, int], dict[int, dict]] = {}
+    for record in records:
+        if record.get("task") == task:
+            runs.setdefault((record["encoder"]["name"], record["seed"]), {})[record["epoch"]] = record  # a rerun's wins
+    values: dict[str, dict[str, list[float]]] = {}
+    for (name, _), evaluations in sorted(runs.items()):
+        final = evaluations[max(evaluations)]
+        if not final.get("final"):
+            continue
+        cell = values.setdefault(name, {"best": [], "last": []})
+        cell["best"].append(max(r["value"] for r in evaluations.values()))
+        cell["last"].append(final["value"])
+    return {name: {key: sum(v) / len(v) for key, v in cell.items()} for name, cell in values.items()}
+
+
+def compare_with_documented(means: dict[str, dict[str, float]], precision: str, expected: dict) -> tuple[bool, str]:
+    """(whether the demo's means equal the documented table's for `precision`, a line saying so)."""
+    table = expected["tables"].get(precision)
+    if table is None:
+        return False, f"no documented table for precision {precision} (documented: {', '.join(expected['tables'])})"
+    ours = {name: {key: f"{value:.1f}" for key, value in cell.items()} for name, cell in means.items()}
+    if "stp-tiny" in means and "random-init" in means:
+        ours["paired"] = {key: f"{means['stp-tiny'][key] - means['random-init'][key]:+.1f}" for key in ("best", "last")}
+    documented = {**table["rows"], "paired": table["paired"]}
+    differences = [f"{name} {key} {ours.get(name, {}).get(key, 'missing')} (documented {cell.split()[0]})"
+                   for name, cells in documented.items() for key, cell in cells.items()
+                   if ours.get(name, {}).get(key) != cell.split()[0]]
+    source = f"the documented {precision} table ({table['date']}, {table['machine']})"
+    if differences:
+        return False, f"differs from {source}: {'; '.join(differences)}"
+    summary = ", ".join(f"{name} {cells['best']} / {cells['last']}" for name, cells in ours.items())
+    return True, f"matches {source} (best / last means): {summary}"
+
+
 def _stage(number: int, text: str) -> None:
     print(f"\n[{number}/5] {text}", flush=True)
 
@@ -49,6 +92,7 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     from stp.config import load_config
     from stp.data import SourceConfig
     from stp.data.lerobot import is_dataset
+    from stp.io import read_jsonl
     from stp.pretrain import run_training, source_from_argument
     from stp.train import TrainConfig, latest_checkpoint
 
@@ -101,8 +145,24 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     table = write_report([results / "results.jsonl"], out / "report", baseline="random-init")  # paired: same episode seeds
     print("\n" + table)
     print(f"\nreport: {out / 'report'}  (Markdown tables and PNG bar charts)")
+    print(precision_line(cfg, read_jsonl(results / "results.jsonl")))
     print(f"total time: {(time.time() - start) / 60:.1f} min")
     return table
+
+
+def precision_line(cfg: PipelineConfig, records: list[dict]) -> str:
+    """The precision the demo's frozen encoders ran at (pre-training resolves `amp: auto` alike) and whether
+    its table matches the documented one for that precision."""
+    from stp.config import CONFIG_ROOT
+    from stp.precision import describe_device
+
+    precisions = sorted({r["encoder"].get("precision", "fp32") for r in records if r.get("task") == cfg.task})
+    precision = precisions[0] if len(precisions) == 1 else "mixed"
+    line = f"precision: {', '.join(precisions)} (amp auto on {describe_device('cpu')})"
+    if any(getattr(cfg, name) != getattr(PipelineConfig(), name) for name in _TABLE_SETTINGS):
+        return f"{line}; settings other than the defaults: no documented table to compare with"
+    expected = json.loads((CONFIG_ROOT / EXPECTED).read_text())
+    return f"{line}; {compare_with_documented(demo_means(records, cfg.task), precision, expected)[1]}"
 
 
 def _main(args: argparse.Namespace) -> int:
