@@ -22,7 +22,8 @@ import torch.nn.functional as F
 from stp.config import Shortcut, add_config_arguments, config_from_args
 from stp.data.lerobot import open_dataset
 from stp.encoder import Encoder
-from stp.errors import DataError
+from stp.errors import ConfigError, DataError
+from stp.io import writable_folder
 
 
 @torch.no_grad()
@@ -30,6 +31,9 @@ def attention_maps(encoder: Encoder, images: torch.Tensor, layer: int = -1) -> t
     """(B, heads, h, w) attention of the [CLS] query over the patches of `layer`, each head summing to 1."""
     backbone = encoder.backbone
     blocks = backbone.blocks
+    if not -len(blocks) <= layer < len(blocks):
+        raise ConfigError(f"layer {layer} is out of range for {encoder.name} with {len(blocks)} blocks "
+                          f"(expected {-len(blocks)}..{len(blocks) - 1})")
     index = layer % len(blocks)
     backbone.set_attention_capture(True, layers=[index])
     try:
@@ -147,6 +151,9 @@ def images_from_dataset(root: str, camera: str | None, indices: Sequence[int]) -
     key = camera if camera is not None else keys[0]
     if key not in keys:
         raise DataError(f"dataset {root} has no camera {key!r}; cameras: {keys}")
+    bad = [int(i) for i in indices if not 0 <= int(i) < dataset.num_frames]
+    if bad:
+        raise DataError(f"dataset {root} has {dataset.num_frames} frames (0..{dataset.num_frames - 1}); no frames {bad}")
     frames = []
     for i in indices:
         image = dataset[int(i)][key]  # (3, H, W) float in [0, 1]
@@ -158,6 +165,8 @@ def images_from_suite(suite_name: str, task: str, seeds: Sequence[int], camera: 
     from eval.suites import get_suite
 
     suite = get_suite(suite_name)
+    if task not in suite.available_tasks():
+        raise ConfigError(f"unknown {suite_name} task {task!r}; expected one of {sorted(suite.available_tasks())}")
     protocol = suite.protocol("cpu")
     camera = camera or protocol.cameras[0]
     frames = []
@@ -205,6 +214,7 @@ def run_attention(cfg: AttentionConfig) -> Path:
     """Draw the grid of `cfg`; returns the PNG's path."""
     from stp import load_encoder
 
+    out = writable_folder(cfg.out, "--out")  # before the (slow) rendering and encoders
     if cfg.images:
         frames, labels = images_from_files(list(cfg.images))
     elif cfg.video:
@@ -223,8 +233,6 @@ def run_attention(cfg: AttentionConfig) -> Path:
         maps, heat = encoder_heatmaps(encoder, batch, cfg.layer, cfg.mode)
         raw[name] = maps
         rows.append((name, [overlay(frame, h, cfg.alpha, cfg.cmap) for frame, h in zip(batch, heat)]))
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
     save_grid(rows, labels, out / "attention.png")
     np.savez(out / "attention_maps.npz", **raw, labels=np.array(labels))
     print(f"wrote {out / 'attention.png'} and {out / 'attention_maps.npz'} ({len(cfg.encoders)} encoders x {len(labels)} images)")

@@ -43,7 +43,7 @@ from eval.suites.base import SUITES, SuiteProtocol, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
 from stp.data.lerobot import open_dataset
 from stp.errors import ConfigError, DataError
-from stp.io import append_jsonl, atomic_write, read_jsonl
+from stp.io import append_jsonl, atomic_write, file_lock, read_jsonl, writable_folder
 
 log = logging.getLogger("stp.bc")
 
@@ -104,7 +104,9 @@ def build_encoder(spec: str, image_size: int, name: str = "", precision: str = "
         encoder = control_encoder(spec)
         return encoder, encoder.info(name)
     fmt, path = split_spec(spec)
-    encoder = load_encoder(spec, image_size=image_size, **(options or {}))
+    options = dict(options or {})
+    requested = int(options.pop("image_size", image_size))  # encoder_options.image_size overrides the protocol's
+    encoder = load_encoder(spec, image_size=requested, **options)
     path = None if fmt is not None and fmt.name == "random" else (str(Path(path).resolve()) if Path(path).exists() else str(path))
     encoder.set_precision(precision)  # the hash covers it (unless fp32)
     grid = tuple(getattr(encoder.backbone, "grid_size", (0, 0)))
@@ -453,7 +455,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
         desc = f"{task} seed {seed}" + (f" view {view}" if len(views) > 1 else "")
         losses = train_bc(features, demos.actions, policy, parameters, protocol.bc_epochs, batch_size, seed, marks, on_evaluate,
                           config.progress, desc=desc)
-        name = f"seed{seed}.safetensors" if len(views) == 1 else f"seed{seed}_{view}.safetensors"
+        name = f"seed{seed}-{rid}.safetensors" if len(views) == 1 else f"seed{seed}_{view}-{rid}.safetensors"  # one file per run
         save_policy(out / "policies" / task / name, policy, {"run_id": rid, "input_dim": input_dim, "cameras": list(cameras),
                     "policy": protocol.bc_policy, "small_init": policy.small_init, "losses": losses})
     return records
@@ -478,30 +480,68 @@ def save_policy(path: Path, policy: torch.nn.Module, meta: dict[str, Any]) -> No
         save_file(tensors, tmp, metadata={"stp_bc": json.dumps(meta)})
 
 
+UPSCALE_WARNING = 4  # warn when the encoder's input is this many times the rendered frame size or more
+
+
+def check_tasks(config: BCConfig, tasks: Sequence[str], demos: bool = True) -> None:
+    """Every task is one of the suite's and (with `demos`) has demos: checked before any folder is created."""
+    get_suite(config.suite).check_tasks(tasks)
+    for task in tasks if demos else ():
+        root = demo_root(config.demos, task)
+        held = _dataset_tasks(root)
+        if held is not None and task not in held:
+            raise DataError(f"{root}: no demos of task {task!r}; it holds {sorted(held)}")
+
+
+def _dataset_tasks(root: Path) -> set[str] | None:
+    """The task names of a LeRobot dataset (meta/tasks.parquet or tasks.jsonl), None if it records none."""
+    import pandas as pd
+
+    meta = Path(root) / "meta"
+    if (meta / "tasks.parquet").is_file():
+        frame = pd.read_parquet(meta / "tasks.parquet")
+        return set(frame.index if "task" not in frame.columns else frame["task"])
+    if (meta / "tasks.jsonl").is_file():
+        return {record["task"] for record in read_jsonl(meta / "tasks.jsonl") if "task" in record}
+    return None
+
+
 def run_bc(config: BCConfig) -> list[dict[str, Any]]:
-    """Run every (task, seed) of `config` not already complete; returns the new records."""
+    """Run every (task, seed) of `config` not already complete; returns the new records. Runs into one
+    --out wait for each other (a lock), so two never duplicate a record."""
+    from stp.precision import resolve_precision
+
     protocol = load_protocol(config)
-    get_suite(config.suite).check_tasks(config.tasks or protocol.tasks)  # before any folder or encoder
-    out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
+    if config.threads < 1:
+        raise ConfigError(f"threads must be >= 1, got {config.threads}")
+    tasks = list(config.tasks or protocol.tasks)
+    check_tasks(config, tasks, demos=False)
+    device = resolve_device(config.device)
+    encoder, info = build_encoder(config.encoder, protocol.encoder_image_size, config.name,
+                                  resolve_precision(config.amp, device), config.encoder_options)
+    if config.finetune and info.get("control"):
+        raise ConfigError(f"--finetune needs an image encoder; {config.encoder!r} is a control row with nothing to train")
+    check_tasks(config, tasks)
+    out = writable_folder(config.out, "--out")
+    with file_lock(out / ".bc.lock", "another `stp bc` into the same --out"):
+        return _run_bc(config, protocol, out, encoder, info, device)
+
+
+def _run_bc(config: BCConfig, protocol: SuiteProtocol, out: Path, encoder: Any, info: dict[str, Any],
+            device: torch.device) -> list[dict[str, Any]]:
     handler = logging.FileHandler(out / "bc.log")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
     log.addHandler(handler)
     log.setLevel(logging.INFO)
     previous_threads = torch.get_num_threads()
     try:
-        if config.threads < 1:
-            raise ConfigError(f"threads must be >= 1, got {config.threads}")
         torch.set_num_threads(config.threads)
         save_config(config, out / "config.yaml")
         save_config(protocol, out / "protocol.yaml")
-        device = resolve_device(config.device)
-        from stp.precision import resolve_precision
-
-        encoder, info = build_encoder(config.encoder, protocol.encoder_image_size, config.name,
-                                      resolve_precision(config.amp, device), config.encoder_options)
-        if config.finetune and info.get("control"):
-            raise ConfigError(f"--finetune needs an image encoder; {config.encoder!r} is a control row with nothing to train")
+        if info.get("image_size") and protocol.image_size * UPSCALE_WARNING <= info["image_size"]:
+            log.warning("the %d px frames are upscaled %.0fx to the encoder's %d px: the policy sees interpolated pixels, "
+                        "far from what the encoder was trained on (render the demos and rollouts larger: --set image_size=...)",
+                        protocol.image_size, info["image_size"] / protocol.image_size, info["image_size"])
         tasks = list(config.tasks or protocol.tasks)
         seeds = [int(s) for s in (config.seeds or protocol.seeds)]
         log.info("bc: encoder %s (%s), %s tasks %s, seeds %s, mode %s, device %s", info["name"], info["hash"], config.suite,

@@ -27,18 +27,17 @@ whatever the worker timing); `keep_failed=True` keeps every episode.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import fcntl
 import json
 import logging
 import multiprocessing
 import os
 import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -47,7 +46,7 @@ from eval.episode import rollout_expert
 from eval.suites.base import RenderConfig, Suite, get_suite
 from stp.data.lerobot import is_dataset, write_dataset
 from stp.errors import ConfigError, DataError
-from stp.io import atomic_write
+from stp.io import atomic_write, file_lock
 
 log = logging.getLogger("stp.demos")
 
@@ -177,18 +176,6 @@ def _finished(episodes_dir: Path, task: str) -> dict[int, dict[str, Any]]:
     return done
 
 
-@contextlib.contextmanager
-def _lock(path: Path) -> Iterator[None]:
-    """An exclusive lock so two processes never build the same dataset at once."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-
-
 class _Scheduler:
     """Hands out (task, seed) jobs in seed order per task until each task has enough kept episodes.
 
@@ -299,11 +286,14 @@ def collect_demos(
     )
     if not spec.cameras:
         raise ConfigError("a demo dataset needs at least one camera")
+    for key in ("image_size", "horizon"):
+        if getattr(spec, key) < 1:
+            raise ConfigError(f"{key} must be >= 1, got {getattr(spec, key)}")
     max_attempts = 3 * num_episodes + 10 if max_attempts is None else int(max_attempts)
 
     root = Path(root).expanduser().resolve()
     partial = root.with_name(root.name + ".partial")
-    with _lock(root.with_name(root.name + ".lock")):
+    with file_lock(root.with_name(root.name + ".lock"), "a demo collection into the same root"):
         if is_dataset(root) and not overwrite:
             finished = _same_collection(root, spec, tasks, num_episodes, base_seed, max_attempts, video)
             if finished is not None:  # a rerun of the same command (e.g. a resumed pipeline): nothing to do
@@ -313,8 +303,9 @@ def collect_demos(
                                 "pass overwrite=True / --overwrite to rebuild it")
         if root.is_dir() and not any(root.iterdir()):
             root.rmdir()  # an empty folder is no dataset; the finished one is renamed into its place
-        elif root.exists() and not overwrite:
-            raise DatasetExists(f"{root} exists and is not a dataset; choose another root or pass --overwrite")
+        elif root.exists() and not is_dataset(root):  # --overwrite replaces a dataset, never other files
+            kind = "a folder of other files" if root.is_dir() else "a file"
+            raise DatasetExists(f"{root} is {kind}, not a demo dataset; choose another root (--overwrite replaces only a dataset)")
         episodes_dir = partial / "episodes"
         spec_path = partial / SPEC_FILE
         spec_json = json.dumps(spec.as_dict(), sort_keys=True)
@@ -342,8 +333,10 @@ def collect_demos(
                 log.info("%s seed %d: success=%s first_success=%s length=%d %.1fs", info["task"], info["seed"],
                          info["success"], info["first_success"], info["length"], info["seconds"])
 
-            run_episodes(spec, scheduler.next_job, report, workers, episodes_dir, keep_failed)
-            bar.close()
+            try:
+                run_episodes(spec, scheduler.next_job, report, workers, episodes_dir, keep_failed)
+            finally:
+                bar.close()
             collect_seconds = time.perf_counter() - start
             target = partial / "dataset"
             summary = _write_dataset(suite_name, tasks, scheduler, episodes_dir, partial, target, root.name, spec, video)
@@ -440,10 +433,9 @@ def _move_into_place(target: Path, root: Path, overwrite: bool) -> None:
     if not root.exists():
         os.replace(target, root)
         return
-    if not overwrite:
+    if not overwrite or not is_dataset(root):
         raise DatasetExists(f"{root} appeared while collecting; not replacing it")
-    old = root.with_name(root.name + ".old")
-    shutil.rmtree(old, ignore_errors=True)
+    old = Path(tempfile.mkdtemp(prefix=f".{root.name}.old.", dir=root.parent))  # ours alone: never a user's <root>.old
     os.replace(root, old)
     os.replace(target, root)
     shutil.rmtree(old, ignore_errors=True)
@@ -454,7 +446,8 @@ def _write_dataset(suite_name, tasks, scheduler: _Scheduler, episodes_dir: Path,
     """Write the kept episodes (task order, then seed order) as one LeRobot dataset at `target`."""
     selected = [(task, seed) for task in tasks for seed in scheduler.selected(task)]
     if not selected:
-        raise RuntimeError(f"the {suite_name} expert kept no episode of {tasks} (see {partial / 'collect.log'})")
+        raise DataError(f"the {suite_name} expert kept no episode of {tasks} in the attempts allowed (see "
+                        f"{partial / 'collect.log'}); keep_failed=true keeps unsuccessful ones, or raise max_attempts / horizon")
     per_task = {}
     for task in tasks:
         results = scheduler.results[task].values()

@@ -185,7 +185,7 @@ def iter_frames(dataset: Any, camera: str, chunk: int = 256):
     feature = dataset.meta.features.get(key)
     if feature is None:
         cameras = [k.removeprefix("observation.images.") for k in dataset.meta.features if k.startswith("observation.images.")]
-        raise KeyError(f"{dataset.root}: no camera {camera!r} (feature {key!r}); the dataset has {cameras}")
+        raise DataError(f"{dataset.root}: no camera {camera!r} (feature {key!r}); the dataset has {cameras}")
     n = dataset.num_frames
     if feature["dtype"] == "video":
         yield from _iter_video_frames(dataset, key)
@@ -208,7 +208,12 @@ def _iter_video_frames(dataset: Any, key: str):
         rows = np.flatnonzero(episodes == episode)
         start = dataset.meta.episodes[episode][f"videos/{key}/from_timestamp"]
         path = Path(dataset.root) / dataset.meta.get_video_file_path(episode, key)
-        frames = decode_video_frames(path, [start + float(t) for t in timestamps[rows]], dataset.tolerance_s, "pyav", return_uint8=True)
+        try:
+            frames = decode_video_frames(path, [start + float(t) for t in timestamps[rows]], dataset.tolerance_s, "pyav",
+                                         return_uint8=True)
+        except Exception as error:  # av / LeRobot errors of a truncated or re-encoded file
+            raise DataError(f"{path}: cannot decode episode {episode}'s frames, a damaged video? "
+                            f"({type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''})") from None
         yield frames.permute(0, 2, 3, 1).contiguous().numpy()
 
 
@@ -246,8 +251,23 @@ class DemoData:
         return policy_inputs(windows, self.proprio if use_proprio else None)
 
 
-def cache_key(encoder_hash: str, dataset_hash: str, camera: str, image_size: Any, precision: str = "fp32") -> str:
+def data_files_signature(root: str | Path) -> str:
+    """sha256 of the (path, size, mtime) of every file under the dataset's data/ and videos/: a frame file
+    replaced, truncated or re-encoded since the embeddings were cached changes the cache key."""
+    digest = hashlib.sha256()
+    for folder in ("data", "videos"):
+        for path in sorted((Path(root) / folder).rglob("*")):
+            if path.is_file():
+                stat = path.stat()
+                digest.update(f"{path.relative_to(root)}|{stat.st_size}|{stat.st_mtime_ns}\n".encode())
+    return digest.hexdigest()
+
+
+def cache_key(encoder_hash: str, dataset_hash: str, camera: str, image_size: Any, precision: str = "fp32",
+              files: str = "") -> str:
     fields = {"version": CACHE_VERSION, "encoder": encoder_hash, "dataset": dataset_hash, "camera": camera, "image_size": _jsonable(image_size)}
+    if files:  # data_files_signature of the dataset
+        fields["files"] = files
     if precision != "fp32":  # the encoder's inference precision; fp32 keys stay those of older caches
         fields["precision"] = precision
     text = json.dumps(fields, sort_keys=True)
@@ -276,7 +296,8 @@ def embed_camera(
         return encoder.embed_dataset(dataset, camera), Path(f"(no cache: {encoder.name})"), True
     encoder_hash = encoder_hash or encoder_fingerprint(encoder)
     dataset_hash = dataset_fingerprint(dataset.root)
-    key = cache_key(encoder_hash, dataset_hash, camera, encoder.image_size, getattr(encoder, "precision", "fp32"))
+    key = cache_key(encoder_hash, dataset_hash, camera, encoder.image_size, getattr(encoder, "precision", "fp32"),
+                    data_files_signature(dataset.root))
     cache_dir = Path(cache_dir)
     path = cache_dir / f"{key[:32]}.safetensors"
     if path.is_file():
@@ -343,7 +364,7 @@ def task_rows(dataset: Any, task: str, task_index: np.ndarray) -> np.ndarray:
     """Bool mask of the rows of `task` (a clear error naming the dataset's tasks when it has none)."""
     tasks = dataset.meta.tasks  # DataFrame indexed by task string, column task_index
     if task not in tasks.index:
-        raise KeyError(f"{dataset.root}: no demos of task {task!r}; it holds {list(tasks.index)}")
+        raise DataError(f"{dataset.root}: no demos of task {task!r}; it holds {list(tasks.index)}")
     return np.asarray(task_index).reshape(-1) == int(tasks.loc[task, "task_index"])
 
 

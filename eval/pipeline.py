@@ -94,10 +94,10 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     from stp.data.lerobot import is_dataset
     from stp.io import read_jsonl
     from stp.pretrain import run_training, source_from_argument
+    from stp.io import writable_folder
     from stp.train import TrainConfig, latest_checkpoint
 
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = writable_folder(cfg.out, "out")
     start = time.time()
 
     if cfg.pretrain_data:

@@ -205,8 +205,7 @@ def run_sweep(config: SweepConfig) -> dict[str, Any]:
             try:
                 job.result()
             except Exception as error:  # the job's traceback is in its submitit log
-                failed.append(f"{run.out} (job {job.job_id}: {str(error).strip().splitlines()[-1] if str(error).strip() else type(error).__name__}; "
-                              f"log {job.paths.stderr})")
+                failed.append(f"{run.out} (job {job.job_id}: {job_error(error)}; log {job.paths.stderr})")
     complete = [run.out for run in runs if is_complete(run, protocol)]
     report = None
     if complete:
@@ -214,6 +213,15 @@ def run_sweep(config: SweepConfig) -> dict[str, Any]:
         report = str(out / "report" / "report.md")
     return {"runs": len(runs), "submitted": len(pending), "skipped": len(runs) - len(pending), "failed": failed,
             "complete": len(complete), "report": report}
+
+
+def job_error(error: Exception) -> str:
+    """The failed job's own exception line: submitit wraps its traceback between dashed lines, then log paths."""
+    text = str(error).strip()
+    parts = text.split("-" * 22)
+    trace = parts[1] if len(parts) >= 3 else text
+    lines = [line.strip() for line in trace.strip().splitlines() if line.strip()]
+    return lines[-1] if lines else type(error).__name__
 
 
 SHORTCUTS = (  # stp bc's flags for the keys a sweep shares with it, plus its own

@@ -1,7 +1,7 @@
 """`stp maskvit {videos,tokenizer,train,predict,plan}`: the MaskViT pipeline (maskvit/pipeline.py), one config.
 
     stp maskvit videos    --config maskvit/cpu   # sim videos (random motion + noisy approaches; train + held-out), .npz
-    stp maskvit tokenizer --config maskvit/cpu   # frames -> stp.train loop (run_dir/tokenizer/) -> run_dir/tokenizer.pt
+    stp maskvit tokenizer --config maskvit/cpu   # frames -> stp.train loop (run_dir/tokenizer/) -> run_dir/tokenizer.safetensors
     stp maskvit train     --config maskvit/cpu   # tokens (cached) -> stp.train loop -> run_dir/maskvit.safetensors
     stp maskvit predict   --config maskvit/cpu   # held-out videos: GIF + PNG strips, PSNR/SSIM (+ LPIPS/FVD from your weight files) vs copy-last-frame
     stp maskvit plan      --config maskvit/cpu   # CEM visual MPC: MaskViT, the oracle ladder, random; results JSONL + summary
@@ -19,8 +19,9 @@ from pathlib import Path
 import torch
 
 from maskvit.config import MaskViTRunConfig
-from maskvit.pipeline import run_path, step_plan, step_predict, step_tokenizer, step_train, step_videos
+from maskvit.pipeline import TOKENIZER_FILE, run_path, step_plan, step_predict, step_tokenizer, step_train, step_videos
 from stp.config import load_config, save_config
+from stp.io import writable_folder
 
 
 # --------------------------------------------------------------------------------------------
@@ -29,7 +30,7 @@ from stp.config import load_config, save_config
 def load_run_config(args: argparse.Namespace) -> MaskViTRunConfig:
     cfg = load_config(MaskViTRunConfig, args.config, args.overrides)
     torch.set_num_threads(cfg.threads)
-    Path(cfg.run_dir).mkdir(parents=True, exist_ok=True)
+    writable_folder(cfg.run_dir, "run_dir")
     save_config(cfg, Path(cfg.run_dir) / f"config_{args.step}.yaml")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s",
                         handlers=[logging.FileHandler(Path(cfg.run_dir) / "maskvit.log"), logging.StreamHandler()])
@@ -42,7 +43,7 @@ def _run(args: argparse.Namespace) -> int:
         step_videos(cfg)
     elif args.step == "tokenizer":
         step_tokenizer(cfg, force=args.force)
-        print(f"tokenizer: {run_path(cfg, 'tokenizer.pt')} (metrics: {run_path(cfg, 'tokenizer') / 'metrics.jsonl'})")
+        print(f"tokenizer: {run_path(cfg, TOKENIZER_FILE)} (metrics: {run_path(cfg, 'tokenizer') / 'metrics.jsonl'})")
     elif args.step == "train":
         print(f"checkpoint: {step_train(cfg, force=args.force)}")
     elif args.step == "predict":

@@ -26,6 +26,7 @@ from torch.utils.checkpoint import checkpoint
 
 from maskvit.decode import autoregressive_decode, iterative_decode
 from stp.models.vit import Block, LayerNorm
+from stp.errors import CheckpointError
 from stp.io import atomic_write
 
 
@@ -318,8 +319,12 @@ def load_maskvit(path: str | Path):
     from maskvit.tokenizer import TokenizerConfig, VQTokenizer
     from stp.config import from_dict
 
+    if not Path(path).is_file():
+        raise CheckpointError(f"{path}: no such MaskViT checkpoint file" if not Path(path).exists() else
+                              f"{path} is a folder, not a MaskViT checkpoint (a .safetensors file)")
     if not is_maskvit_checkpoint(path):
-        raise ValueError(f"{path}: not a MaskViT checkpoint (a safetensors file with metadata format='maskvit')")
+        raise CheckpointError(f"{path}: not a MaskViT checkpoint (expected the .safetensors file of `stp maskvit train`, "
+                              "with metadata format='maskvit')")
     with safe_open(str(path), "pt") as f:
         meta = f.metadata()
         tensors = {k: f.get_tensor(k) for k in f.keys()}

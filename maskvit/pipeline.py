@@ -23,6 +23,9 @@ from maskvit.tokenizer import (
     FrameDataset, TokenizerTraining, VQTokenizer, data_fingerprint, load_tokenizer, save_tokenizer, to_model_range, to_uint8,
     tokenize_clips,
 )
+from stp.errors import CheckpointError, ConfigError
+
+TOKENIZER_FILE = "tokenizer.safetensors"  # run_dir/TOKENIZER_FILE: the trained tokenizer (step_tokenizer)
 
 
 # --------------------------------------------------------------------------------------------
@@ -45,7 +48,7 @@ def clip_tensors(cfg: MaskViTRunConfig, split: str) -> tuple[torch.Tensor, torch
 
     source = cfg.data if split == "train" else cfg.heldout_data
     if source is None:
-        raise ValueError("frames_from: data needs heldout_data: (a DataConfig of held-out clips) for evaluation")
+        raise ConfigError("frames_from: data needs heldout_data: (a DataConfig of held-out clips) for evaluation")
     data_cfg = replace(source, num_frames=cfg.model.frames, mean=(0.5,) * 3, std=(0.5,) * 3)  # [-1, 1], the tokenizer's range
     dataset = build_dataset(data_cfg, seed=cfg.train.seed)
     samples = [dataset[i] for i in range(len(dataset))]  # epoch 0's clips, fixed once (they are tokenised and cached)
@@ -91,10 +94,14 @@ def step_videos(cfg: MaskViTRunConfig) -> None:
 
 def step_tokenizer(cfg: MaskViTRunConfig, force: bool = False) -> VQTokenizer:
     """Training frames -> `TokenizerTraining` through stp.train.train (run folder run_dir/tokenizer/,
-    resumed if interrupted; code usage over one epoch in its metrics.jsonl) -> run_dir/tokenizer.pt."""
+    resumed if interrupted; code usage over one epoch in its metrics.jsonl) -> run_dir/tokenizer.safetensors."""
     from stp.train import train
 
-    path = run_path(cfg, "tokenizer.pt")
+    path = run_path(cfg, TOKENIZER_FILE)
+    legacy = run_path(cfg, "tokenizer.pt")
+    if legacy.is_file() and not path.is_file() and not force:
+        raise CheckpointError(f"{legacy} is a pickled tokenizer of an older version; it is not loaded (unpickling runs code). "
+                              f"Delete it and rerun `stp maskvit tokenizer` (or pass --force) to write {path.name}")
     if path.is_file() and not force:
         return load_tokenizer(path)
     clips, _, _ = clip_tensors(cfg, "train")
@@ -192,7 +199,7 @@ def step_plan(cfg: MaskViTRunConfig, checkpoint: str | None) -> list[dict]:
     model = tokenizer = None
     if "maskvit_cem" in cfg.plan.policies:
         if cfg.model.action_dim == 0:
-            raise ValueError("plan.policies has maskvit_cem but model.action_dim is 0: planning needs an action-conditioned model")
+            raise ConfigError("plan.policies has maskvit_cem but model.action_dim is 0: planning needs an action-conditioned model")
         model, tokenizer = load_maskvit(checkpoint or step_train(cfg))
     elif "oracle_tokenizer_cem" in cfg.plan.policies:
         tokenizer = step_tokenizer(cfg)

@@ -30,6 +30,7 @@ from torch.func import functional_call
 from vector_quantize_pytorch import VectorQuantize
 
 from maskvit.frames import to_model_range, to_uint8  # noqa: F401  (the tokenizer's pixel range; re-exported)
+from stp.errors import CheckpointError
 from stp.io import atomic_write
 
 
@@ -237,7 +238,10 @@ def tokenize_clips(
         key = f"{tokenizer.fingerprint()}-{fingerprint or data_fingerprint(clips)}"
         path = Path(cache_dir) / f"tokens-{key}.pt"
         if path.is_file():
-            return torch.load(path)
+            try:
+                return torch.load(path, map_location="cpu", weights_only=True)
+            except Exception:  # a damaged cache file (tensors only, never unpickled): tokenise again
+                path.unlink(missing_ok=True)
     flat = clips.flatten(0, 1)
     codes = torch.cat([tokenizer.encode(flat[i : i + batch_size]) for i in range(0, len(flat), batch_size)])
     codes = codes.reshape(*clips.shape[:2], *codes.shape[-2:])
@@ -345,21 +349,38 @@ class TokenizerTraining(nn.Module):
         return out
 
 
+TOKENIZER_FORMAT = "maskvit_tokenizer"
+
+
 def save_tokenizer(tokenizer: VQTokenizer, path: str | Path) -> None:
-    """One file: {"config": dict, "state_dict": ...}, written atomically."""
-    path = Path(path)
+    """One safetensors file: the tensors, the config as JSON metadata (a data file, never a pickle). Atomic."""
+    from safetensors.torch import save_file
+
+    tensors = {k: v.detach().cpu().contiguous() for k, v in tokenizer.state_dict().items()}
     with atomic_write(path) as tmp:
-        torch.save({"kind": "maskvit_tokenizer", "config": asdict(tokenizer.cfg), "state_dict": tokenizer.state_dict()}, tmp)
+        save_file(tensors, str(tmp), metadata={"format": TOKENIZER_FORMAT, "config": json.dumps(asdict(tokenizer.cfg))})
 
 
 def load_tokenizer(path: str | Path) -> VQTokenizer:
+    """The tokenizer of save_tokenizer's file. A pickled tokenizer.pt of an older version is refused, unread."""
+    from safetensors import SafetensorError, safe_open
+
     from stp.config import from_dict
 
-    data = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(data, dict) or data.get("kind") != "maskvit_tokenizer":
-        raise ValueError(f"{path}: not a MaskViT tokenizer file (expected key 'kind' = 'maskvit_tokenizer')")
-    tokenizer = VQTokenizer(from_dict(TokenizerConfig, data["config"], str(path)))
-    tokenizer.load_state_dict(data["state_dict"])
+    path = Path(path)
+    if path.suffix != ".safetensors":
+        raise CheckpointError(f"{path}: not a MaskViT tokenizer file (.safetensors); pickled tokenizer files (.pt, older "
+                              "versions) are never loaded because unpickling runs code: retrain it with `stp maskvit tokenizer`")
+    try:
+        with safe_open(str(path), "pt") as handle:
+            meta = handle.metadata() or {}
+            tensors = {k: handle.get_tensor(k) for k in handle.keys()}
+    except (SafetensorError, OSError) as error:
+        raise CheckpointError(f"{path}: cannot read the tokenizer (truncated or corrupt?): {error}") from None
+    if meta.get("format") != TOKENIZER_FORMAT:
+        raise CheckpointError(f"{path}: not a MaskViT tokenizer file (expected metadata format={TOKENIZER_FORMAT!r})")
+    tokenizer = VQTokenizer(from_dict(TokenizerConfig, json.loads(meta["config"]), str(path)))
+    tokenizer.load_state_dict(tensors)
     return tokenizer.eval()
 
 

@@ -3,8 +3,10 @@
 Project checkpoint = a folder written atomically (temp folder + rename):
     model.safetensors     all model tensors; its metadata repeats config.json under "stp_config"
     config.json           {"format": "stp-checkpoint", "version": 1, "model_name", "model_kwargs",
-                           "objective", "image_size", "mean", "std", "step", ...}
-    training_state.pt     optimizer / scheduler / scaler / RNG / data position (training runs only)
+                           "objective", "image_size", "mean", "std", "step", ...,
+                           "sha256": {file: hex digest} of the folder's other files, verified on load}
+    training_state.pt     optimizer / scaler / RNG / data position (training runs only): tensors and
+                          plain Python values only, read with torch.load(weights_only=True) -- never unpickled
 
 `read_checkpoint` also reads the released STP `.pth` (a dict with "model"), MAE `.pth` (encoder
 only or with decoder) and bare timm-layout state dicts (.pth/.pt/.bin/.safetensors);
@@ -18,6 +20,7 @@ import argparse
 import functools
 import json
 import os
+import pickle
 import shutil
 import tempfile
 from pathlib import Path
@@ -31,6 +34,7 @@ from safetensors.torch import load_file, safe_open, save_file
 
 from stp.encoder import IMAGENET_MEAN, IMAGENET_STD, Encoder
 from stp.errors import CheckpointError
+from stp.io import open_mode, sha256_file, writable_folder
 from stp.models import create_model
 from stp.models.vit import HEADS_BY_WIDTH, VisionTransformer, sincos_2d
 
@@ -70,17 +74,21 @@ def save_checkpoint(
         "step": step,
         **(extra or {}),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
+    writable_folder(path.parent, "checkpoint folder")
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    open_mode(tmp, folder=True)
     try:
         tensors = {name: t.detach().cpu().contiguous() for name, t in model.state_dict().items()}
         save_file(tensors, tmp / "model.safetensors", metadata={"stp_config": json.dumps(config)})
-        (tmp / "config.json").write_text(json.dumps(config, indent=2))
         if training_state is not None:
             torch.save(training_state, tmp / "training_state.pt")
+        files = ["model.safetensors"] + (["training_state.pt"] if training_state is not None else [])
+        checksums = {name: sha256_file(tmp / name) for name in files}
+        (tmp / "config.json").write_text(json.dumps({**config, "sha256": checksums}, indent=2))
+        for name in (*files, "config.json"):
+            open_mode(tmp / name)
         if path.exists():
-            old = path.with_name(f".{path.name}.old")
-            shutil.rmtree(old, ignore_errors=True)
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.old.", dir=path.parent))  # ours alone
             os.replace(path, old)
             os.replace(tmp, path)
             shutil.rmtree(old, ignore_errors=True)
@@ -90,6 +98,48 @@ def save_checkpoint(
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def _load_failure(path: Path, error: Exception) -> str:
+    """Why torch.load(weights_only=True) refused a file, in one line."""
+    if path.stat().st_size == 0:
+        return "the file is empty"
+    if isinstance(error, pickle.UnpicklingError) and "weights_only" in str(error).lower():
+        return ("it holds Python objects other than tensors and plain values, which are never unpickled (unpickling "
+                "runs code); save only the state dict (torch.save(model.state_dict(), path)) or use safetensors")
+    return f"truncated or corrupt file? ({str(error).splitlines()[0][:200]})"
+
+
+def verify_checksum(folder: Path, name: str) -> None:
+    """Check `folder/name` against the SHA-256 recorded in `folder/config.json` (project checkpoints since
+    the checksums were added; older ones have none and pass)."""
+    config_path = folder / "config.json"
+    if not config_path.is_file():
+        return
+    try:
+        expected = json.loads(config_path.read_text()).get("sha256", {}).get(name)
+    except (json.JSONDecodeError, AttributeError, UnicodeDecodeError):
+        raise CheckpointError(f"{config_path}: not a JSON object (a damaged checkpoint)") from None
+    if expected is not None and sha256_file(folder / name) != expected:
+        raise CheckpointError(f"{folder / name}: checksum mismatch against {config_path} (the file is damaged: "
+                              "truncated, bit-flipped or replaced)")
+
+
+def load_training_state(folder: str | Path) -> dict[str, Any]:
+    """The training_state.pt of a checkpoint folder, checked against its checksum and read with
+    weights_only=True (tensors and plain values only: a pickle that would run code is refused)."""
+    path = Path(folder) / "training_state.pt"
+    if not path.is_file():
+        raise CheckpointError(f"{path} does not exist")
+    verify_checksum(path.parent, path.name)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for truncated zips and pickles
+        raise CheckpointError(f"{path}: cannot read the training state: {_load_failure(path, error)}") from None
+    missing = [k for k in ("optimizer", "scaler", "rng", "step", "epoch", "batch_in_epoch") if not isinstance(state, dict) or k not in state]
+    if missing:
+        raise CheckpointError(f"{path}: not a training state (missing {missing})")
+    return state
 
 
 def _as_int_size(size: int | list[int] | tuple[int, ...]) -> int:
@@ -112,9 +162,12 @@ def resolve_checkpoint_path(path: str | Path) -> Path:
     return steps[-1]
 
 
-def read_checkpoint(path: str | Path, weights_only: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None]:
+def read_checkpoint(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None]:
     """(state dict, project config or None for foreign files) of any supported checkpoint file/folder
-    (a run folder or RUN_DIR/checkpoints/latest: its newest checkpoint)."""
+    (a run folder or RUN_DIR/checkpoints/latest: its newest checkpoint).
+
+    .pth / .pt / .bin files are read with torch.load(weights_only=True): tensors and plain values only,
+    never unpickled (a pickle that would run code is refused)."""
     path = resolve_checkpoint_path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -123,6 +176,8 @@ def read_checkpoint(path: str | Path, weights_only: bool = True) -> tuple[dict[s
         if not weights.is_file():
             raise CheckpointError(f"{path} is a folder without model.safetensors (not a project checkpoint)")
         path = weights
+    if path.name == "model.safetensors":
+        verify_checksum(path.parent, path.name)
     if path.suffix == ".safetensors":
         try:
             with safe_open(str(path), framework="pt") as handle:
@@ -134,10 +189,9 @@ def read_checkpoint(path: str | Path, weights_only: bool = True) -> tuple[dict[s
         return state, config
     try:
         with torch.serialization.safe_globals([argparse.Namespace]):
-            obj = torch.load(path, map_location="cpu", weights_only=weights_only)
+            obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises several types for truncated zips and pickles
-        hint = "" if not weights_only else " If you trust the file, pass weights_only=False."
-        raise CheckpointError(f"{path}: cannot read checkpoint (truncated or corrupt file?): {error}.{hint}") from None
+        raise CheckpointError(f"{path}: cannot read checkpoint: {_load_failure(path, error)}") from None
     if isinstance(obj, dict):
         for key in ("model", "state_dict", "module"):
             if key in obj and isinstance(obj[key], dict):

@@ -69,17 +69,25 @@ def resolve_config_path(name: str | Path) -> Path:
     raise ConfigError(f"config {str(name)!r} not found (looked for a file, and under {CONFIG_ROOT})")
 
 
-def read_yaml(path: Path) -> dict[str, Any]:
-    """Read one YAML mapping, following `_base_` inheritance."""
+def read_yaml(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
+    """Read one YAML mapping, following `_base_` inheritance (a missing or cyclic base is a ConfigError)."""
     try:
         data = parse_yaml(path.read_text()) or {}
     except yaml.YAMLError as error:
         raise ConfigError(f"{path}: not valid YAML: {error}") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ConfigError(f"{path}: cannot read it ({error})") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     base = data.pop("_base_", None)
     if base is not None:
-        data = deep_merge(read_yaml((path.parent / base).resolve()), data)
+        parent = (path.parent / str(base)).resolve()
+        if not parent.is_file():
+            raise ConfigError(f"{path}: _base_ {base!r} not found (looked for {parent})")
+        if parent in (*_chain, path.resolve()):
+            cycle = " -> ".join(str(p) for p in (*_chain, path.resolve(), parent))
+            raise ConfigError(f"{path}: _base_ {base!r} makes a cycle: {cycle}")
+        data = deep_merge(read_yaml(parent, (*_chain, path.resolve())), data)
     return data
 
 

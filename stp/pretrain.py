@@ -23,9 +23,10 @@ from stp.config import CONFIG_ROOT, ConfigError, Shortcut, add_config_arguments,
 from stp.data import SourceConfig, build_dataset
 from stp.data.corpus import default_sources
 from stp.data.lerobot import is_dataset
+from stp.io import writable_folder
 from stp.models import OBJECTIVES, create_model, parse_model_name
 from stp.models.vit import VIT_SIZES
-from stp.train import train
+from stp.train import check_run_folder, train
 from stp.train_config import TrainConfig
 
 log = logging.getLogger("stp.train")
@@ -93,8 +94,12 @@ def init_model_from(path: str, cfg: TrainConfig, objective: str | None = None) -
     return model, fresh
 
 
-def run_training(cfg: TrainConfig, resume: bool = False, objective: str | None = None) -> Path:
-    """Build (or `init_from`, of `objective`: default the checkpoint's) the model and train it."""
+def run_training(cfg: TrainConfig, resume: bool = False, objective: str | None = None, overwrite: bool = False) -> Path:
+    """Build (or `init_from`, of `objective`: default the checkpoint's) the model and train it. A run folder
+    with checkpoints needs `resume` (continue it) or `overwrite` (start over), checked before anything is built."""
+    check_run_folder(cfg, resume, overwrite)
+    overwrite = False  # done: the folder has no checkpoints left
+    writable_folder(cfg.run_dir, "run folder")
     if not cfg.data.sources:
         cfg.data.sources = default_sources()
     dataset = build_dataset(cfg.data, seed=cfg.seed)
@@ -107,7 +112,7 @@ def run_training(cfg: TrainConfig, resume: bool = False, objective: str | None =
                  ", ".join(fresh) if fresh else "nothing (every trainable tensor came from the checkpoint)")
     else:
         model = build_model(cfg)
-    return train(model, dataset, cfg, resume=resume, checkpoint_extra=extra)
+    return train(model, dataset, cfg, resume=resume, checkpoint_extra=extra, overwrite=overwrite)
 
 
 def requested_objective(args: argparse.Namespace, cfg: TrainConfig) -> str | None:
@@ -129,6 +134,8 @@ def _common_arguments(parser: argparse.ArgumentParser, default_config: str | Non
                         help="data source (repeatable; = data.sources): a video folder, a LeRobot dataset root, "
                              "or MANIFEST.csv@FRAME_ROOT for EgoClip frames")
     parser.add_argument("--resume", action="store_true", help="continue from the last checkpoint in the run folder")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="delete the run folder's checkpoints, metrics and previews and start over")
 
 
 def source_from_argument(text: str) -> SourceConfig:
@@ -161,10 +168,11 @@ def console_logging(cfg: TrainConfig) -> None:
     logging.getLogger().setLevel(logging.INFO)
 
 
-def train_or_launch(cfg: TrainConfig, resume: bool, objective: str | None) -> int:
+def train_or_launch(cfg: TrainConfig, resume: bool, objective: str | None, overwrite: bool = False) -> int:
     """Train here, or submit through submitit (`launch.executor`, stp/launch.py): wait for a local job,
-    return after submitting a SLURM one."""
+    return after submitting a SLURM one. The run folder is checked (and with `overwrite` cleared) first."""
     console_logging(cfg)
+    check_run_folder(cfg, resume, overwrite)
     if cfg.launch.executor == "none":
         print(f"checkpoint: {run_training(cfg, resume=resume, objective=objective)}")
         return 0
@@ -181,7 +189,7 @@ def train_or_launch(cfg: TrainConfig, resume: bool, objective: str | None) -> in
 
 def _pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [])
-    return train_or_launch(cfg, args.resume, requested_objective(args, cfg))
+    return train_or_launch(cfg, args.resume, requested_objective(args, cfg), args.overwrite)
 
 
 def _post_pretrain(args: argparse.Namespace) -> int:
@@ -190,7 +198,7 @@ def _post_pretrain(args: argparse.Namespace) -> int:
     cfg = _load(args, [f"init_from={args.init}"])
     if not args.data and not cfg.data.sources:
         raise ConfigError("post-pretrain needs demonstration datasets: --data PATH (LeRobot demos from `stp demos`)")
-    return train_or_launch(cfg, args.resume, requested_objective(args, cfg))
+    return train_or_launch(cfg, args.resume, requested_objective(args, cfg), args.overwrite)
 
 
 def register_pretrain(parser: argparse.ArgumentParser) -> None:

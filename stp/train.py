@@ -26,11 +26,13 @@ Run folder:
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import math
 import os
 import random
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,10 +43,11 @@ import torch
 import torch.distributed as dist
 import torch.nn as nn
 
-from stp.checkpoint import read_checkpoint, save_checkpoint
+from stp.checkpoint import load_training_state, read_checkpoint, save_checkpoint
 from stp.config import ConfigError, save_config, to_dict
 from stp.data import make_loader
-from stp.io import append_jsonl
+from stp.errors import CheckpointError, UserError
+from stp.io import append_jsonl, writable_folder
 from stp.models import objective_of
 from stp.precision import DTYPES, autocast, resolve_precision
 from stp.preview import save_preview
@@ -150,7 +153,11 @@ def init_distributed() -> tuple[Distributed, torch.device]:
 
 
 def rng_state() -> dict[str, Any]:
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    """Every generator's state as tensors and plain values (what torch.load(weights_only=True) reads)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    numpy_state = {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                   "has_gauss": int(has_gauss), "cached_gaussian": float(cached)}
+    state = {"torch": torch.get_rng_state(), "numpy": numpy_state, "python": random.getstate()}
     if torch.cuda.is_available():
         state["cuda"] = torch.cuda.get_rng_state_all()
     return state
@@ -158,16 +165,54 @@ def rng_state() -> dict[str, Any]:
 
 def set_rng_state(state: dict[str, Any]) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached_gaussian"]))
     random.setstate(state["python"])
     if "cuda" in state and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
+def checkpoints_of(run_dir: Path) -> list[Path]:
+    """The run's checkpoint folders with a training state, oldest first."""
+    folders = sorted((Path(run_dir) / "checkpoints").glob("step_*"))
+    return [f for f in folders if (f / "training_state.pt").is_file()]
+
+
 def latest_checkpoint(run_dir: Path) -> Path | None:
-    folders = sorted((run_dir / "checkpoints").glob("step_*"))
-    folders = [f for f in folders if (f / "training_state.pt").is_file()]
+    folders = checkpoints_of(run_dir)
     return folders[-1] if folders else None
+
+
+RUN_FILES = ("checkpoints", "metrics.jsonl", "tb", "previews", "train.log")
+
+
+def check_run_folder(cfg: TrainConfig, resume: bool = False, overwrite: bool = False) -> None:
+    """Refuse to train into a run folder that already holds checkpoints unless resuming it or told to
+    overwrite it (then its checkpoints, metrics, previews and log are deleted first); a resume must
+    continue the same `init_from`. Called before anything is built or written."""
+    run_dir = Path(cfg.run_dir)
+    existing = sorted((run_dir / "checkpoints").glob("step_*")) if (run_dir / "checkpoints").is_dir() else []
+    if not existing:
+        return
+    if overwrite:
+        if os.environ.get("RANK", "0") != "0":
+            return  # the main process deletes
+        log.warning("--overwrite: deleting the checkpoints, metrics and previews of %s", run_dir)
+        for name in RUN_FILES:
+            target = run_dir / name
+            shutil.rmtree(target) if target.is_dir() else target.unlink(missing_ok=True)
+        return
+    if not resume:
+        raise UserError(f"run folder {run_dir} already has checkpoints ({existing[-1].name}); pass --resume to continue "
+                        "that run or --overwrite to delete it and start over (or choose another --run-dir)")
+    config_path = existing[-1] / "config.json"
+    try:
+        before = json.loads(config_path.read_text()).get("init_from")
+    except (OSError, json.JSONDecodeError):
+        return  # a damaged last checkpoint: resume_from falls back to an older one
+    if before != cfg.init_from:
+        raise UserError(f"run folder {run_dir} was started from init_from={before!r}, not {cfg.init_from!r}: a resume "
+                        "continues the same run; pass --overwrite to start over from the new checkpoint or choose another --run-dir")
 
 
 def setup_logging(run_dir: Path, is_main: bool) -> None:
@@ -355,14 +400,17 @@ def train(
     cfg: TrainConfig,
     resume: bool = False,
     checkpoint_extra: dict[str, Any] | None = None,
+    overwrite: bool = False,
 ) -> Path:
     """Train `model` on `dataset` as configured; returns the final checkpoint folder.
 
-    The checkpoints record the model's registered objective (stp.models.objective_of)."""
+    A run folder that has checkpoints is continued only with `resume`, replaced only with `overwrite`
+    (check_run_folder). The checkpoints record the model's registered objective (stp.models.objective_of)."""
     dist_info, device = init_distributed()
     run_dir = Path(cfg.run_dir)
     if dist_info.is_main:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        check_run_folder(cfg, resume, overwrite)
+        writable_folder(run_dir, "run folder")
         save_config(cfg, run_dir / "config.yaml")
     setup_logging(run_dir, dist_info.is_main)
     if cfg.threads:
@@ -451,7 +499,8 @@ def save_training_checkpoint(run_dir, model, optimizer, scaler, progress, cfg, d
         }
         save_checkpoint(path, model, objective=objective, step=progress.step, image_size=cfg.data.image_size,
                         mean=norm[0], std=norm[1], extra=extra, training_state=training_state)
-        for folder in sorted((run_dir / "checkpoints").glob("step_*"))[: -cfg.keep_last]:
+        older = [f for f in sorted((run_dir / "checkpoints").glob("step_*")) if f.name < path.name]
+        for folder in older[: max(0, len(older) - (cfg.keep_last - 1))]:  # never the one just written
             shutil.rmtree(folder, ignore_errors=True)
     if dist_info.world_size > 1:
         dist.barrier()
@@ -459,14 +508,28 @@ def save_training_checkpoint(run_dir, model, optimizer, scaler, progress, cfg, d
 
 
 def resume_from(run_dir: Path, model, optimizer, scaler, dist_info: Distributed) -> Progress | None:
-    """Restore the last checkpoint of the run folder (weights, optimizer, scaler, RNG, position); None if there is none."""
-    checkpoint = latest_checkpoint(run_dir)
-    if checkpoint is None:
+    """Restore the last readable checkpoint of the run folder (weights, optimizer, scaler, RNG, position);
+    a damaged one (truncated, checksum mismatch, not tensors) is skipped with a warning for the one before.
+    None if there is none."""
+    candidates = checkpoints_of(run_dir)
+    if not candidates:
         log.info("--resume: no checkpoint in %s, starting from scratch", run_dir / "checkpoints")
         return None
-    state, _ = read_checkpoint(checkpoint)
+    problems = []
+    for checkpoint in reversed(candidates):
+        try:
+            state, _ = read_checkpoint(checkpoint)
+            training_state = load_training_state(checkpoint)
+            break
+        except CheckpointError as error:
+            problems.append(str(error))
+            message = f"warning: cannot resume from {checkpoint.name} ({error}); trying the checkpoint before it"
+            log.warning(message)
+            if dist_info.is_main:
+                print(message, file=sys.stderr)
+    else:
+        raise CheckpointError(f"--resume: no checkpoint of {run_dir} is readable: " + "; ".join(problems))
     model.load_state_dict(state)
-    training_state = torch.load(checkpoint / "training_state.pt", map_location="cpu", weights_only=False)
     optimizer.load_state_dict(training_state["optimizer"])
     scaler.load_state_dict(training_state["scaler"])
     set_rng_state(training_state["rng"][dist_info.rank] if dist_info.world_size > 1 else training_state["rng"][0])

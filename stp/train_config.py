@@ -88,6 +88,8 @@ class TrainConfig:
         for key in ("batch_size", "accum_iter", "checkpoint_every", "keep_last", "log_every", "preview_every"):
             if getattr(self, key) < 1:
                 raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        if self.max_steps is not None and self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
         if self.max_steps is None and self.epochs <= 0:
             raise ValueError("give epochs > 0 or max_steps")
         self.data.validate(require_sources=False)  # sources may come from the command line or the default corpus

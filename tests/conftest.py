@@ -10,8 +10,16 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import av  # noqa: E402
+import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 torch.set_num_threads(1)
 
@@ -26,3 +34,67 @@ def private_cache(tmp_path_factory):
     yield root
     os.environ.pop("STP_CACHE", None)
     os.environ.update({key: value for key, value in previous.items() if value is not None})
+
+
+def stp(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """The real command line, in a fresh interpreter (`from conftest import stp`)."""
+    return subprocess.run([sys.executable, "-m", "stp.cli", *map(str, args)], cwd=ROOT, capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, timeout=300)
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    """The command line in this process (stp.cli.main: no interpreter start-up), with its exit status and output."""
+    import contextlib
+    import io
+
+    from stp.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exit:  # argparse
+            code = exit.code if isinstance(exit.code, int) else 2
+    return subprocess.CompletedProcess(["stp", *map(str, args)], code, out.getvalue(), err.getvalue())
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
+    """Exit status 2 and, as the last stderr line, one `error:` line holding every fragment; no traceback."""
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]  # log lines may come first
+    errors = [line for line in lines if line.startswith("error: ")]
+    assert errors == lines[-1:] and "Traceback" not in result.stderr, result.stderr
+    for fragment in fragments:
+        assert fragment in errors[0], (fragment, errors[0])
+
+
+TOY_VIDEO_SIZE = 48
+
+
+def write_toy_video(path: Path, num_frames: int = 40, offset: int = 0) -> None:
+    """A bright square moving right at one pixel per frame over a dark gradient: learnable and predictable."""
+    size = TOY_VIDEO_SIZE
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("libx264", rate=30)
+        stream.width = stream.height = size
+        stream.pix_fmt = "yuv420p"
+        stream.options = {"crf": "10"}
+        y, x = np.mgrid[0:size, 0:size]
+        for t in range(num_frames):
+            image = np.zeros((size, size, 3), np.uint8)
+            image[..., 2] = (x + y).astype(np.uint8) * 2
+            left = (t + offset) % (size - 12)
+            image[16:28, left : left + 12] = (240, 200, 40)
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+
+
+@pytest.fixture(scope="session")
+def video_folder(tmp_path_factory) -> Path:
+    """Three toy videos (40 frames, 48 px) of the moving square."""
+    folder = tmp_path_factory.mktemp("videos")
+    for k in range(3):
+        write_toy_video(folder / f"clip{k}.mp4", offset=7 * k)
+    return folder

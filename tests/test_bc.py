@@ -127,7 +127,7 @@ def test_runs_are_identical_whatever_the_callers_thread_count(demos, tmp_path):
         torch.set_num_threads(previous)
     assert [(r["train_loss"], r["episode_results"], r["threads"]) for r in runs[0]] == \
            [(r["train_loss"], r["episode_results"], r["threads"]) for r in runs[1]]
-    policies = [load_file(tmp_path / f"caller{t}" / "policies" / "drawer-open" / "seed100.safetensors") for t in (2, 1)]
+    policies = [load_file(*(tmp_path / f"caller{t}" / "policies" / "drawer-open").glob("seed100-*.safetensors")) for t in (2, 1)]
     assert all(torch.equal(policies[0][k], policies[1][k]) for k in policies[0])
 
 
@@ -152,7 +152,7 @@ def test_per_view_policies_and_their_mean(tmp_path):
         assert [e[0] for e in record["episode_results"]] == [100, 101]
     embed_dim = 192
     for camera in ("top_cap2", "corner"):  # each policy sees one view: 3 fused frames + 4 proprio
-        path = out / "policies" / "drawer-open" / f"seed100_{camera}.safetensors"
+        path = out / "policies" / "drawer-open" / f"seed100_{camera}-{records[0]['run_id']}.safetensors"
         assert load_file(path)["input_batchnorm.weight"].shape == (3 * embed_dim + 4,)
     with pytest.raises(ConfigError, match="views must be one of"):
         run_bc(BCConfig(encoder="random:vit_tiny_patch16", demos=str(tmp_path / "demos"), out=str(out),
@@ -192,7 +192,7 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
         assert record["protocol"]["horizon"] == 20 and record["demos"]["episodes"] == 2
     assert records[0]["run_id"] == records[1]["run_id"] in completed_runs(out / "results.jsonl")
     assert (out / "config.yaml").is_file() and (out / "bc.log").is_file()
-    assert (out / "policies" / "drawer-open" / "seed100.safetensors").is_file()
+    assert (out / "policies" / "drawer-open" / f"seed100-{records[0]['run_id']}.safetensors").is_file()
 
     # The same run in another folder reproduces every number bit for bit (training and rollouts).
     assert main([a if a != str(out) else str(tmp_path / "again") for a in args]) == 0

@@ -32,7 +32,8 @@ def test_project_checkpoint_roundtrip(tmp_path, tiny_stp):
     config = json.loads((path / "config.json").read_text())
     assert config["step"] == 7 and config["objective"] == "stp" and config["image_size"] == 32
     model, config2 = load_model(path)
-    assert config2 == config
+    assert config2 == {k: v for k, v in config.items() if k != "sha256"}  # the file's metadata cannot hold its own checksum
+    assert set(config["sha256"]) == {"model.safetensors"}
     for (k, a), (k2, b) in zip(sorted(tiny_stp.state_dict().items()), sorted(model.state_dict().items())):
         assert k == k2 and torch.equal(a, b)
     encoder = load_encoder(path)
@@ -114,8 +115,11 @@ def test_bad_checkpoints_name_the_problem(tmp_path, tiny_stp):
     path = save_checkpoint(tmp_path / "c", tiny_stp, objective="stp")
     data = (path / "model.safetensors").read_bytes()
     (path / "model.safetensors").write_bytes(data[: len(data) // 2])
-    with pytest.raises(CheckpointError, match="truncated or corrupt"):
+    with pytest.raises(CheckpointError, match="checksum mismatch"):  # config.json's checksum
         load_encoder(path)
+    (tmp_path / "loose.safetensors").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="truncated or corrupt"):
+        load_encoder(tmp_path / "loose.safetensors")
     resnet = {"conv1.weight": torch.zeros(64, 3, 7, 7), "fc.weight": torch.zeros(10, 512)}
     torch.save(resnet, tmp_path / "resnet.pth")
     with pytest.raises(CheckpointError, match="not a ViT encoder.*conv1.weight"):

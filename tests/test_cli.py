@@ -1,35 +1,15 @@
 """The `stp` command itself: subcommands from entry points, one config convention, and a user's
 mistake as one `error:` line (a traceback only with --debug / STP_DEBUG=1)."""
 
-import os
-import subprocess
-import sys
 import tomllib
-from pathlib import Path
 
 import pytest
 import torch
 
+from conftest import ROOT, assert_one_line_error, stp
 from stp.cli import main
 from stp.config import load_config
 from stp.registry import entry_point_names
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def stp(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    """The real command line, in a fresh interpreter."""
-    return subprocess.run([sys.executable, "-m", "stp.cli", *args], cwd=ROOT, capture_output=True, text=True,
-                          env={**os.environ, **(env or {})}, timeout=300)
-
-
-def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
-    assert result.returncode == 2, result.stderr
-    lines = [line for line in result.stderr.splitlines() if line.strip()]  # log lines may come first
-    errors = [line for line in lines if line.startswith("error: ")]
-    assert errors == lines[-1:] and "Traceback" not in result.stderr, result.stderr
-    for fragment in fragments:
-        assert fragment in errors[0], (fragment, errors[0])
 
 
 def test_commands_come_from_entry_points():

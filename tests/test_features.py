@@ -18,6 +18,7 @@ from eval.features import (
     load_demos,
     policy_inputs,
 )
+from stp.errors import DataError
 from stp.formats.random_init import random_encoder
 
 CAMERA = "top_cap2"
@@ -121,9 +122,9 @@ def test_first_episodes_and_missing_camera(demos, tmp_path):
     data = load_demos(encoder, demos, [CAMERA], tmp_path, progress=False)
     one = data.first_episodes(1)
     assert one.num_episodes == 1 and len(one.actions) == 30 and one.rows.tolist() == list(range(30))
-    with pytest.raises(KeyError, match="no camera 'corner'.*top_cap2"):
+    with pytest.raises(DataError, match="no camera 'corner'.*top_cap2"):
         load_demos(encoder, demos, ["corner"], tmp_path, progress=False)
-    with pytest.raises(KeyError, match="no demos of task 'hammer'.*drawer-open"):
+    with pytest.raises(DataError, match="no demos of task 'hammer'.*drawer-open"):
         load_demos(encoder, demos, [CAMERA], tmp_path, progress=False, task="hammer")
 
 

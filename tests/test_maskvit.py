@@ -714,7 +714,7 @@ def test_cli_pipeline_end_to_end(tmp_path):
         assert main(["maskvit", step, *overrides]) == 0
     usage = [_json.loads(line) for line in (tmp_path / "tokenizer" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in usage] == [5, 10] and all(0 < r["code_usage"] <= 1 and r["perplexity"] >= 1 for r in usage)
-    assert (tmp_path / "tokenizer.pt").is_file() and (tmp_path / "tokenizer" / "checkpoints" / "step_00000010").is_dir()
+    assert (tmp_path / "tokenizer.safetensors").is_file() and (tmp_path / "tokenizer" / "checkpoints" / "step_00000010").is_dir()
     assert (tmp_path / "transformer" / "metrics.jsonl").is_file()
     assert list((tmp_path / "token_cache").glob("tokens-*.pt"))
     metrics = _json.loads((tmp_path / "predict" / "metrics.json").read_text())

@@ -6,6 +6,7 @@ import pytest
 from eval.suites import RenderConfig, get_suite
 from eval.suites.metaworld import EVALUATION_TASKS, MetaWorldEnv
 from stp.config import load_config
+from stp.errors import UserError
 from stp.train import TrainConfig
 
 SIZE = 48
@@ -26,7 +27,7 @@ def test_tasks(suite):
 def test_unknown_task_and_camera_name_the_bad_value(suite):
     with pytest.raises(KeyError, match="drawer-opn"):
         suite.make_env("drawer-opn", cameras=())
-    with pytest.raises(KeyError, match="top_cap3"):
+    with pytest.raises(UserError, match="top_cap3"):
         suite.make_env("drawer-open", cameras=("top_cap3",), image_size=SIZE)
 
 

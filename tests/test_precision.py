@@ -13,7 +13,6 @@ from eval.features import cache_key, encode_frames
 from stp.formats.random_init import random_encoder
 from stp.models import create_model
 from stp.precision import autocast, cpu_bf16_features, resolve_precision
-from test_train import video_folder  # noqa: F401  (the real toy-video fixture)
 
 
 def test_resolve_precision_and_run_time_detection():

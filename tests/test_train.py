@@ -7,8 +7,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import av
-import numpy as np
 import pytest
 import torch
 import yaml
@@ -17,36 +15,6 @@ from stp.checkpoint import read_checkpoint
 from stp.config import from_dict
 from stp.pretrain import run_training
 from stp.train import GlobalBatchSampler, TrainConfig, learning_rate, param_groups
-
-SIZE = 48
-
-
-def write_toy_video(path: Path, num_frames: int = 40, offset: int = 0) -> None:
-    """A bright square moving right at one pixel per frame over a dark gradient: learnable and predictable."""
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("libx264", rate=30)
-        stream.width = stream.height = SIZE
-        stream.pix_fmt = "yuv420p"
-        stream.options = {"crf": "10"}
-        y, x = np.mgrid[0:SIZE, 0:SIZE]
-        for t in range(num_frames):
-            image = np.zeros((SIZE, SIZE, 3), np.uint8)
-            image[..., 2] = (x + y).astype(np.uint8) * 2
-            left = (t + offset) % (SIZE - 12)
-            image[16:28, left : left + 12] = (240, 200, 40)
-            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="rgb24")):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
-
-
-@pytest.fixture(scope="module")
-def video_folder(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("videos")
-    for k in range(3):
-        write_toy_video(folder / f"clip{k}.mp4", offset=7 * k)
-    return folder
-
 
 def make_config(video_folder: Path, run_dir: Path, objective: str, **top) -> TrainConfig:
     data = {
@@ -138,7 +106,7 @@ def test_killed_and_resumed_run_ends_with_the_same_weights(video_folder, tmp_pat
     assert a.keys() == b.keys()
     for name in a:
         assert torch.equal(a[name], b[name]), name
-    state = torch.load(resumed / "training_state.pt", weights_only=False)
+    state = torch.load(resumed / "training_state.pt", weights_only=True)
     assert state["step"] == 8 and state["epoch"] == 2 and state["batch_in_epoch"] == 2
 
 

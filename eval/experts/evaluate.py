@@ -130,6 +130,11 @@ class ExpertsConfig:
     json: str = ""  # write the records to this JSON file (alias: out)
     progress: bool = True  # a progress bar (never when the output is not a terminal)
 
+    def validate(self) -> None:
+        for key in ("episodes", "workers", "image_size"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+
 
 SHORTCUTS = (
     Shortcut("--suite", "suite", "suite name"),

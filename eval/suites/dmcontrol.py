@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer, register_suite
+from stp.errors import ConfigError
 
 TASKS: tuple[str, ...] = ("finger-spin", "reacher-easy", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
 # Returns of the state-based RL experts behind the reference demos (shared/reference/bc-protocols.md).
@@ -91,7 +92,7 @@ class DMControlEnv(TaskEnv):
             camera_id = int(camera) if str(camera).isdigit() else mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
             if not 0 <= camera_id < model.ncam:
                 names = [model.camera(i).name for i in range(model.ncam)]
-                raise ValueError(f"{task}: camera {camera!r} not found; expected an index < {model.ncam} or one of {names}")
+                raise ConfigError(f"{task}: camera {camera!r} not found; expected an index < {model.ncam} or one of {names}")
             self._camera_ids[camera] = camera_id
         self.image_size = int(image_size)
         self.render_config = render

@@ -40,6 +40,7 @@ import mujoco
 import numpy as np
 
 from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer, register_suite
+from stp.errors import ConfigError
 
 # Suite task name -> FrankaKitchen-v1 task name.
 TASKS: dict[str, str] = {
@@ -110,7 +111,7 @@ class KitchenTaskEnv(TaskEnv):
         self.env_task = TASKS[self.task]
         for camera in cameras:
             if camera not in CAMERAS:
-                raise ValueError(f"unknown kitchen camera {camera!r}; expected some of {CAMERAS}")
+                raise ConfigError(f"unknown kitchen camera {camera!r}; expected some of {CAMERAS}")
         self.cameras = tuple(cameras)
         self.image_size = int(image_size)
         self.horizon = int(horizon)

@@ -32,6 +32,7 @@ import numpy as np
 
 import eval  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer, register_suite
+from stp.errors import ConfigError
 
 # The STP paper's (and CortexBench's) five MetaWorld evaluation tasks.
 EVALUATION_TASKS: tuple[str, ...] = ("assembly", "bin-picking", "button-press-topdown", "drawer-open", "hammer")
@@ -111,7 +112,7 @@ class MetaWorldEnv(TaskEnv):
                     up = self.env.data.cam_xmat[cam_id].reshape(3, 3)[:, 1]
                     self._rotate[camera] = bool(up[2] < 0)
                 else:
-                    raise KeyError(f"unknown MetaWorld camera {camera!r}; expected one of {['top_cap2', *names]}")
+                    raise ConfigError(f"unknown MetaWorld camera {camera!r}; expected one of {['top_cap2', *names]}")
             model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.image_size)
             model.vis.global_.offheight = max(model.vis.global_.offheight, self.image_size)
             self._renderer = make_renderer(model, self.image_size, render, "metaworld")

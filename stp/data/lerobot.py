@@ -6,6 +6,7 @@ A dataset is finished when `{root}/meta/info.json` exists: writers build it else
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -34,7 +35,49 @@ def open_dataset(root: str | Path, repo_id: str | None = None):
         if root.with_name(root.name + ".partial").exists():
             hint = f" (an unfinished collection is in {root.name}.partial: re-run the same command to resume it)"
         raise DataError(f"{root}: not a LeRobot dataset, {root / 'meta' / 'info.json'} is missing{hint}")
-    return LeRobotDataset(repo_id=repo_id or f"local/{root.name}", root=root, video_backend="pyav")
+    check_files(root)  # a missing file would send LeRobot to the Hub for it
+    try:
+        return LeRobotDataset(repo_id=repo_id or f"local/{root.name}", root=root, video_backend="pyav")
+    except Exception as error:  # LeRobot raises many types for damaged metadata
+        raise DataError(f"{root}: cannot open the LeRobot dataset ({type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''})") from None
+
+
+def check_files(root: Path) -> None:
+    """Every data and video file the episode metadata names exists and is readable (parquet footers, video
+    headers): a DataError naming the first damaged file, never a download."""
+    import av
+    import pyarrow.parquet as pq
+
+    try:
+        info = json.loads((root / "meta" / "info.json").read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise DataError(f"{root / 'meta' / 'info.json'}: not readable JSON ({error})") from None
+    episode_files = sorted((root / "meta" / "episodes").rglob("*.parquet"))
+    if not episode_files:
+        raise DataError(f"{root}: no episode metadata (meta/episodes/*.parquet is missing)")
+    videos = [key for key, feature in info.get("features", {}).items() if feature.get("dtype") == "video"]
+    needed: dict[Path, str] = {}
+    for path in episode_files:
+        try:
+            table = pq.read_table(path).to_pydict()
+        except Exception as error:  # pyarrow: ArrowInvalid and friends for a truncated file
+            raise DataError(f"{path}: damaged parquet file ({str(error).splitlines()[0][:200]})") from None
+        for i in range(len(table.get("episode_index", []))):
+            needed[root / info["data_path"].format(chunk_index=table["data/chunk_index"][i], file_index=table["data/file_index"][i])] = "data"
+            for key in videos:
+                needed[root / info["video_path"].format(video_key=key, chunk_index=table[f"videos/{key}/chunk_index"][i],
+                                                        file_index=table[f"videos/{key}/file_index"][i])] = "video"
+    for path, kind in needed.items():
+        if not path.is_file():
+            raise DataError(f"{root}: the {kind} file {path.relative_to(root)} is missing (a damaged or partly copied dataset)")
+        try:
+            if kind == "data":
+                pq.read_metadata(path)
+            else:
+                with av.open(str(path)) as container:
+                    container.streams.video[0]
+        except Exception as error:
+            raise DataError(f"{path}: damaged {kind} file, truncated? ({str(error).splitlines()[0][:200]})") from None
 
 
 def write_dataset(

@@ -69,8 +69,8 @@ def detect_format(path: str | Path) -> EncoderFormat:
 def load_encoder(spec: str | Path, **options: Any) -> Encoder:
     """A frozen encoder in eval mode from `spec`: a checkpoint path (format detected) or `FORMAT:PATH`.
 
-    Options go to the format's `load`; the ViT formats take image_size, num_heads, mean, std and
-    weights_only (see stp.checkpoint.encoder_from_state).
+    Options go to the format's `load`; the ViT formats take image_size, num_heads, mean and std (see
+    stp.checkpoint.encoder_from_state). Files are never unpickled (safetensors, or torch.load(weights_only=True)).
     """
     from stp.checkpoint import resolve_checkpoint_path
 

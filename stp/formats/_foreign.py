@@ -15,8 +15,8 @@ from stp.errors import CheckpointError
 POOLS = ("cls", "mean", "head")  # recorded with the results (Encoder.settings["pool"]); the embedding cache keys on it
 
 
-def load_vit(path, image_size=None, num_heads=None, mean=None, std=None, weights_only=True):
-    state, _ = read_checkpoint(path, weights_only=weights_only)
+def load_vit(path, image_size=None, num_heads=None, mean=None, std=None):
+    state, _ = read_checkpoint(path)
     return encoder_from_state(state, None, str(path), Path(path).stem, image_size, num_heads, mean, std)
 
 

@@ -46,7 +46,7 @@ class PooledViT(nn.Module):
 
 
 def make_loader(fmt: str, before_norm: bool):
-    def load(path, pool: str | None = None, image_size: int | None = None, num_heads: int | None = None, weights_only=True, **_ignored):
+    def load(path, pool: str | None = None, image_size: int | None = None, num_heads: int | None = None, **_ignored):
         path = Path(path).expanduser()
         layout = checkpoint_layout(path) if path.is_file() else None
         if layout is None or layout[0] != "model" or "patch_embed.proj.weight" not in layout[1]:
@@ -54,7 +54,7 @@ def make_loader(fmt: str, before_norm: bool):
                                                              f"wrapper {layout[0]!r} with keys {sorted(layout[1])[:4]}")
             raise CheckpointError(f"{path}: expected the {fmt} layout {LAYOUT}, found {found}")
         pool = check_pool(pool or "cls", ("cls", "mean"), str(path), fmt)
-        state, _ = read_checkpoint(path, weights_only=weights_only)
+        state, _ = read_checkpoint(path)
         state = {k: v for k, v in state.items() if not k.startswith(("decoder", "mask_token"))}
         vit = encoder_from_state(state, None, str(path), path.stem, image_size, num_heads).backbone
         size = vit.img_size[0]

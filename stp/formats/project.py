@@ -23,8 +23,8 @@ def detect(path: Path) -> bool:
         return False
 
 
-def load(path, image_size=None, num_heads=None, mean=None, std=None, weights_only=True):
-    state, config = read_checkpoint(path, weights_only=weights_only)
+def load(path, image_size=None, num_heads=None, mean=None, std=None):
+    state, config = read_checkpoint(path)
     if config is None:
         raise CheckpointError(f"{path}: not a project checkpoint (no stp_config metadata); name another format as FORMAT:PATH")
     name = f"{config['model_name']}@{config.get('step', 0)}"

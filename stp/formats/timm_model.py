@@ -50,9 +50,13 @@ def build_model(model: str, path: str, image_size: int | None, model_kwargs: dic
     import timm
 
     kwargs = dict(model_kwargs)
-    if image_size is not None:
-        kwargs["img_size"] = image_size
     try:
+        if image_size is not None and "img_size" not in kwargs:
+            try:  # a ViT builds its position embedding for the size
+                return timm.create_model(model, pretrained=False, num_classes=0, img_size=image_size, **kwargs)
+            except TypeError as error:  # a CNN takes any size and no img_size: the preprocessing resizes
+                if "img_size" not in str(error):
+                    raise
         return timm.create_model(model, pretrained=False, num_classes=0, **kwargs)
     except RuntimeError as error:  # timm: "Unknown model (...)"
         raise CheckpointError(f"{path}: timm-model {model!r}: {error}") from None
@@ -60,9 +64,9 @@ def build_model(model: str, path: str, image_size: int | None, model_kwargs: dic
         raise CheckpointError(f"{path}: timm-model {model!r} does not take {sorted(kwargs)}: {error}") from None
 
 
-def load_weights(net: nn.Module, model: str, path: str, weights_only: bool = True) -> None:
+def load_weights(net: nn.Module, model: str, path: str) -> None:
     """The file's tensors into `net` (timm's filter for the architecture, classifier dropped, strict)."""
-    state, _ = read_checkpoint(path, weights_only=weights_only)
+    state, _ = read_checkpoint(path)
     filter_fn = getattr(sys.modules[type(net).__module__], "checkpoint_filter_fn", None)
     if filter_fn is not None:
         try:
@@ -83,7 +87,7 @@ def load_weights(net: nn.Module, model: str, path: str, weights_only: bool = Tru
 
 
 def load(path, model: str = "", pool: str | None = None, image_size: int | None = None, model_kwargs: dict | None = None,
-         weights_only: bool = True, **_ignored) -> Encoder:
+         **_ignored) -> Encoder:
     import timm
 
     if not model:
@@ -92,7 +96,7 @@ def load(path, model: str = "", pool: str | None = None, image_size: int | None 
     if not Path(path).exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
     net = build_model(model, path, image_size, model_kwargs or {})
-    load_weights(net, model, path, weights_only)
+    load_weights(net, model, path)
     has_cls = getattr(net, "cls_token", None) is not None
     pool = check_pool(pool or ("cls" if has_cls else "head"), POOLS if has_cls else ("head",), path, f"timm {model!r}")
     data = timm.data.resolve_model_data_config(net)

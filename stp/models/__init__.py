@@ -23,6 +23,7 @@ from typing import Any, Callable
 import torch
 import torch.nn as nn
 
+from stp.errors import ConfigError
 from stp.models.mae import MaskedAutoencoderViT
 from stp.models.state import StateRegressionViT
 from stp.models.stp import STPViT
@@ -131,7 +132,7 @@ def parse_model_name(name: str) -> tuple[str, str, int]:
     objective = (match.group(1) or "vit") if match else None
     if match is None or match.group(2) not in VIT_SIZES or objective not in OBJECTIVES or not OBJECTIVES.get(objective).vit_named:
         prefixes = "|".join(f"{n}_" for n, o in OBJECTIVES.items() if o.vit_named and n != "vit")
-        raise ValueError(f"unknown model name {name!r}; expected [{prefixes}]vit_{{{','.join(VIT_SIZES)}}}_patch{{8,16}}")
+        raise ConfigError(f"unknown model name {name!r}; expected [{prefixes}]vit_{{{','.join(VIT_SIZES)}}}_patch{{8,16}}")
     return objective, match.group(2), int(match.group(3))
 
 
@@ -145,7 +146,7 @@ def model_kwargs(name: str, **overrides: Any) -> dict[str, Any]:
     accepted = [p for p in inspect.signature(objective.constructor.__init__).parameters if p != "self"]
     unknown = set(overrides) - set(accepted)
     if unknown:
-        raise ValueError(f"unknown argument(s) {sorted(unknown)} for {name} ({objective.constructor.__name__})")
+        raise ConfigError(f"unknown argument(s) {sorted(unknown)} for {name} ({objective.constructor.__name__})")
     kwargs.update(overrides)
     return kwargs
 
