@@ -102,7 +102,7 @@ def test_keep_failed_keeps_every_episode(tmp_path):
 
 
 def test_no_success_is_a_clear_error(tmp_path):
-    with pytest.raises(RuntimeError, match="kept no episode"):
+    with pytest.raises(DataError, match="kept no episode"):
         collect_demos("metaworld", "drawer-open", tmp_path / "d", num_episodes=1, image_size=SIZE, horizon=5,
                       max_attempts=2, progress=False)
     assert not (tmp_path / "d" / "meta" / "info.json").exists()
@@ -256,7 +256,7 @@ def test_video_storage_only_when_asked(tmp_path):
 def test_root_that_is_not_a_dataset_is_refused(tmp_path):
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "notes.txt").write_text("mine")
-    with pytest.raises(FileExistsError, match="not a dataset"):
+    with pytest.raises(FileExistsError, match="not a demo dataset"):
         collect_demos("metaworld", "reach", tmp_path / "busy", num_episodes=1, image_size=SIZE, horizon=4,
                       keep_failed=True, progress=False)
     (tmp_path / "empty").mkdir()
