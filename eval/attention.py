@@ -165,8 +165,7 @@ def images_from_suite(suite_name: str, task: str, seeds: Sequence[int], camera: 
     from eval.suites import get_suite
 
     suite = get_suite(suite_name)
-    if task not in suite.available_tasks():
-        raise ConfigError(f"unknown {suite_name} task {task!r}; expected one of {sorted(suite.available_tasks())}")
+    suite.check_tasks(task)
     protocol = suite.protocol("cpu")
     camera = camera or protocol.cameras[0]
     frames = []

@@ -178,7 +178,7 @@ BC_TINY = ("--set", "image_size=32", "--set", "num_demos=1", "--set", "episodes=
 def test_bc_input_errors_come_before_any_folder(reach_demos, tmp_path, case):
     out, task, fragments = tmp_path / "out", "reach", ()
     if case == "unknown task":
-        task, fragments = "reech", ("unknown metaworld task(s) ['reech']",)
+        task, fragments = "reech", ("unknown metaworld task(s) 'reech' (did you mean 'reach'?)",)
     elif case == "task not in the demos":
         task, fragments = "drawer-open", (str(reach_demos), "no demos of task 'drawer-open'", "'reach'")
     else:
@@ -298,7 +298,7 @@ def test_an_output_folder_that_is_a_file(video_folder, tmp_path, command):
 
 def test_attention_and_maskvit_bad_arguments(reach_demos, tmp_path):
     out = ("--out", tmp_path / "att", "--encoder-image-size", "32")
-    assert_one_line_error(cli("attention", "--encoder", "random:vit_tiny_patch16", "--task", "reech", *out), "unknown metaworld task 'reech'")
+    assert_one_line_error(cli("attention", "--encoder", "random:vit_tiny_patch16", "--task", "reech", *out), "unknown metaworld task(s) 'reech'")
     assert_one_line_error(cli("attention", "--encoder", "random:vit_tiny_patch16", "--dataset", reach_demos, "--frames", "999", *out),
                           "no frames [999]")
     assert_one_line_error(cli("attention", "--encoder", "random:vit_tiny_patch16", "--dataset", reach_demos, "layer=40", *out),
@@ -308,3 +308,11 @@ def test_attention_and_maskvit_bad_arguments(reach_demos, tmp_path):
 
     save_file({"w": torch.zeros(1)}, wrong)
     assert_one_line_error(cli("maskvit", "predict", "--checkpoint", wrong, f"run_dir={tmp_path / 'mv'}"), "not a MaskViT checkpoint")
+
+
+def test_sweep_prints_the_failed_jobs_error(tmp_path):
+    result = cli("sweep", "--demos", tmp_path / "nowhere", "--out", tmp_path / "sweep", "--task", "reach", "--seed", "100",
+                 "encoders=[{spec: 'random:vit_tiny_patch16', name: r}]", "executor=local")
+    assert result.returncode == 1
+    failed = [line for line in result.stdout.splitlines() if line.startswith("failed: ")]
+    assert len(failed) == 1 and "DataError: no demo dataset for task 'reach'" in failed[0] and "log " in failed[0], result.stdout
