@@ -134,7 +134,13 @@ def load_training_state(folder: str | Path) -> dict[str, Any]:
     verify_checksum(path.parent, path.name)
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises several types for truncated zips and pickles
+    except pickle.UnpicklingError as error:
+        if "weights_only" not in str(error).lower():
+            raise CheckpointError(f"{path}: cannot read the training state: {_load_failure(path, error)}") from None
+        raise CheckpointError(f"{path}: the training state holds Python objects (code, or the numpy arrays of files from "
+                              "older versions), which are never unpickled; start over with --overwrite, or continue "
+                              "from the weights with post-pretrain --init") from None
+    except Exception as error:  # torch raises several types for truncated zips
         raise CheckpointError(f"{path}: cannot read the training state: {_load_failure(path, error)}") from None
     missing = [k for k in ("optimizer", "scaler", "rng", "step", "epoch", "batch_in_epoch") if not isinstance(state, dict) or k not in state]
     if missing:

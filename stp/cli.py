@@ -7,12 +7,14 @@ so `stp CMD` starts fast, and stp/ names no package above it.
 
 A user's mistake (stp.errors.UserError: ConfigError, CheckpointError, DataError, ...) prints
 `error: <message>` and exits with status 2; `--debug` (anywhere on the line) or STP_DEBUG=1 shows
-the traceback. Any other exception is a bug and keeps its traceback.
+the traceback. So does a PermissionError (a read-only output folder) or a full disk: the machine, not
+the code. Any other exception is a bug and keeps its traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import inspect
 import os
 import sys
@@ -77,6 +79,12 @@ def main(argv: list[str] | None = None) -> int:
         if debug:
             raise
         print(f"error: {error}", file=sys.stderr)
+        return 2
+    except OSError as error:  # the machine, not the code: no permission (a read-only folder), no space left
+        if debug or not (isinstance(error, PermissionError) or error.errno == errno.ENOSPC):
+            raise
+        where = f"{error.filename}: " if error.filename else ""
+        print(f"error: {where}{error.strerror or error}", file=sys.stderr)
         return 2
 
 

@@ -316,3 +316,15 @@ def test_sweep_prints_the_failed_jobs_error(tmp_path):
     assert result.returncode == 1
     failed = [line for line in result.stdout.splitlines() if line.startswith("failed: ")]
     assert len(failed) == 1 and "DataError: no demo dataset for task 'reach'" in failed[0] and "log " in failed[0], result.stdout
+
+
+@pytest.mark.skipif(not Path("/sys/kernel").is_dir(), reason="needs sysfs: folders nobody may write into, root included")
+def test_a_read_only_output_folder(video_folder, tmp_path):
+    from PIL import Image
+
+    Image.new("RGB", (32, 32), (200, 40, 40)).save(tmp_path / "a.png")
+    result = cli("attention", "--encoder", "random:vit_tiny_patch16", "--images", tmp_path / "a.png", "--encoder-image-size", "32",
+                 "--out", "/sys/kernel")
+    assert_one_line_error(result, "/sys/kernel")
+    result = cli("pretrain", "--data", video_folder, "run_dir=/sys/stp_run", "max_steps=1")
+    assert_one_line_error(result, "/sys/stp_run", "cannot create it")
