@@ -10,15 +10,17 @@ export PYTHONPATH=$PWD MUJOCO_GL=egl PYOPENGL_PLATFORM=egl HF_HUB_OFFLINE=1 OMP_
 PY=${PY:-/work/main/.venv/bin/python}
 STP="nice -n 10 $PY -m stp.cli"
 RUNS=runs/calibration
+# The distilled experts: 24 planner-driven episodes, 3 DAgger rounds of 8, labels = mean of 2 planners, 250 steps.
+STP_DISTILL="nice -n 10 $PY -m eval.experts.distill --horizon 250 --first-episodes 24 --rounds 3 --episodes 8 --label-seeds 2 --eval-episodes 8"
 DOCS=docs/calibration
 mkdir -p $RUNS $DOCS
 
-bc_controls() {  # suite task demos "overrides..."
-  local suite=$1 task=$2 demos=$3; shift 3
+bc_controls() {  # label suite task demos "overrides..."
+  local label=$1 suite=$2 task=$3 demos=$4; shift 4
   for row in state blind; do
-    $STP bc --encoder $row --suite $suite --task $task --demos $demos --out $RUNS/bc/$suite/$row \
+    $STP bc --encoder $row --suite $suite --task $task --demos $demos --out $RUNS/bc/$label/$row \
       --workers 1 --no-progress "$@"
-    cp $RUNS/bc/$suite/$row/results.jsonl $DOCS/bc_${suite}_${row}.jsonl
+    cp $RUNS/bc/$label/$row/results.jsonl $DOCS/bc_${label}_${row}.jsonl
   done
 }
 
@@ -36,19 +38,31 @@ dmcontrol)
           --set demo_expert=planner)
     $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol/$task --episodes 30 --image-size 16 \
       --horizon 250 "${sets[@]}"
-    bc_controls dmcontrol $task $RUNS/demos/dmcontrol "${sets[@]}" --set image_size=16 --set num_demos=25 \
+    bc_controls dmcontrol dmcontrol $task $RUNS/demos/dmcontrol "${sets[@]}" --set image_size=16 --set num_demos=25 --seed 100 --seed 200 --seed 300 \
       --set episodes=10 --set bc_eval_every=100
+  done ;;
+dmcontrol-mlp)
+  # The same with the distilled deterministic expert (eval/experts/distill.py; its return on its 8 evaluation seeds).
+  for task in reacher-hard; do
+    [ -f eval/experts/distilled/$task/mlp.safetensors ] || $STP_DISTILL --task $task
+    ret=$($PY -c "import json; print(json.load(open('eval/experts/distilled/$task/summary.json'))['mlp_return'])")
+    sets=(--set horizon=250 --set score=expert --set "expert_returns.$task=$ret" --set demo_min_fraction=0.9
+          --set demo_expert=mlp)
+    $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol-mlp/$task --episodes 30 --image-size 16 \
+      --horizon 250 "${sets[@]}"
+    bc_controls dmcontrol-mlp dmcontrol $task $RUNS/demos/dmcontrol-mlp "${sets[@]}" --set image_size=16 \
+      --set num_demos=25 --seed 100 --seed 200 --seed 300 --set episodes=10 --set bc_eval_every=100
   done ;;
 metaworld)
   for task in button-press-topdown hammer assembly; do
     $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld/$task --episodes 30 --image-size 16
-    bc_controls metaworld $task $RUNS/demos/metaworld --set image_size=16 --set num_demos=25 --set episodes=10 \
+    bc_controls metaworld metaworld $task $RUNS/demos/metaworld --set image_size=16 --set num_demos=25 --set episodes=10 \
       --set bc_eval_every=100
   done ;;
 kitchen)
   for task in slide-cabinet microwave; do
     $STP demos --suite kitchen --task $task --root $RUNS/demos/kitchen/$task --episodes 30 --image-size 16
-    bc_controls kitchen $task $RUNS/demos/kitchen --set image_size=16 --set num_demos=25 --set episodes=10 \
+    bc_controls kitchen kitchen $task $RUNS/demos/kitchen --set image_size=16 --set num_demos=25 --set episodes=10 \
       --set bc_epochs=480 --set bc_eval_every=480 --set bc_batch_size=32
   done ;;
 esac
