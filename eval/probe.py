@@ -189,14 +189,6 @@ def _main(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":
-    import sys
+    from stp.cli import run_command
 
-    from stp.errors import UserError
-
-    parser = argparse.ArgumentParser(prog="python -m eval.probe", description=register.__doc__)
-    register(parser)
-    try:
-        raise SystemExit(_main(parser.parse_args()))
-    except UserError as error:
-        print(f"error: {error}", file=sys.stderr)
-        raise SystemExit(2)
+    raise SystemExit(run_command(register, "python -m eval.probe"))
