@@ -3,7 +3,8 @@
 # `stp bc` per task, then the gate (`stp calibrate`). Records land in docs/calibration/; work files in
 # runs/calibration/. State and blind need no frames of the rollouts (none are rendered) and read no demo
 # frames, so the demos are rendered at 16 px (`--set image_size=16`): what the controls see is the same.
-# Usage: docs/calibration/run.sh [dmcontrol] [metaworld] [kitchen]   (each part resumes where it stopped)
+# Usage: docs/calibration/run.sh [dmcontrol] [dmcontrol-mlp] [metaworld] [kitchen]   (each part resumes where it stopped;
+# DMC_TASKS="reacher-hard" limits the dmcontrol part)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD MUJOCO_GL=egl PYOPENGL_PLATFORM=egl HF_HUB_OFFLINE=1 OMP_NUM_THREADS=1
@@ -30,7 +31,7 @@ for part in "${parts[@]}"; do
 case $part in
 dmcontrol)
   # 250-step episodes; the planner expert's return over them on 8 seeds of its own; demos kept at >= 90% of it.
-  for task in reacher-hard walker-walk; do
+  for task in ${DMC_TASKS:-reacher-hard walker-walk}; do
     json=$DOCS/experts_dmcontrol_$task.json
     [ -f $json ] || $STP experts --suite dmcontrol --task $task --episodes 8 --base-seed 300000 horizon=250 --json $json
     ret=$($PY -c "import json; print(json.load(open('$json'))[0]['return_mean'])")
