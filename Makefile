@@ -19,7 +19,7 @@ $(VENV)/.installed: pyproject.toml .ci/constraints.txt
 	@$(MAKE) --no-print-directory system-deps
 	$(PYTHON312) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]' -c .ci/constraints.txt  # ranges from pyproject, versions from the tested stack
+	$(PY) -m pip install -q -e '.[dev,wandb]' -c .ci/constraints.txt  # ranges from pyproject, versions from the tested stack
 	@touch $@
 
 setup: $(VENV)/.installed

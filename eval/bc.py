@@ -343,6 +343,16 @@ def view_sets(protocol: SuiteProtocol, encoder: Any = None) -> list[tuple[str, .
     return [(camera,) for camera in protocol.cameras] if protocol.views == "per_view" else [tuple(protocol.cameras)]
 
 
+def write_scalars(folder: Path, record: dict[str, Any]) -> None:
+    """One evaluation as TensorBoard scalars (x: BC epoch): the metric, success_any, return, training loss."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(folder)) as writer:
+        for key, tag in (("value", record["metric"]), ("success_any", "success_any"), ("return", "return"),
+                         ("train_loss", "train_loss")):
+            writer.add_scalar(f"bc/{tag}", record[key], record["epoch"])
+
+
 def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out,
               first_seed=None, demos_hash=None, heldout=None):
     """Train and evaluate one policy per view set (`view_sets`); one record per evaluation epoch, its
@@ -404,6 +414,7 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             record["view_results"] = {view: {k: summary[k] for k in SUMMARY_KEYS} for view, (summary, _, _) in done.items()}
         append_jsonl(results, record)
         records.append(record)
+        write_scalars(out / "tb" / task / f"seed{seed}", record)
         log.info("%s seed %d epoch %d: %s %.1f (success_any %.1f, return %.1f), loss %.5f, eval %.1fs%s",
                  task, seed, epoch, protocol.metric, record["value"], record["success_any"], record["return"],
                  record["train_loss"], record["eval_time"], f" (mean of views {list(done)})" if len(views) > 1 else "")

@@ -4,13 +4,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from stp.io import atomic_write
 
 
-def save_preview(rows: list[dict[str, torch.Tensor]], mean: tuple, std: tuple, path: Path, max_samples: int = 4) -> None:
-    """A PNG grid: per sample and frame (current / future), input | masked | prediction."""
+def save_preview(rows: list[dict[str, torch.Tensor]], mean: tuple, std: tuple, path: Path, max_samples: int = 4) -> np.ndarray:
+    """A PNG grid: per sample and frame (current / future), input | masked | prediction; returns the grid as
+    an (H, W, 3) uint8 image (what TensorBoard shows beside the PNG)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -36,4 +38,7 @@ def save_preview(rows: list[dict[str, torch.Tensor]], mean: tuple, std: tuple, p
     fig.tight_layout()
     with atomic_write(path) as tmp:
         fig.savefig(tmp, dpi=100)
+    fig.canvas.draw()
+    image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
     plt.close(fig)
+    return image

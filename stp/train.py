@@ -280,15 +280,18 @@ class MetricLogger:
     """Running means of the model's metrics over the logged steps -> metrics.jsonl, TensorBoard, the bar."""
 
     def __init__(self, run_dir: Path, dist_info: Distributed, total_steps: int, start_step: int, objective: str,
-                 precision: str = "fp32", progress: bool = True):
+                 precision: str = "fp32", progress: bool = True, cfg: TrainConfig | None = None):
         self.path = run_dir / "metrics.jsonl"
         self.precision = precision
         self.dist_info = dist_info
         self.writer = None
+        self.wandb = None
         if dist_info.is_main:
             from torch.utils.tensorboard import SummaryWriter
 
             self.writer = SummaryWriter(str(run_dir / "tb"))
+            if cfg is not None and cfg.wandb != "off":
+                self.wandb = start_wandb(cfg, run_dir)
         self.bar = bar(total=total_steps, initial=start_step, desc=f"{objective} pre-training",
                        progress=progress and dist_info.is_main)
         self.reset()
@@ -318,19 +321,45 @@ class MetricLogger:
                   "samples_per_s": self.samples / max(elapsed, 1e-9), "time": time.time(), "precision": self.precision}
         if self.dist_info.is_main:
             append_jsonl(self.path, record)
-            for key, value in record.items():
-                if key not in ("step", "time", "epoch", "precision"):
-                    self.writer.add_scalar(f"train/{key}", value, step)
+            scalars = {f"train/{k}": v for k, v in record.items() if k not in ("step", "time", "epoch", "precision")}
+            for key, value in scalars.items():
+                self.writer.add_scalar(key, value, step)
+            if self.wandb is not None:
+                self.wandb.log(scalars, step=step)
             self.bar.set_postfix(loss=f"{record['loss']:.4f}", lr=f"{lr:.2e}")
             if self.bar.disable:  # no bar (--no-progress, or a log file): a line per log step instead
                 log.info("step %d/%d loss %.4f lr %.2e %.1f samples/s", step, self.bar.total, record["loss"], lr,
                          record["samples_per_s"])
         self.reset()
 
+    def image(self, tag: str, image: np.ndarray, step: int) -> None:
+        """An (H, W, 3) uint8 image to TensorBoard (and W&B)."""
+        self.writer.add_image(tag, image, step, dataformats="HWC")
+        if self.wandb is not None:
+            import wandb
+
+            self.wandb.log({tag: wandb.Image(image)}, step=step)
+
     def close(self) -> None:
         self.bar.close()
         if self.writer is not None:
             self.writer.close()
+        if self.wandb is not None:
+            self.wandb.finish()
+
+
+def start_wandb(cfg: TrainConfig, run_dir: Path) -> Any:
+    """A W&B run beside TensorBoard, files under run_dir/wandb; offline mode needs no network (`wandb sync` later).
+    Resumed runs continue the same W&B run (its id is the run folder's name and a hash of its path)."""
+    try:
+        import wandb
+    except ImportError:
+        raise ConfigError("wandb=offline/online needs the wandb package: pip install 'stp-toolkit[wandb]'") from None
+    import hashlib
+
+    run_id = f"{run_dir.name}-{hashlib.sha1(str(run_dir.resolve()).encode()).hexdigest()[:8]}"
+    return wandb.init(project=cfg.wandb_project, name=run_dir.name, id=run_id, resume="allow", dir=str(run_dir),
+                      mode=cfg.wandb, config=to_dict(cfg))
 
 
 def train_one_epoch(
@@ -447,7 +476,7 @@ def train(
             objective, schedule.total_steps, schedule.steps_per_epoch, schedule.effective_batch, cfg.batch_size,
             dist_info.world_size, schedule.accum, schedule.peak_lr, schedule.warmup, precision, device,
         )
-    metrics = MetricLogger(run_dir, dist_info, schedule.total_steps, progress.step, objective, precision, cfg.progress)
+    metrics = MetricLogger(run_dir, dist_info, schedule.total_steps, progress.step, objective, precision, cfg.progress, cfg)
     last_checkpoint: Path | None = None
 
     def write_checkpoint() -> Path:
@@ -461,7 +490,8 @@ def train(
             metrics.log(step, progress.epoch, lr)
         if dist_info.is_main and hasattr(model, "preview") and (step % cfg.preview_every == 0 or last):
             model.eval()
-            save_preview(model.preview({k: v[:4] for k, v in batch.items()}), *norm, run_dir / "previews" / f"step_{step:08d}.png")
+            image = save_preview(model.preview({k: v[:4] for k, v in batch.items()}), *norm, run_dir / "previews" / f"step_{step:08d}.png")
+            metrics.image("previews/reconstruction", image, step)
             model.train()
         if step % cfg.checkpoint_every == 0 or last:
             last_checkpoint = write_checkpoint()

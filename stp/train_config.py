@@ -80,9 +80,13 @@ class TrainConfig:
     deterministic: bool = False  # torch deterministic algorithms (slower; warn-only where none exists)
     threads: int | None = None  # intra-op threads of the main process (default: torch's)
     progress: bool = True  # a progress bar (never when the output is not a terminal)
+    wandb: str = "off"  # off | offline | online: metrics and previews to Weights & Biases too (extra `wandb`); offline needs no network
+    wandb_project: str = "stp"  # the W&B project (the run is named after run_dir)
     launch: LaunchConfig = field(default_factory=LaunchConfig)  # run here, or through submitit (local / SLURM)
 
     def validate(self) -> None:
+        if self.wandb not in ("off", "offline", "online"):
+            raise ValueError(f"wandb must be off, offline or online, got {self.wandb!r}")
         if self.amp not in AMP_CHOICES:
             raise ValueError(f"amp must be auto, bf16, fp16 or none, got {self.amp!r}")
         for key in ("batch_size", "accum_iter", "checkpoint_every", "keep_last", "log_every", "preview_every"):

@@ -193,6 +193,12 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
     assert records[0]["run_id"] == records[1]["run_id"] in completed_runs(out / "results.jsonl")
     assert (out / "config.yaml").is_file() and (out / "bc.log").is_file()
     assert (out / "policies" / "drawer-open" / f"seed100-{records[0]['run_id']}.safetensors").is_file()
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(out / "tb" / "drawer-open" / "seed100"))
+    events.Reload()
+    assert [(e.step, e.value) for e in events.Scalars("bc/success")] == [(r["epoch"], r["value"]) for r in records]
+    assert [e.value for e in events.Scalars("bc/train_loss")] == pytest.approx([r["train_loss"] for r in records])
 
     # The same run in another folder reproduces every number bit for bit (training and rollouts).
     assert main([a if a != str(out) else str(tmp_path / "again") for a in args]) == 0

@@ -34,7 +34,7 @@ def test_constraints_pin_what_the_ranges_allow():
             name, version = line.split("==")
             pins[name.lower().replace("_", "-")] = version
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
-    for text in [*project["dependencies"], *project["optional-dependencies"]["dev"]]:
+    for text in [*project["dependencies"], *(d for extra in project["optional-dependencies"].values() for d in extra)]:
         requirement = Requirement(text)
         name = requirement.name.lower().replace("_", "-")
         assert name in pins, f"{name} is not pinned in .ci/constraints.txt"

@@ -86,6 +86,13 @@ def test_loss_falls_on_a_toy_video_and_run_folder_is_complete(video_folder, tmp_
         assert {"loss_spatial", "loss_temporal"} <= set(metrics[-1])
     assert (run_dir / "config.yaml").is_file() and yaml.safe_load((run_dir / "config.yaml").read_text())["max_steps"] == 40
     assert (run_dir / "previews" / "step_00000040.png").stat().st_size > 1000
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / "tb"))
+    events.Reload()
+    assert "train/loss" in events.Tags()["scalars"]
+    previews = events.Images("previews/reconstruction")  # the same grid as the PNG, in TensorBoard
+    assert [p.step for p in previews] == [40] and previews[0].width > 100 and previews[0].height > 100
     assert any((run_dir / "tb").iterdir())
     assert checkpoint.name == "step_00000040" and (checkpoint / "training_state.pt").is_file()
     config = json.loads((checkpoint / "config.json").read_text())
@@ -241,3 +248,13 @@ def test_a_warm_up_longer_than_the_run_is_clipped_with_a_warning(video_folder, t
     assert any("warm-up (3 steps) is longer than the run (2 steps)" in r.getMessage() for r in caplog.records)
     lrs = [record["lr"] for record in read_metrics(tmp_path / "run")]
     assert lrs[0] < lrs[-1] == pytest.approx(1e-3)  # a ramp over the whole run, no cosine decay
+
+
+def test_weights_and_biases_offline_beside_tensorboard(video_folder, tmp_path, monkeypatch):
+    pytest.importorskip("wandb")  # the optional extra; make setup installs it
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    cfg = make_config(video_folder, tmp_path / "run", "mae", max_steps=2, log_every=1, preview_every=2, wandb="offline")
+    run_training(cfg)
+    runs = list((tmp_path / "run" / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and next(runs[0].glob("*.wandb")).stat().st_size > 0  # no network: written for `wandb sync`
+    assert any((tmp_path / "run" / "tb").iterdir())
