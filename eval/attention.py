@@ -69,7 +69,7 @@ def upsample(maps: torch.Tensor, size: tuple[int, int], mode: str = "bicubic") -
     return F.interpolate(maps.unsqueeze(1), size=size, mode=mode, align_corners=False)[:, 0].clamp(0, 1)
 
 
-def overlay(image: np.ndarray, heat: np.ndarray, alpha: float = 0.5, cmap: str = "jet") -> np.ndarray:
+def overlay(image: np.ndarray, heat: np.ndarray, alpha: float = 0.5, cmap: str = "inferno") -> np.ndarray:
     """Blend a [0, 1] heat map (H, W) into a uint8 image (H, W, 3) with a matplotlib colour map."""
     from matplotlib import colormaps
 
@@ -85,15 +85,20 @@ def encoder_heatmaps(encoder: Encoder, frames: np.ndarray, layer: int = -1, mode
     return maps.cpu().numpy(), heat.cpu().numpy()
 
 
-def save_grid(rows: Sequence[tuple[str, Sequence[np.ndarray]]], column_labels: Sequence[str], path: Path) -> None:
-    """One PNG: rows = encoders (labelled), columns = images (labelled)."""
+def save_grid(rows: Sequence[tuple[str, Sequence[np.ndarray]]], column_labels: Sequence[str], path: Path,
+              cmap: str = "inferno", title: str = "") -> None:
+    """One PNG: rows = encoders (labelled), columns = images (labelled), a colour bar for the heat maps'
+    scale (each map min-max normalised over its image) and `title` (which attention is drawn)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
 
     n_rows, n_cols = len(rows), len(rows[0][1])
-    fig, axes = plt.subplots(n_rows, n_cols, figsize=(2.2 * n_cols, 2.2 * n_rows), squeeze=False)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(2.2 * n_cols + 0.9, 2.2 * n_rows + (0.4 if title else 0)),
+                             squeeze=False, layout="constrained")
     for r, (label, images) in enumerate(rows):
         for c, image in enumerate(images):
             ax = axes[r, c]
@@ -103,8 +108,13 @@ def save_grid(rows: Sequence[tuple[str, Sequence[np.ndarray]]], column_labels: S
             if c == 0:
                 ax.set_ylabel(label, fontsize=9)
             if r == 0:
-                ax.set_title(column_labels[c], fontsize=8)
-    fig.tight_layout()
+                ax.set_title(column_labels[c], fontsize=9)
+    colourbar = fig.colorbar(ScalarMappable(Normalize(0, 1), cmap), ax=axes[1:, :] if n_rows > 1 else axes, fraction=0.04,
+                             pad=0.02, shrink=0.9)
+    colourbar.set_label("attention (per image: min 0, max 1)", fontsize=8)
+    colourbar.ax.tick_params(labelsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -195,7 +205,7 @@ class AttentionConfig:
     layer: int = -1  # block whose [CLS] attention is drawn (-1: the last)
     mode: str = "bicubic"  # bilinear | bicubic
     alpha: float = 0.5  # heat-map opacity over the image
-    cmap: str = "jet"
+    cmap: str = "inferno"  # matplotlib colour map of the heat maps (perceptually uniform: inferno, viridis, magma)
     out: str = "runs/attention"  # output folder: attention.png, attention_maps.npz
 
     def validate(self) -> None:
@@ -231,8 +241,10 @@ def run_attention(cfg: AttentionConfig) -> Path:
         encoder = load_encoder(path, image_size=cfg.encoder_image_size) if cfg.encoder_image_size else load_encoder(path)
         maps, heat = encoder_heatmaps(encoder, batch, cfg.layer, cfg.mode)
         raw[name] = maps
-        rows.append((name, [overlay(frame, h, cfg.alpha, cfg.cmap) for frame, h in zip(batch, heat)]))
-    save_grid(rows, labels, out / "attention.png")
+        depth = len(encoder.backbone.blocks)
+        rows.append((f"{name}\nblock {cfg.layer % depth + 1} of {depth}", [overlay(frame, h, cfg.alpha, cfg.cmap) for frame, h in zip(batch, heat)]))
+    save_grid(rows, labels, out / "attention.png", cfg.cmap,
+              "[CLS] attention over the patches, mean of the heads (each row names its block)")
     np.savez(out / "attention_maps.npz", **raw, labels=np.array(labels))
     print(f"wrote {out / 'attention.png'} and {out / 'attention_maps.npz'} ({len(cfg.encoders)} encoders x {len(labels)} images)")
     return out / "attention.png"

@@ -53,8 +53,7 @@ def test_known_attention_pattern_lights_up_that_patch():
     overlaid = overlay(frames[0], heat[0], alpha=1.0)
     centre = overlaid[row * 16 + 8, col * 16 + 8]
     far = overlaid[56, 8]
-    assert centre[0] > 100 and centre[2] < 50  # jet's hot end is red
-    assert far[2] > far[0]  # cold end is blue
+    assert centre.astype(int).sum() > 500 and far.astype(int).sum() < 60  # inferno: bright yellow high, near-black low
 
 
 def test_minmax_and_upsample():
@@ -69,9 +68,9 @@ def test_minmax_and_upsample():
 
 def test_grid_png_size(tmp_path):
     rows = [(f"enc{r}", [np.zeros((32, 32, 3), np.uint8)] * 3) for r in range(2)]
-    save_grid(rows, ["a", "b", "c"], tmp_path / "grid.png")
-    width, height = Image.open(tmp_path / "grid.png").size
-    assert (width, height) == (round(2.2 * 3 * 110), round(2.2 * 2 * 110))
+    save_grid(rows, ["a", "b", "c"], tmp_path / "grid.png", title="[CLS] attention, block 12 of 12")
+    width, height = Image.open(tmp_path / "grid.png").size  # 2.2 in per image, a colour bar, the title; 110 dpi
+    assert (width, height) == (round((2.2 * 3 + 0.9) * 110), round((2.2 * 2 + 0.4) * 110))
 
 
 def test_cli_with_foreign_checkpoints(tmp_path):
@@ -96,4 +95,4 @@ def test_cli_with_foreign_checkpoints(tmp_path):
     assert raw["MAE"].shape == (3, 2, 2) and raw["timm"].shape == (3, 2, 2)
     assert np.allclose(raw["random"].sum(axis=(1, 2)), 1.0, atol=1e-5)
     width, height = Image.open(out / "attention.png").size
-    assert (width, height) == (round(2.2 * 3 * 110), round(2.2 * 4 * 110))
+    assert (width, height) == (round((2.2 * 3 + 0.9) * 110), round((2.2 * 4 + 0.4) * 110))  # + colour bar, title

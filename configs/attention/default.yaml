@@ -15,5 +15,5 @@ encoder_image_size: null
 layer: -1
 mode: bicubic
 alpha: 0.5
-cmap: jet
+cmap: inferno         # perceptually uniform (dark: low, yellow: high)
 out: runs/attention
