@@ -3,7 +3,7 @@
 Frames come from `EnvPool.evaluate(..., record_episodes=k)` (EpisodeResult.frames: camera ->
 (T + 1, H, W, 3) uint8, the reset frame then one per step). Camera views are placed side by
 side in the protocol's camera order under a header line with the seed, the episode's success
-at the last step and its return (and the step, in the video).
+at the last step and its return (and the step, in the video): green for a success, red for a failure.
 """
 
 from __future__ import annotations
@@ -15,26 +15,32 @@ import numpy as np
 
 from stp.io import atomic_write
 
-HEADER = 12  # pixels of the text line above the views
+HEADER = 18  # pixels of the text line above the views
+FONT_SIZE = 13
+SUCCESS, FAILURE = (20, 110, 40), (150, 25, 25)  # header colours
 
 
 def _views(result, t: int) -> np.ndarray:
     return np.concatenate([frames[t] for frames in result.frames.values()], axis=1)
 
 
-def _labelled(image: np.ndarray, text: str) -> np.ndarray:
-    """`image` under a black header line carrying `text` (PIL's built-in font)."""
-    from PIL import Image, ImageDraw
+def _labelled(image: np.ndarray, text: str, colour: tuple[int, int, int] = (0, 0, 0)) -> np.ndarray:
+    """`image` under a header line of `colour` carrying `text` (PIL's built-in font)."""
+    from PIL import Image, ImageDraw, ImageFont
 
-    canvas = Image.new("RGB", (image.shape[1], image.shape[0] + HEADER))
+    canvas = Image.new("RGB", (image.shape[1], image.shape[0] + HEADER), colour)
     canvas.paste(Image.fromarray(image), (0, HEADER))
-    ImageDraw.Draw(canvas).text((2, 0), text, fill=(255, 255, 255))
+    ImageDraw.Draw(canvas).text((3, 1), text, fill=(255, 255, 255), font=ImageFont.load_default(size=FONT_SIZE))
     return np.asarray(canvas)
+
+
+def _colour(result) -> tuple[int, int, int]:
+    return SUCCESS if result.success else FAILURE
 
 
 def _label(result, t: int | None = None) -> str:
     step = "" if t is None else f"t={t} "
-    return f"seed {result.seed} {step}success {int(result.success)} return {result.episode_return:.2f}"
+    return f"seed {result.seed} {step}{'SUCCESS' if result.success else 'FAILURE'} (return {result.episode_return:.1f})"
 
 
 def episode_video(result, path: str | Path, fps: int = 10) -> Path:
@@ -49,7 +55,7 @@ def episode_video(result, path: str | Path, fps: int = 10) -> Path:
         with av.open(str(tmp), mode="w") as container:
             stream = None
             for t in range(steps):
-                image = _labelled(_views(result, t), _label(result, t))
+                image = _labelled(_views(result, t), _label(result, t), _colour(result))
                 image = np.pad(image, ((0, image.shape[0] % 2), (0, image.shape[1] % 2), (0, 0)))  # even sizes for yuv420p
                 if stream is None:
                     stream = container.add_stream("libx264", rate=fps)
@@ -74,7 +80,7 @@ def episode_grid(results: Sequence, path: str | Path, columns: int = 6, title: s
         picks = np.unique(np.linspace(0, steps - 1, columns).round().astype(int))
         cells = [_views(result, t) for t in picks]
         cells += [np.zeros_like(cells[0])] * (columns - len(cells))
-        rows.append(_labelled(np.concatenate(cells, axis=1), f"{title} {_label(result)}".strip()))
+        rows.append(_labelled(np.concatenate(cells, axis=1), f"{title}  {_label(result)}".strip(), _colour(result)))
     path = Path(path)
     with atomic_write(path) as tmp:
         Image.fromarray(np.concatenate(rows, axis=0)).save(tmp, format="PNG")

@@ -69,7 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv or os.environ.get("STP_DEBUG", "") not in ("", "0")
     argv = [a for a in argv if a != "--debug"]
-    args = build_parser(argv).parse_args(argv)
+    parser = build_parser(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra and isinstance(getattr(args, "overrides", None), list) and all("=" in a and not a.startswith("-") for a in extra):
+        args.overrides += extra  # key=value overrides on both sides of a flag (`... max_steps=9 --resume lr=1`)
+    elif extra:
+        parser.parse_args(argv)  # argparse's own error for what is left
     if getattr(args, "func", None) is None:
         build_parser(["--help"]).print_help()
         return 2 if argv else 0

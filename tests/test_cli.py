@@ -172,3 +172,13 @@ def test_progress_bars_are_off_when_the_output_is_not_a_terminal():
 
     assert bar(range(3)).disable  # pytest captures stdout / stderr: not a terminal
     assert bar(range(3), progress=False).disable
+
+
+def test_overrides_may_stand_on_both_sides_of_a_flag(capsys):
+    import yaml
+
+    code, out, err = run_main(capsys, "pretrain", "max_steps=9", "--print-config", "seed=4", "--no-progress", "seed=5")
+    cfg = yaml.safe_load(out)
+    assert code == 0 and (cfg["max_steps"], cfg["seed"], cfg["progress"]) == (9, 5, False), err
+    code, _, err = run_main(capsys, "pretrain", "--print-config", "--no-such-flag")
+    assert code == 2 and "unrecognized arguments: --no-such-flag" in err

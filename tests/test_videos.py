@@ -7,7 +7,7 @@ from PIL import Image
 
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent
-from eval.videos import HEADER, write_videos
+from eval.videos import FAILURE, HEADER, SUCCESS, write_videos
 from stp.formats.random_init import random_encoder
 
 
@@ -26,6 +26,9 @@ def test_videos_and_grid_of_recorded_episodes(tmp_path):
     # The views are the recorded frames (up to H.264), the header is text on black.
     top = results[0].frames["top_cap2"][0].astype(float)
     assert np.abs(frames[0][HEADER:, :32].astype(float) - top).mean() < 12
-    assert frames[0][:HEADER].max() > 128 and np.median(frames[0][:HEADER]) < 40
+    # White text on the header's colour: red for a failed episode (these 4-step episodes all fail), green for a success.
+    assert not results[0].success and frames[0][:HEADER].max() > 200
+    assert np.abs(np.median(frames[0][:HEADER].reshape(-1, 3), axis=0) - FAILURE).max() < 30  # up to H.264
     grid = np.asarray(Image.open(paths[2]))
     assert grid.shape == (2 * (32 + HEADER), 6 * 64, 3)  # 2 recorded episodes x 6 columns of both views
+    assert tuple(np.median(grid[:HEADER].reshape(-1, 3), axis=0)) == FAILURE and SUCCESS != FAILURE
