@@ -14,7 +14,7 @@ import torch
 from stp.config import from_dict, to_dict
 from stp.launch import PretrainJob, slurm_parameters, submit
 from stp.train_config import LaunchConfig, TrainConfig
-from test_train import make_config, read_metrics, video_folder, weights  # noqa: F401 (fixture)
+from test_train import make_config, read_metrics, weights
 
 
 def two_process_config(video_folder, run_dir: Path, **top) -> TrainConfig:

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from setuptools import find_packages
 
-from test_train import write_toy_video  # tests/ is on sys.path (pytest rootdir)
+from conftest import write_toy_video  # tests/ is on sys.path (pytest rootdir)
 
 ROOT = Path(__file__).resolve().parents[1]
 
