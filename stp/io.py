@@ -145,20 +145,24 @@ def append_jsonl(path: str | Path, record: dict[str, Any]) -> None:
 
 
 def read_jsonl(path: str | Path, strict: bool = False) -> list[dict[str, Any]]:
-    """The records of a JSONL file (none when it does not exist); blank lines are skipped.
+    """The records of a JSONL file (none when it does not exist); see iter_jsonl."""
+    return [record for _, record in iter_jsonl(path, strict)]
 
-    A last line cut by a kill is skipped (that record is redone; with `strict`, with a warning). With
-    `strict`, anything else that is not a JSON object -- a missing file, a garbage or non-object line
-    -- raises a DataError naming the file and line."""
+
+def iter_jsonl(path: str | Path, strict: bool = False) -> Iterator[tuple[int, dict[str, Any]]]:
+    """(line number, record) of each JSON-object line of a JSONL file; blank lines are skipped.
+
+    A last line cut by a kill is skipped (that record is redone; with `strict`, with a warning). Without
+    `strict` a missing file has no records and other bad lines are skipped too; with `strict`, a missing file,
+    a line that is not JSON or not a JSON object is a DataError naming the file and line (the one JSONL reader)."""
     path = Path(path)
     if strict and not path.is_file():
-        raise DataError(f"{path}: no such file" if not path.exists() else f"{path} is not a file")
+        raise DataError(f"{path}: not found" if not path.exists() else f"{path} is not a file")
     try:
         text = path.read_text() if path.is_file() else ""
     except (OSError, UnicodeDecodeError) as error:
         raise DataError(f"{path}: cannot read it ({error})") from None
     lines = text.splitlines()
-    records = []
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -170,11 +174,10 @@ def read_jsonl(path: str | Path, strict: bool = False) -> list[dict[str, Any]]:
                     log.warning("%s: skipping the cut last line %d (a writer was killed mid-record)", path, number)
                 continue
             if strict:
-                raise DataError(f"{path} line {number}: not JSON ({error.msg}): {line[:60]!r}") from None
+                raise DataError(f"{path}:{number}: not valid JSON ({error.msg}): {line[:60]!r}") from None
             continue
         if not isinstance(record, dict):
             if strict:
-                raise DataError(f"{path} line {number}: expected a JSON object, got {type(record).__name__}")
+                raise DataError(f"{path}:{number}: not a JSON object (a {type(record).__name__})")
             continue
-        records.append(record)
-    return records
+        yield number, record
