@@ -25,7 +25,8 @@ work limit: what the cores can do when every step must also be encoded: a step's
            ceil(episodes / workers) envs x cameras, measured here), spread over the cores.
 main encodes: the same pool with the encoder in the main process (two alternating groups), as the
            loop was before the workers encoded.
-Ratios: toolkit / reference (target >= 10x) split into the render factor and the loop factor,
+With --rounds N every loop is measured N times in turn and each line gives its fastest round (the
+least disturbed by other load on the machine). Ratios: toolkit / reference (target >= 10x) split into the render factor and the loop factor,
 toolkit / limit, toolkit / work limit (target >= 85%; the work the limit leaves out: the encoder is
 not free) and toolkit / main encodes. An env
 lives in one worker, so with E episodes on W workers the busiest holds ceil(E / W) envs and the
@@ -188,6 +189,7 @@ def main() -> None:
     parser.add_argument("--reference-steps", type=int, default=50, help="env steps of the reference loop")
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="env processes (limit and toolkit)")
     parser.add_argument("--limit-steps", type=int, default=400, help="env steps per process of the limit loop (at least)")
+    parser.add_argument("--rounds", type=int, default=1, help="measure every loop this many times in turn; the fastest counts")
     parser.add_argument("--episodes", type=int, default=None, help="episodes at once in the toolkit loop (default: the protocol's)")
     parser.add_argument("--amp", default="auto", help="the toolkit loop's encoder precision (stp bc's default: auto); the reference runs fp32")
     args = parser.parse_args()
@@ -214,42 +216,48 @@ def main() -> None:
         policy = make_policy(protocol.bc_policy, k * encoder.embed_dim * len(cameras) + proprio_dim, action_dim).eval()
         print(f"\n{suite} {task}: {len(cameras)} camera(s) {','.join(cameras)} at {protocol.image_size} px, history {k}, "
               f"proprio {proprio_dim}, {protocol.bc_policy}; toolkit render {ours.render_version}")
-        encoder.set_precision("fp32")
-        ref_steps, ref_seconds = reference_loop(encoder, policy, reference, seeds, args.reference_steps, k, protocol.use_proprio)
-        ref_rate = ref_steps / ref_seconds
-        print(f"  reference (1 env, shadows on, 1 encoder call/step) : {ref_rate:7.1f} steps/s  ({ref_steps} steps, {ref_seconds:.1f} s)")
-        ref2_steps, ref2_seconds = reference_loop(encoder, policy, ours, seeds, args.reference_steps, k, protocol.use_proprio)
-        ref2_rate = ref2_steps / ref2_seconds
         change, step_change = embedding_change(encoder, reference, ours, seeds)
-        print(f"  reference, toolkit render (1 env, {ours.render_version.split()[0]}, 1 encoder call/step): {ref2_rate:7.1f} steps/s  "
-              f"({ref2_steps} steps, {ref2_seconds:.1f} s)  render factor {ref2_rate / ref_rate:.2f}x; "
-              f"embedding change 1 - cos {change:.2e} (5 control steps: {step_change:.2e}, share {100 * change / step_change:.0f}%)")
-        total = len(seeds) * args.horizon
-        lim_steps, lim_seconds = limit_loop(ours, max(args.limit_steps, -(-total // args.workers)), args.workers)
-        lim_rate = lim_steps / lim_seconds
-        print(f"  limit     ({args.workers} env processes, no encoder)          : {lim_rate:7.1f} steps/s  "
-              f"({lim_steps} steps, {lim_seconds:.1f} s)")
-        encoder.set_precision(toolkit_precision)
         busiest = -(-len(seeds) // args.workers)  # envs of the busiest worker
-        batch = busiest * len(cameras)
-        per_frame = encoder_seconds(encoder, batch, protocol.image_size)
-        work_rate = args.workers / (args.workers / lim_rate + len(cameras) * per_frame)
-        print(f"  work limit (limit + {len(cameras)} x {1000 * per_frame:.2f} ms encoder/frame at batch {batch}): {work_rate:7.1f} steps/s")
-        steps, seconds, _ = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers, False)
-        main_rate = steps / seconds
+        batch, balance = busiest * len(cameras), len(seeds) / (args.workers * busiest)
+        total = len(seeds) * args.horizon
+        best: dict[str, float] = {}  # the fastest of the rounds per loop: the least disturbed by the machine's load
+        startup = 0.0
+        for round_ in range(args.rounds):
+            encoder.set_precision("fp32")
+            rates = {"reference": reference_loop(encoder, policy, reference, seeds, args.reference_steps, k, protocol.use_proprio),
+                     "reference_ours": reference_loop(encoder, policy, ours, seeds, args.reference_steps, k, protocol.use_proprio),
+                     "limit": limit_loop(ours, max(args.limit_steps, -(-total // args.workers)), args.workers)}
+            encoder.set_precision(toolkit_precision)
+            frame_seconds = encoder_seconds(encoder, batch, protocol.image_size)
+            rates["work_limit"] = (1.0, 1 / (args.workers / (args.workers / (rates["limit"][0] / rates["limit"][1])
+                                                             + len(cameras) * frame_seconds)))
+            rates["main"] = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers, False)[:2]
+            *toolkit, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
+            rates["toolkit"] = tuple(toolkit)
+            rates = {name: steps / seconds for name, (steps, seconds) in rates.items()}
+            best = {name: max(rate, best.get(name, 0.0)) for name, rate in rates.items()}
+            best["frame_ms"] = min(1e3 * frame_seconds, best.get("frame_ms", float("inf")))
+            print(f"  round {round_ + 1}/{args.rounds}: " + ", ".join(f"{name} {rate:.1f}" for name, rate in rates.items())
+                  + f" steps/s; encoder {1e3 * frame_seconds:.2f} ms/frame; load average {os.getloadavg()[0]:.1f}", flush=True)
+        ref_rate, ref2_rate, lim_rate = best["reference"], best["reference_ours"], best["limit"]
+        work_rate, main_rate, rate = best["work_limit"], best["main"], best["toolkit"]
+        rounds = f"best of {args.rounds} round(s)"
+        print(f"  reference (1 env, shadows on, 1 encoder call/step) : {ref_rate:7.1f} steps/s  ({args.reference_steps} steps, {rounds})")
+        print(f"  reference, toolkit render (1 env, {ours.render_version.split()[0]}, 1 encoder call/step): {ref2_rate:7.1f} steps/s  "
+              f"render factor {ref2_rate / ref_rate:.2f}x; embedding change 1 - cos {change:.2e} (5 control steps: "
+              f"{step_change:.2e}, share {100 * change / step_change:.0f}%)")
+        print(f"  limit     ({args.workers} env processes, no encoder)          : {lim_rate:7.1f} steps/s")
+        print(f"  work limit (limit + {len(cameras)} x {best['frame_ms']:.2f} ms encoder/frame at batch {batch}): {work_rate:7.1f} steps/s")
         print(f"  main encodes (the loop before 2026-12-15: 2 groups, batched encoder in the main process): {main_rate:7.1f} steps/s")
-        steps, seconds, startup = pool_loop(encoder, policy, ours, seeds, args.horizon, k, protocol.use_proprio, args.workers)
-        rate = steps / seconds
-        balance = len(seeds) / (args.workers * busiest)
         print(f"  toolkit   ({args.workers} workers, {len(seeds)} episodes at once)       : {rate:7.1f} steps/s  "
-              f"({steps} steps, {seconds:.1f} s; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference "
+              f"({total} steps; start-up {startup:.1f} s)  {rate / ref_rate:.1f}x the reference "
               f"(render factor {ref2_rate / ref_rate:.2f}x x loop factor {rate / ref2_rate:.2f}x), "
               f"{100 * rate / lim_rate:.0f}% of the limit, {100 * rate / work_rate:.0f}% of the work limit "
               f"(at most {100 * balance:.0f}% with {busiest} of {len(seeds)} envs in the busiest worker), "
               f"{rate / main_rate:.2f}x main-process encoding")
         summary.append(f"{suite} {task}: reference {ref_rate:.1f}; reference, toolkit render {ref2_rate:.1f} (render factor "
                        f"{ref2_rate / ref_rate:.2f}x, 1 - cos {change:.1e} = {100 * change / step_change:.0f}% of 5 steps'); "
-                       f"limit {lim_rate:.1f}; work limit {work_rate:.1f} ({len(cameras)} x {1000 * per_frame:.2f} ms/frame at batch {batch}); "
+                       f"limit {lim_rate:.1f}; work limit {work_rate:.1f} ({len(cameras)} x {best['frame_ms']:.2f} ms/frame at batch {batch}); "
                        f"main encodes {main_rate:.1f}; toolkit {rate:.1f} steps/s: loop factor {rate / ref2_rate:.2f}x, "
                        f"{rate / ref_rate:.1f}x the reference, {100 * rate / work_rate:.0f}% of the work limit (at most {100 * balance:.0f}%)")
     print("\nsummary (steps/s):", *summary, sep="\n")
