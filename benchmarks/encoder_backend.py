@@ -17,8 +17,9 @@ each ~0.2 s). Backends, built from the same module:
   onnx           torch.onnx.export (dynamic batch) -> onnxruntime CPUExecutionProvider, graph
                  optimisations on, one intra-op and one inter-op thread (export time printed).
 The backends are timed interleaved (each measurement the best of `--repeats` calls), so the
-machine's load hits them alike; per backend: ms per frame, speed-up over eager, and the smallest
-cosine similarity of a frame's features with eager's. Then a short rollout: the reference-style
+machine's load hits them alike; per backend: CPU ms per frame (time.process_time, what the call
+costs whatever share of a core the machine gives it) and wall ms per frame, each with its speed-up
+over eager, and the smallest cosine similarity of a frame's features with eager's. Then a short rollout: the reference-style
 loop of benchmarks/rollout.py (one MetaWorld drawer-open env, the toolkit's render settings, one
 encoder call per step) with each backend's ViT-tiny in turn, steps/s and ratio to eager.
 Adoption rule (issue 28): >= 1.5x per frame at cosine >= 0.9999 for both encoders.
@@ -83,10 +84,13 @@ def backends(encoder) -> tuple[dict, dict]:
     return made, setup
 
 
-def per_frame(made: dict, encoder, batch: int, repeats: int) -> tuple[dict, dict, dict]:
-    """Per backend: best seconds per frame, min cosine to eager, first-call seconds (compile's compile time)."""
+def per_frame(made: dict, encoder, batch: int, repeats: int) -> tuple[dict, dict, dict, dict]:
+    """Per backend: best CPU seconds per frame, best wall seconds per frame, min cosine to eager, first-call wall
+    seconds (compile's compile time). CPU time (time.process_time: every thread of this process) is what a call
+    costs whatever share of a core a loaded machine gives it; wall time is what it took here."""
     frames = np.random.default_rng(batch).integers(0, 256, (batch, encoder.image_size, encoder.image_size, 3), dtype=np.uint8)
-    first, best, features = {}, {name: float("inf") for name in made}, {}
+    first, features = {}, {}
+    cpu, wall = {name: float("inf") for name in made}, {name: float("inf") for name in made}
     with torch.inference_mode():
         for name, run in made.items():
             start = time.perf_counter()
@@ -94,11 +98,13 @@ def per_frame(made: dict, encoder, batch: int, repeats: int) -> tuple[dict, dict
             first[name] = time.perf_counter() - start
         for _ in range(repeats):
             for name, run in made.items():
-                start = time.perf_counter()
+                start, start_cpu = time.perf_counter(), time.process_time()
                 run(encoder.preprocess(frames))
-                best[name] = min(best[name], time.perf_counter() - start)
+                cpu[name] = min(cpu[name], time.process_time() - start_cpu)
+                wall[name] = min(wall[name], time.perf_counter() - start)
     cosine = {name: F.cosine_similarity(features[name], features["torch"]).min().item() for name in made}
-    return {name: seconds / batch for name, seconds in best.items()}, cosine, first
+    return ({name: seconds / batch for name, seconds in cpu.items()}, {name: seconds / batch for name, seconds in wall.items()},
+            cosine, first)
 
 
 class BackendEncoder:
@@ -153,14 +159,15 @@ def main(argv: list[str] | None = None) -> None:
         encoder = random_encoder(arch, image_size)
         made, setup = backends(encoder)
         print(f"\n{arch} at {image_size} px: setup {', '.join(f'{n} {s:.1f} s' for n, s in setup.items() if s)}")
-        print(f"  {'batch':>5} {'backend':<14} {'ms/frame':>9} {'vs torch':>9} {'min cosine':>11} {'first call s':>12}")
+        print(f"  {'batch':>5} {'backend':<14} {'CPU ms/frame':>12} {'vs torch':>9} {'wall ms/frame':>13} {'vs torch':>9} "
+              f"{'min cosine':>11} {'first call s':>12}")
         for batch in batches:
             chosen = {name: run for name, run in made.items()
                       if name != "compile" or (size == "tiny" and batch in args.compile_batches)}
-            seconds, cosine, first = per_frame(chosen, encoder, batch, args.repeats if size == "tiny" else max(2, args.repeats // 3))
+            cpu, wall, cosine, first = per_frame(chosen, encoder, batch, args.repeats if size == "tiny" else max(2, args.repeats // 3))
             for name in chosen:
-                print(f"  {batch:>5} {name:<14} {1e3 * seconds[name]:9.2f} {seconds['torch'] / seconds[name]:8.2f}x "
-                      f"{cosine[name]:11.7f} {first[name]:12.2f}")
+                print(f"  {batch:>5} {name:<14} {1e3 * cpu[name]:12.2f} {cpu['torch'] / cpu[name]:8.2f}x {1e3 * wall[name]:13.2f} "
+                      f"{wall['torch'] / wall[name]:8.2f}x {cosine[name]:11.7f} {first[name]:12.2f}")
         if size == "tiny":
             tiny = ({name: run for name, run in made.items() if name != "compile" or 1 in args.compile_batches}, encoder)
     if tiny and args.rollout_steps:

@@ -91,7 +91,9 @@ WHAT_IT_RUNS = [
 # The MaskViT trunk's label (stage, run folder, encoder name). eval/ imports nothing of maskvit/ (tests/test_layering.py):
 # its stages run the `stp maskvit` command by name and BC loads the checkpoint through the encoder-format registry.
 MASKVIT = "maskvit-trunk"
-MASKVIT_SECONDS = 36 * 60.0  # docs/maskvit.md: tokenizer ~1 min + transformer ~35 min (configs/maskvit/cpu.yaml)
+# docs/maskvit.md, Commands (2-core AMD EPYC, shared): videos 105 s + tokenizer 87 s + 2985 s per 800 transformer
+# steps, so 3 x 2985 s for the CPU profile's 2400 (configs/maskvit/cpu.yaml)
+MASKVIT_SECONDS = 105.0 + 87.0 + 3 * 2985.0
 Z95 = 1.959964  # two-sided 95% normal quantile
 
 
@@ -821,7 +823,8 @@ def estimate_section(configs: Sequence[tuple[str, BenchmarkConfig]], costs_name:
              f"Unit costs {header} (CPU seconds of one process, so the machine's load does not inflate them); "
              "`--estimate` turns them into minutes. Upper bounds (episodes that end early cost less); process start-up, "
              f"BC training and the report are left out; maskvit is docs/maskvit.md's figure ({MASKVIT_SECONDS / 60:.0f} min: "
-             "tokenizer ~1 min + transformer ~35 min), not measured here.", ""]
+             "videos 105 s + tokenizer 87 s + 3 x the 2985 s measured for 800 of the profile's 2400 transformer steps), "
+             "not measured here.", ""]
     for label, cfg in configs:
         rows = estimate(cfg, costs)
         lines += [f"{label}:", "", "| stage | minutes |", "|---|---|"]
