@@ -34,3 +34,19 @@ def test_every_page_of_the_repository_is_listed(capsys):
     printed = capsys.readouterr().out
     assert "README.md > " in printed and "docs/evaluation.md > " in printed
     assert "sections with" in printed.splitlines()[-1]
+
+
+def test_maskvit_memory_table_is_the_committed_records_table():
+    """docs/maskvit.md's memory table is what benchmarks/maskvit_speed.py --table prints from the committed records,
+    each figure the median of >= 3 runs with its spread."""
+    import json
+
+    import maskvit_speed
+
+    root = Path(__file__).resolve().parents[1]
+    record = json.loads((root / "docs" / "examples" / "maskvit_memory_64dim.json").read_text())
+    assert record["args"]["runs"] >= 3 and "MALLOC_MMAP_THRESHOLD_" in record["machine"]["memory_method"]
+    for variant in record["args"]["variants"]:
+        peak = record["attention"][variant]["peak_mb"]
+        assert len(peak["runs"]) == record["args"]["runs"] and peak["min"] <= peak["median"] <= peak["max"]
+    assert maskvit_speed.markdown_table(record) in (root / "docs" / "maskvit.md").read_text()
