@@ -29,7 +29,7 @@ MEASURED = re.compile(rf"(?<![\w.\-/])[+-]?\d+(?:\.\d+)?(?:e[+-]?\d+)?\s?{UNIT}(
 CELL_NUMBER = re.compile(r"^\s*[+-]?\d+(?:\.\d+)?(?:\s*\[[^\]]+\])?\s*(?:%|x|s|ms|MB|GB)?\s*$")
 COMMAND = re.compile(r"^\s*(?:[A-Z_]+=\S+\s+)*(?:nice\s+(?:-n\s*\d+\s+)?)?(?:time\s+)?"
                      r"(?:stp|make|python3?|\.venv/bin/\w+|bash|/usr/bin/time)\b[^\n]*")
-PATH = re.compile(r"(?<![\w/.])((?:[\w.\-*{}]+/)+[\w.\-*{}]+\.(?:jsonl|json|csv|png|md)|[\w\-]+\.(?:jsonl|json))")
+PATH = re.compile(r"(?<![\w/.])((?:[\w.\-*{}]+/)+[\w.\-*{}]+\.(?:jsonl|json|csv|png|md|txt)|[\w\-]+\.(?:jsonl|json))")
 # Run folders whose records are committed elsewhere: the CPU benchmark's pages name its run folder, whose
 # records and plots are copied to docs/results-cpu/ (docs/results-cpu.md, "Verdict": the records line).
 RECORD_COPIES = {"runs/benchmark_cpu_reduced/": "docs/results-cpu/"}
@@ -131,7 +131,7 @@ def sections(path: Path) -> list[Section]:
             section.figures += _figures(re.sub(r"`[^`]*`", "", line))
         for name in PATH.findall(line):
             found = _record_path(name, path.parent)
-            if found and found.endswith((".jsonl", ".json", ".csv", ".md", ".png")) and found != rel:
+            if found and found.endswith((".jsonl", ".json", ".csv", ".md", ".png", ".txt")) and found != rel:
                 section.records.append(found)
             elif not found and name.endswith((".jsonl", ".json")):
                 section.missing_records.append(name)
