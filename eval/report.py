@@ -39,6 +39,9 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from stp.errors import ConfigError, DataError
+from stp.io import atomic_write, iter_jsonl, writable_folder
+
 BOOTSTRAP_REPS = 5_000  # intervals of means and paired differences (arch loops in Python: ~0.1-1 ms a resample)
 POI_REPS = 1_000  # probability of improvement, IQM and profiles: a costlier function per resample (Mann-Whitney per task)
 SELECTIONS = ("best", "last")
@@ -49,28 +52,28 @@ Row = tuple[str, str]  # (encoder hash, mode)
 
 
 def read_records(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
-    """All records of the JSONL files (a folder means its results.jsonl); bad lines are errors naming file:line."""
+    """All records of the JSONL files (a folder means its results.jsonl), strictly: a missing or empty file,
+    a line that is not a JSON object or a record without its required fields is a DataError naming file:line.
+    A last line cut by a kill is skipped with a warning (stp.io.iter_jsonl): that evaluation is being redone."""
     records = []
     for path in paths:
         path = Path(path)
         if path.is_dir():
             path = path / "results.jsonl"
         if not path.is_file():
-            raise FileNotFoundError(f"results file {path} not found")
-        for number, line in enumerate(path.read_text().splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError as error:
-                raise ValueError(f"{path}:{number}: not valid JSON ({error})") from None
+            raise DataError(f"results file {path} not found")
+        found = 0
+        for number, record in iter_jsonl(path, strict=True):
             missing = [k for k in ("run_id", "encoder", "suite", "task", "seed", "epoch", "value") if k not in record]
             if missing:
-                raise ValueError(f"{path}:{number}: record lacks field(s) {missing}")
+                raise DataError(f"{path}:{number}: record lacks field(s) {missing}")
             if not isinstance(record["encoder"], dict) or not record["encoder"].get("hash"):
-                raise ValueError(f"{path}:{number}: record's encoder has no hash (expected {{'name', 'path', 'hash'}}), "
-                                 f"got {record['encoder']!r}")
+                raise DataError(f"{path}:{number}: record's encoder has no hash (expected {{'name', 'path', 'hash'}}), "
+                               f"got {record['encoder']!r}")
             records.append(record)
+            found += 1
+        if not found:
+            raise DataError(f"results file {path} holds no records (an empty file?)")
     return records
 
 
@@ -159,7 +162,7 @@ def collect_runs(records: Sequence[dict[str, Any]]) -> tuple[list[Run], list[str
             continue
         hashes = {r["encoder"]["hash"] for r in evaluations}
         if len(hashes) > 1:
-            raise ValueError(f"run {rid} has records of several encoders {sorted(hashes)}: run ids must be unique per encoder")
+            raise DataError(f"run {rid} has records of several encoders {sorted(hashes)}: run ids must be unique per encoder")
         runs.append(Run(rid, evaluations))
     return runs, incomplete
 
@@ -222,8 +225,8 @@ def comparisons(runs: Sequence[Run]) -> list[Comparison]:
         for task, sets in demos.items():
             if len(sets) > 1:
                 shown = "; ".join(f"{d} (run {r.run_id})" for d, r in sorted(sets.items()))
-                raise ValueError(f"{suite} task {task!r} (profile {profile}) has runs on {len(sets)} demo sets: {shown}; "
-                                 f"runs on different demos are not comparable, report them separately")
+                raise DataError(f"{suite} task {task!r} (profile {profile}) has runs on {len(sets)} demo sets: {shown}; "
+                                f"runs on different demos are not comparable, report them separately")
     per_suite = defaultdict(list)
     for key in groups:
         per_suite[key[0]].append(key)
@@ -240,8 +243,8 @@ def comparisons(runs: Sequence[Run]) -> list[Comparison]:
             for run in groups[key]:
                 seeds = cells[(run.row, run.suite, run.task)]
                 if run.seed in seeds:
-                    raise ValueError(f"two runs ({seeds[run.seed].run_id}, {run.run_id}) of encoder {labels[run.row]} on "
-                                     f"{run.suite}/{run.task} seed {run.seed} under one protocol and demo set")
+                    raise DataError(f"two runs ({seeds[run.seed].run_id}, {run.run_id}) of encoder {labels[run.row]} on "
+                                    f"{run.suite}/{run.task} seed {run.seed} under one protocol and demo set")
                 seeds[run.seed] = run
                 tasks[run.suite].add(run.task)
                 protocols[run.suite] = (run.profile, run.protocol)
@@ -263,8 +266,8 @@ def single_comparison(runs: Sequence[Run] | Comparison) -> Comparison:
         return runs
     found = comparisons(runs)
     if len(found) != 1:
-        raise ValueError(f"the runs hold {len(found)} comparisons, not one table: "
-                         + " | ".join(c.title or "?" for c in found))
+        raise DataError(f"the runs hold {len(found)} comparisons, not one table: "
+                        + " | ".join(c.title or "?" for c in found))
     return found[0]
 
 
@@ -451,7 +454,7 @@ def find_baseline(comparisons_: Sequence[Comparison], name: str) -> Row:
     if len(matches) != 1:
         shown = ", ".join(repr(labels[r]) for r in sorted(matches or labels, key=lambda r: labels[r]))
         what = "matches several encoders" if matches else "matches no encoder"
-        raise ValueError(f"--baseline {name!r} {what}; use one of: {shown} (or an encoder hash)")
+        raise ConfigError(f"--baseline {name!r} {what}; use one of: {shown} (or an encoder hash)")
     return matches.pop()
 
 
@@ -597,8 +600,6 @@ def _pyplot():
 
 
 def _save(fig, path: str | Path) -> Path:
-    from stp.io import atomic_write
-
     with atomic_write(path) as tmp:
         fig.savefig(tmp, dpi=120, bbox_inches="tight")
     _pyplot().close(fig)
@@ -722,10 +723,12 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
     """Markdown for both selections (returned); with `out`, also report.md and the PNGs there
     (best.png, last.png, profile.png, with a baseline paired_best.png / paired_last.png; prefixed
     `c{k}-` when the results hold several comparisons)."""
+    if out is not None:
+        out = writable_folder(out, "--out")  # before the work
     records = read_records(paths)
     runs, incomplete = collect_runs(records)
     if not runs:
-        raise ValueError(f"no complete runs in {[str(p) for p in paths]} ({len(incomplete)} incomplete)")
+        raise DataError(f"no complete runs in {[str(p) for p in paths]} ({len(incomplete)} incomplete)")
     found = comparisons(runs)
     base_row = find_baseline(found, baseline) if baseline else None
     sources = ", ".join(str(p) for p in paths)
@@ -754,10 +757,6 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
         text += f"\nIncomplete runs not counted: {len(incomplete)} ({', '.join(incomplete)})\n"
     text += videos_markdown(paths, out)
     if out is not None:
-        from stp.io import atomic_write
-
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
         with atomic_write(out / "report.md") as tmp:
             Path(tmp).write_text(text)
         for name, draw in plots:

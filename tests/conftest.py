@@ -46,15 +46,21 @@ def cli(*args: str) -> subprocess.CompletedProcess:
     """The command line in this process (stp.cli.main: no interpreter start-up), with its exit status and output."""
     import contextlib
     import io
+    import logging
 
     from stp.cli import main
 
     out, err = io.StringIO(), io.StringIO()
+    handlers = [h for h in logging.getLogger().handlers if type(h) is logging.StreamHandler]  # earlier calls' log lines
+    streams = [h.setStream(err) for h in handlers]
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         try:
             code = main([str(a) for a in args])
         except SystemExit as exit:  # argparse
             code = exit.code if isinstance(exit.code, int) else 2
+        finally:
+            for handler, stream in zip(handlers, streams):
+                handler.setStream(stream)
     return subprocess.CompletedProcess(["stp", *map(str, args)], code, out.getvalue(), err.getvalue())
 
 

@@ -328,3 +328,52 @@ def test_a_read_only_output_folder(video_folder, tmp_path):
     assert_one_line_error(result, "/sys/kernel")
     result = cli("pretrain", "--data", video_folder, "run_dir=/sys/stp_run", "max_steps=1")
     assert_one_line_error(result, "/sys/stp_run", "cannot create it")
+
+
+# ------------------------------------------------------------------ stp report: its input
+@pytest.fixture(scope="module")
+def bc_results(reach_demos, tmp_path_factory):
+    """The results.jsonl of one tiny `stp bc` run (one final record)."""
+    out = tmp_path_factory.mktemp("bc_results")
+    result = cli("bc", "--encoder", "random:vit_tiny_patch16", "--name", "random", "--demos", reach_demos, "--task", "reach",
+                 "--out", out, "--set", "encoder_image_size=32", f"cache_dir={out / 'cache'}", *BC_TINY)
+    assert result.returncode == 0, result.stderr
+    return out / "results.jsonl"
+
+
+@pytest.mark.parametrize("case", ["cut last line", "garbage line", "non-object line", "missing keys", "empty file",
+                                  "missing file", "unknown baseline", "out is a file"])
+def test_report_input_problems(bc_results, tmp_path, case, caplog):
+    path = tmp_path / "results.jsonl"
+    good = bc_results.read_text()
+    args, fragments = [], ()
+    if case == "cut last line":
+        path.write_text(good + good.splitlines()[0][:40])
+    elif case == "garbage line":
+        path.write_text("not json at all\n" + good)
+        fragments = (f"{path}:1", "not valid JSON")
+    elif case == "non-object line":
+        path.write_text(good + "[1, 2]\n")
+        fragments = (f"{path}:2", "not a JSON object")
+    elif case == "missing keys":
+        path.write_text(json.dumps({"run_id": "x"}) + "\n")
+        fragments = (f"{path}:1", "lacks field")
+    elif case == "empty file":
+        path.write_text("")
+        fragments = (str(path), "no records")
+    elif case == "missing file":
+        fragments = (str(path), "not found")
+    elif case == "unknown baseline":
+        path.write_text(good)
+        args, fragments = ["--baseline", "nobody"], ("--baseline 'nobody'", "random")
+    else:
+        path.write_text(good)
+        (tmp_path / "report").write_text("a file")
+        fragments = (str(tmp_path / "report"), "is a file")
+    result = cli("report", path, "--out", tmp_path / "report", *args)
+    if case == "cut last line":
+        assert result.returncode == 0, result.stderr
+        assert "skipping the cut last line 2" in result.stderr + caplog.text  # caplog: pytest holds the log records
+        assert (tmp_path / "report" / "report.md").is_file()
+    else:
+        assert_one_line_error(result, *fragments)
