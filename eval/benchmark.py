@@ -374,7 +374,7 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
             runner.stage(f"corpus-{part.suite}-{task}", lambda part=part, task=task, root=root: runner.stp(
                 "demos", "--suite", f"{part.suite}-corpus", "--task", task, "--root", root, "--episodes", part.episodes,
                 "--base-seed", part.base_seed, "--horizon", part.horizon, "--image-size", cfg.image_size, "--keep-failed",
-                "--workers", cfg.workers, "--profile", cfg.profile, f"action_noise={part.action_noise}",
+                "--workers", cfg.workers, "--profile", cfg.profile, "one_dataset=true", f"action_noise={part.action_noise}",
                 f"stop_after_success={'null' if part.stop_after_success is None else part.stop_after_success}"))
 
     def write_composition() -> None:

@@ -30,7 +30,7 @@ class DemosConfig:
 
     suite: str = "metaworld"  # metaworld | dmcontrol | kitchen (or a registered suite)
     tasks: tuple[str, ...] = ()  # default: the suite's evaluation tasks
-    root: str = ""  # with several tasks one dataset per task under it, unless one_dataset (default demos/{suite}; alias: out)
+    root: str = ""  # one dataset per task under it, root/{task}, unless one_dataset (default demos/{suite}; alias: out)
     profile: str = "cpu"  # the protocol giving the unset settings (configs/suites/{suite}/{profile}.yaml)
     episodes: int | None = None  # kept episodes per task (default: the protocol's num_demos)
     base_seed: int | None = None  # episode seeds base_seed, +1, ... (default: the protocol's demo_base_seed)
@@ -43,7 +43,7 @@ class DemosConfig:
     stop_after_success: int | None = None  # end an episode this many steps after the first success
     keep_failed: bool = False  # keep unsuccessful episodes too
     video: bool = False  # store frames as lossy AV1 video instead of lossless PNG (docs/evaluation.md)
-    one_dataset: bool = False  # all tasks in one dataset at root
+    one_dataset: bool = False  # all tasks (or the one task) in one dataset at root itself
     workers: int = 1  # worker processes rendering in parallel
     overwrite: bool = False  # replace an existing dataset (else an interrupted collection resumes)
     progress: bool = True  # a progress bar (never when the output is not a terminal)
@@ -101,7 +101,9 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
         protocol = load_config(SuiteProtocol, f"suites/{cfg.suite}/{cfg.profile}", list(cfg.protocol_overrides))
     tasks = list(cfg.tasks) or list(suite.evaluation_tasks)
     base = Path(cfg.root) if cfg.root else Path("demos") / cfg.suite
-    groups = [(tasks, base)] if cfg.one_dataset or cfg.root and len(tasks) == 1 else [([t], base / t) for t in tasks]
+    suite.check_tasks(tasks)
+    # one dataset per task under the root (what `stp bc --demos ROOT` and `--data ROOT/TASK` read), one task included
+    groups = [(tasks, base)] if cfg.one_dataset else [([t], base / t) for t in tasks]
     render = None
     if cfg.shadows is not None or cfg.reflections is not None:
         render = RenderConfig(shadows=bool(cfg.shadows), reflections=bool(cfg.reflections))

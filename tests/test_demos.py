@@ -182,7 +182,7 @@ def test_stp_demos_command(tmp_path):
     code = main(["demos", "--task", "reach", "--root", str(tmp_path / "cli"), "--episodes", "1", "--image-size",
                  str(SIZE), "--horizon", "8", "--keep-failed", "--camera", "top_cap2", "--camera", "corner"])
     assert code == 0
-    dataset = open_dataset(tmp_path / "cli")
+    dataset = open_dataset(tmp_path / "cli" / "reach")  # one dataset per task under --root / --out, one task too
     assert {"observation.images.top_cap2", "observation.images.corner"} <= set(dataset.meta.features)
     assert dataset.num_frames == 8
 
@@ -201,7 +201,7 @@ def test_two_workers_write_the_same_dataset_as_one(tmp_path):
 @pytest.mark.slow
 def test_killed_run_leaves_no_dataset_and_resumes(tmp_path):
     root = tmp_path / "killed"
-    command = [sys.executable, "-m", "stp.cli", "demos", "--task", "reach", "--root", str(root), "--episodes", "6",
+    command = [sys.executable, "-m", "stp.cli", "demos", "--task", "reach", "--root", str(root), "one_dataset=true", "--episodes", "6",
                "--image-size", str(SIZE), "--horizon", "40", "--keep-failed"]
     process = subprocess.Popen(command, cwd=Path(__file__).resolve().parents[1], stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL, start_new_session=True)
