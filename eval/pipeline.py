@@ -36,6 +36,7 @@ class PipelineConfig:
     pretrain_data: list[str] = field(default_factory=list)  # pre-train on these sources instead of the corpus
     seeds: list[int] = field(default_factory=list)  # default: the protocol's
     workers: int = 2  # worker processes for demos and rollouts
+    progress: bool = True  # progress bars (never when the output is not a terminal)
 
 
 EXPECTED = "pipeline/demo_expected.json"  # the documented tables per precision (README.md quotes them)
@@ -112,6 +113,7 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     _stage(2, f"pre-training a tiny STP encoder ({cfg.pretrain_config})")
     train_cfg = load_config(TrainConfig, cfg.pretrain_config, [f"run_dir={out / 'pretrain'}", *cfg.pretrain_overrides])
     train_cfg.data.sources = sources
+    train_cfg.progress = train_cfg.progress and cfg.progress
     done = latest_checkpoint(Path(train_cfg.run_dir))
     target = train_cfg.max_steps
     if done is not None and target is not None and done.name == f"step_{target:08d}":
@@ -125,7 +127,7 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     def bc_config(encoder: str, name: str) -> BCConfig:
         return BCConfig(encoder=encoder, demos=str(demos), out=str(results), suite=cfg.suite, profile=cfg.profile,
                         protocol_overrides=tuple(cfg.protocol_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
-                        workers=cfg.workers)
+                        workers=cfg.workers, progress=cfg.progress)
 
     _stage(3, f"expert demonstrations for {cfg.suite} {cfg.task}")
     demos = out / "demos" / cfg.task
@@ -134,7 +136,7 @@ def run_pipeline(cfg: PipelineConfig) -> str:
         base_seed = protocol.demo_base_seed if cfg.demo_base_seed is None else cfg.demo_base_seed
         summary = collect_demos(cfg.suite, cfg.task, demos, num_episodes=protocol.num_demos, base_seed=base_seed,
                                 cameras=protocol.cameras, image_size=protocol.image_size, render=protocol.render,
-                                horizon=protocol.horizon, workers=cfg.workers, profile=cfg.profile)
+                                horizon=protocol.horizon, workers=cfg.workers, profile=cfg.profile, progress=cfg.progress)
         print(f"demos: {summary}")
     print(f"demos: {demos}")
 
@@ -175,7 +177,8 @@ def _main(args: argparse.Namespace) -> int:
 
 def register(parser: argparse.ArgumentParser) -> None:
     """The default pipeline: corpus -> tiny STP -> demos -> BC vs random init -> table."""
-    from stp.config import add_config_arguments
+    from stp.config import Shortcut, add_config_arguments
 
-    add_config_arguments(parser, "pipeline/demo", example="task=drawer-open out=runs/demo2", cls=PipelineConfig)
+    add_config_arguments(parser, "pipeline/demo", [Shortcut("--no-progress", "progress", "no progress bars", "false")],
+                         example="task=drawer-open out=runs/demo2", cls=PipelineConfig)
     parser.set_defaults(func=_main)

@@ -147,6 +147,15 @@ def test_did_you_mean_for_keys_tasks_and_suites(capsys, tmp_path):
     assert code == 2 and "did you mean 'drawer-open'?" in err and not (tmp_path / "bc").exists()
 
 
+def test_no_progress_everywhere(capsys):
+    import yaml
+
+    for command in ("pretrain", "post-pretrain", "bc", "demos", "experts", "demo"):
+        extra = {"post-pretrain": ["--init", "x"], "bc": ["--encoder", "e", "--demos", "d"]}.get(command, [])
+        code, out, err = run_main(capsys, command, "--print-config", "--no-progress", *extra)
+        assert code == 0 and yaml.safe_load(out)["progress"] is False, (command, err)
+
+
 def test_version(capsys):
     code, out, _ = run_main(capsys, "--version")
     assert code == 0 and out.strip() == f"stp {tomllib.loads((ROOT / 'pyproject.toml').read_text())['project']['version']}"
