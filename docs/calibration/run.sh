@@ -3,7 +3,7 @@
 # `stp bc` per task, then the gate (`stp calibrate`). Records land in docs/calibration/; work files in
 # runs/calibration/. State and blind need no frames of the rollouts (none are rendered) and read no demo
 # frames, so the demos are rendered at 16 px (`--set image_size=16`): what the controls see is the same.
-# Usage: docs/calibration/run.sh [dmcontrol] [dmcontrol-mlp] [metaworld] [kitchen]   (each part resumes where it stopped;
+# Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [metaworld] [kitchen]   (each part resumes where it stopped;
 # DMC_TASKS="reacher-hard" limits the dmcontrol part)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -42,6 +42,12 @@ dmcontrol)
     bc_controls dmcontrol dmcontrol $task $RUNS/demos/dmcontrol "${sets[@]}" --set image_size=16 --set num_demos=25 --seed 100 --seed 200 --seed 300 \
       --set episodes=10 --set bc_eval_every=100
   done ;;
+experts)
+  # The planner experts' 250-step returns of configs/suites/dmcontrol/cpu.yaml (expert_returns), seeds 300000+.
+  for task in finger-spin cheetah-run walker-stand walker-walk; do
+    json=$DOCS/experts_dmcontrol_$task.json
+    [ -f $json ] || $STP experts --suite dmcontrol --task $task --episodes 4 --base-seed 300000 horizon=250 --json $json
+  done ;;
 dmcontrol-mlp)
   # The same with the distilled deterministic expert (eval/experts/distill.py; its return on its 8 evaluation seeds).
   for task in reacher-hard; do
@@ -69,3 +75,12 @@ kitchen)
 esac
 done
 $PY -m eval.calibration $DOCS/bc_*.jsonl --out $DOCS/gate.md --json $DOCS/gate.json
+# The proxies on the same demos (16 px frames: the image rows see little; a random-init ViT-tiny at 32 px).
+probe() {  # suite task "overrides..."
+  local suite=$1 task=$2; shift 2
+  [ -f $DOCS/probe_${suite}_$task.json ] || nice -n 10 $PY -m eval.probe --encoder state --encoder blind \
+    --encoder random:vit_tiny_patch16:32 --demos $RUNS/demos/$suite --suite $suite --task $task \
+    --set image_size=16 --set encoder_image_size=32 "$@" --json $DOCS/probe_${suite}_$task.json > $DOCS/probe_${suite}_$task.md
+}
+probe dmcontrol reacher-hard --set horizon=250
+probe metaworld button-press-topdown
