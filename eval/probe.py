@@ -8,7 +8,7 @@ Both take seconds on cached embeddings and, unlike rollout success, hardly vary 
   the held-out actions' variance (1.0 = no better than predicting a constant);
 - linear-probe R^2 of the privileged state (`observation.environment_state`) from the current
   frame's embeddings (cameras concatenated): ridge regression, cross-validated over episodes
-  (grouped folds), the ridge strength chosen on each training fold by generalised cross-validation;
+  (grouped folds), the ridge strength chosen on each training fold by an inner cross-validation over its episodes;
   R^2 pooled over the folds and averaged over the state's non-constant dimensions.
 Every table gets a `pixels` row (16x16 raw RGB, eval/controls.py) as the no-representation reference.
 `stp bc` records the same action error (`heldout_action_error`) when the demo dataset holds more
@@ -35,42 +35,55 @@ RIDGE_ALPHAS = tuple(10.0 ** k for k in range(-3, 5))
 FOLDS = 5
 
 
-def _ridge_fit(x: np.ndarray, y: np.ndarray, alphas: Sequence[float] = RIDGE_ALPHAS) -> tuple[np.ndarray, np.ndarray]:
-    """(weights (F, S), intercept (S,)) of ridge regression on standardised x, alpha by GCV (one SVD)."""
+def _ridge_path(x: np.ndarray, y: np.ndarray, alphas: Sequence[float]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """[(weights (F, S), intercept (S,))] of ridge regression on standardised x for each alpha (one SVD)."""
     mean, std = x.mean(0), x.std(0) + 1e-8
-    xs = (x - mean) / std
+    u, s, vt = np.linalg.svd((x - mean) / std, full_matrices=False)
     y_mean = y.mean(0)
-    u, s, vt = np.linalg.svd(xs, full_matrices=False)
     uty = u.T @ (y - y_mean)
-    n = len(x)
-    best = None
+    fits = []
     for alpha in alphas:
-        shrink = s ** 2 / (s ** 2 + alpha)
-        fitted = u @ (shrink[:, None] * uty)
-        residual = ((y - y_mean - fitted) ** 2).sum()
-        gcv = residual / max(n - shrink.sum(), 1e-9) ** 2
-        if best is None or gcv < best[0]:
-            best = (gcv, alpha)
-    alpha = best[1]
-    coef = vt.T @ ((s / (s ** 2 + alpha))[:, None] * uty)  # on standardised x
-    weights = coef / std[:, None]
-    return weights, y_mean - mean @ weights
+        weights = (vt.T @ ((s / (s ** 2 + alpha))[:, None] * uty)) / std[:, None]
+        fits.append((weights, y_mean - mean @ weights))
+    return fits
+
+
+def _folds(groups: np.ndarray, folds: int) -> np.ndarray:
+    """Each row's fold: whole groups (episodes) dealt round-robin."""
+    unique = np.unique(groups)
+    assignment = {g: i % min(folds, len(unique)) for i, g in enumerate(unique)}
+    return np.array([assignment[g] for g in groups])
+
+
+def _ridge_fit(x: np.ndarray, y: np.ndarray, groups: np.ndarray, alphas: Sequence[float] = RIDGE_ALPHAS) -> tuple[np.ndarray, np.ndarray]:
+    """Ridge weights with alpha chosen by cross-validation over whole episodes of the training rows
+    (rows of one episode are too alike for leave-one-row-out or GCV: they pick too little shrinkage)."""
+    fold = _folds(groups, FOLDS)
+    errors = np.zeros(len(alphas))
+    for k in np.unique(fold):
+        train, test = fold != k, fold == k
+        for i, (weights, intercept) in enumerate(_ridge_path(x[train], y[train], alphas)):
+            errors[i] += ((x[test] @ weights + intercept - y[test]) ** 2).sum()
+    return _ridge_path(x, y, [alphas[int(np.argmin(errors))]])[0]
 
 
 def linear_probe_r2(features: np.ndarray, targets: np.ndarray, groups: np.ndarray, folds: int = FOLDS) -> float:
     """Cross-validated R^2 of `targets` (N, S) from `features` (N, F), folds made of whole groups (episodes)."""
     features, targets = np.asarray(features, np.float64), np.asarray(targets, np.float64)
+    groups = np.asarray(groups)
     keep = targets.std(0) > 1e-6
     targets = targets[:, keep]
     unique = np.unique(groups)
     if len(unique) < 2 or not keep.any():
         raise ValueError(f"a probe needs >= 2 episodes and a non-constant state (got {len(unique)} episodes)")
-    assignment = {g: i % min(folds, len(unique)) for i, g in enumerate(unique)}
-    fold = np.array([assignment[g] for g in groups])
+    fold = _folds(groups, folds)
     predictions = np.zeros_like(targets)
     for k in np.unique(fold):
         train, test = fold != k, fold == k
-        weights, intercept = _ridge_fit(features[train], targets[train])
+        if len(np.unique(groups[train])) >= 2:
+            weights, intercept = _ridge_fit(features[train], targets[train], groups[train])
+        else:  # one training episode (a 2-episode probe): no inner folds, a fixed alpha
+            weights, intercept = _ridge_path(features[train], targets[train], RIDGE_ALPHAS[:1])[0]
         predictions[test] = features[test] @ weights + intercept
     sse = ((targets - predictions) ** 2).sum(0)
     sst = ((targets - targets.mean(0)) ** 2).sum(0)
