@@ -49,6 +49,7 @@ class TaskGate:
     suite: str
     task: str
     expert: float  # the expert's score in normalised points
+    demos: str = ""  # the demo set (its folder): rows are compared on one demo set only
     rows: dict[str, Estimate] = field(default_factory=dict)  # state / blind / random
     gap: Estimate | None = None  # state - blind, paired
     admitted: bool = False
@@ -87,8 +88,8 @@ def _pooled(runs: Sequence[Run]) -> dict[tuple[int, int], float]:
     return out
 
 
-def gate_task(suite: str, task: str, runs: dict[str, list[Run]], expert: float) -> TaskGate:
-    gate = TaskGate(suite, task, expert)
+def gate_task(suite: str, task: str, runs: dict[str, list[Run]], expert: float, demos: str = "") -> TaskGate:
+    gate = TaskGate(suite, task, expert, demos)
     pooled = {kind: _pooled(runs.get(kind, [])) for kind in ROWS}
     for kind in ROWS:
         if pooled[kind]:
@@ -115,31 +116,37 @@ def gate_task(suite: str, task: str, runs: dict[str, list[Run]], expert: float) 
 
 
 def calibrate(records: Sequence[dict[str, Any]]) -> list[TaskGate]:
-    """One TaskGate per (suite, task) of the records, in record order."""
+    """One TaskGate per (suite, task, demo set) of the records, in record order."""
     runs, _ = collect_runs(records)
-    grouped: dict[tuple[str, str], dict[str, list[Run]]] = {}
-    experts: dict[tuple[str, str], float] = {}
+    grouped: dict[tuple[str, str, str], dict[str, list[Run]]] = {}
+    experts: dict[tuple[str, str, str], float] = {}
     for run in runs:
         kind = row_kind(run)
-        key = (run.suite, run.task)
+        key = (run.suite, run.task, _demo_set(run.evaluations[0]))
         grouped.setdefault(key, {})
         if kind is not None:
             grouped[key].setdefault(kind, []).append(run)
             if kind == "state":
                 experts[key] = expert_score(run.evaluations[-1])
-    order = list(dict.fromkeys((r["suite"], r["task"]) for r in records))
-    return [gate_task(suite, task, grouped[suite, task], experts.get((suite, task), 100.0))
-            for suite, task in order if (suite, task) in grouped]
+    order = list(dict.fromkeys((r["suite"], r["task"], _demo_set(r)) for r in records))
+    return [gate_task(key[0], key[1], grouped[key], experts.get(key, 100.0), demos=key[2]) for key in order if key in grouped]
+
+
+def _demo_set(record: dict[str, Any]) -> str:
+    """The demo set of a record: its dataset's folder and parent (e.g. dmcontrol-mlp/reacher-hard), else its hash."""
+    demos = record.get("demos") or {}
+    root = Path(str(demos.get("root") or ""))
+    return f"{root.parent.name}/{root.name}" if root.name else str(demos.get("hash", ""))
 
 
 def markdown(gates: Sequence[TaskGate]) -> str:
     lines = [f"Gate: state >= {STATE_SHARE:.0%} of the expert and state - blind >= {MIN_GAP:.0f} normalised points, "
              "both at the lower end of a 95% interval (final evaluations, episodes pooled over BC seeds).", "",
-             "| suite | task | expert | state | blind | random-init | state - blind (paired) | admitted | why |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "| suite | task | demos | expert | state | blind | random-init | state - blind (paired) | admitted | why |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for g in gates:
         cells = [g.rows[k].text() if k in g.rows else "-" for k in ROWS]
-        lines.append(f"| {g.suite} | {g.task} | {g.expert:.0f} | {' | '.join(cells)} | {g.gap.text() if g.gap else '-'} | "
+        lines.append(f"| {g.suite} | {g.task} | {g.demos} | {g.expert:.0f} | {' | '.join(cells)} | {g.gap.text() if g.gap else '-'} | "
                      f"{'yes' if g.admitted else 'no'} | {'; '.join(g.reasons)} |")
     by_suite: dict[str, list[TaskGate]] = {}
     for g in gates:
@@ -147,7 +154,8 @@ def markdown(gates: Sequence[TaskGate]) -> str:
     lines.append("")
     for suite, items in by_suite.items():
         admitted = [g.task for g in items if g.admitted]
-        lines.append(f"- {suite}: {len(admitted)} of {len(items)} tasks admitted{': ' + ', '.join(admitted) if admitted else ''}")
+        lines.append(f"- {suite}: {len(admitted)} of {len(items)} task x demo sets admitted"
+                     f"{': ' + ', '.join(admitted) if admitted else ''}")
     return "\n".join(lines)
 
 

@@ -268,10 +268,11 @@ def collect_demos(
         expert_options.setdefault("expert", protocol.demo_expert)
     min_returns = ()
     if protocol.demo_min_fraction > 0 and not keep_failed:
-        if horizon != protocol.horizon:
-            raise ConfigError(f"demo_min_fraction keeps demos by the expert's return over the protocol's horizon "
-                              f"{protocol.horizon}; these demos have horizon {horizon} (pass keep_failed or the protocol's horizon)")
-        min_returns = tuple((task, protocol.demo_min_fraction * protocol.expert_return(task)) for task in tasks)
+        if horizon == protocol.horizon:
+            min_returns = tuple((task, protocol.demo_min_fraction * protocol.expert_return(task)) for task in tasks)
+        else:  # the expert's return is known over the protocol's horizon only
+            log.warning("demos of %d steps, not the protocol's %d: kept by the suite's success signal, not by "
+                        "demo_min_fraction x the expert's return over %d steps", horizon, protocol.horizon, protocol.horizon)
     spec = CollectionSpec(
         suite=suite_name,
         cameras=tuple(protocol.cameras if cameras is None else cameras),

@@ -17,6 +17,7 @@ from eval.experts.planner import (
     interpolation_matrix,
     load_experts_config,
 )
+from stp.errors import DataError
 from eval.suites import RenderConfig, get_suite
 from eval.suites.dmcontrol import (
     TASKS,
@@ -285,9 +286,11 @@ def test_demos_through_generic_collection_and_replay_from_dataset(tmp_path):
     ])
     assert code == 0
     records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
-    assert records and records[-1]["task"] == "reacher-hard" and 0.0 <= records[-1]["score"] <= 2.0  # 20 steps: return <= 20
+    record = records[-1]
+    assert record["task"] == "reacher-hard" and 0.0 <= record["return"] <= 20.0  # 20 steps: return <= 20
+    assert record["score_kind"] == "expert" and record["score"] == pytest.approx(100 * record["return"] / record["expert_return"])
     # Short episodes never reach the demo return threshold: without keep_failed they are dropped.
-    with pytest.raises(RuntimeError, match="kept no episode"):
+    with pytest.raises(DataError, match="kept no episode"):
         collect_demos("dmcontrol", ["reacher-hard"], tmp_path / "dropped", num_episodes=1, base_seed=3, image_size=32,
                       horizon=10, max_attempts=1, workers=1, progress=False)
 

@@ -11,7 +11,7 @@ from eval.episode import rollout_expert
 from eval.suites import SuiteProtocol, get_suite
 from stp.config import load_config
 from stp.data.lerobot import open_dataset
-from stp.errors import ConfigError
+from stp.errors import ConfigError, DataError
 
 TASK = "walker-stand"  # its return over a few steps varies with the random initial pose
 HORIZON = 6
@@ -53,12 +53,15 @@ def test_demos_keep_only_episodes_near_the_experts_return(filtered):
     assert [list(x) for x in summary["spec"]["min_returns"]] == [[TASK, pytest.approx(0.9 * expert)]]
 
 
-def test_demo_filtering_needs_the_protocols_horizon_and_expert_return(tmp_path):
-    with pytest.raises(ConfigError, match="horizon"):
-        collect_demos("dmcontrol", TASK, tmp_path / "a", num_episodes=1, horizon=HORIZON + 1, progress=False,
+def test_demo_filtering_needs_the_protocols_horizon_and_expert_return(tmp_path, caplog):
+    # Another horizon: the expert's return is not known over it, the suite's success signal decides (90% of the
+    # reference expert's 1000-step return: out of reach in 7 steps, even with an expert return of 1.0 given).
+    with pytest.raises(DataError, match="kept no episode"):
+        collect_demos("dmcontrol", TASK, tmp_path / "a", num_episodes=1, horizon=HORIZON + 1, progress=False, max_attempts=1,
                       protocol=_protocol("demo_min_fraction=0.9", f"expert_returns.{TASK}=1.0"))
+    assert "kept by the suite's success signal" in caplog.text
     with pytest.raises(ConfigError, match="no expert_returns entry for task 'walker-stand'"):
-        collect_demos("dmcontrol", TASK, tmp_path / "b", num_episodes=1, progress=False, protocol=_protocol("demo_min_fraction=0.9"))
+        collect_demos("dmcontrol", TASK, tmp_path / "b", num_episodes=1, progress=False, protocol=_protocol("demo_min_fraction=0.9", "expert_returns={}"))
 
 
 def test_scores_are_a_percentage_of_the_experts_return(filtered, tmp_path):
@@ -68,10 +71,12 @@ def test_scores_are_a_percentage_of_the_experts_return(filtered, tmp_path):
 
     save_config(protocol, protocol_file)
     out = tmp_path / "bc"
-    run_bc(BCConfig(encoder="state", demos=str(root), suite="dmcontrol", out=str(out), protocol_file=str(protocol_file), tasks=(TASK,),
-                    workers=0, progress=False))
+    run_bc(BCConfig(encoder="state", demos=str(root), suite="dmcontrol", out=str(out), protocol_file=str(protocol_file),
+                    tasks=(TASK,), workers=0, progress=False))
     record = json.loads((out / "results.jsonl").read_text().splitlines()[-1])
     assert record["score_kind"] == "expert" and record["expert_return"] == pytest.approx(expert)
     assert record["score"] == pytest.approx(100 * record["return"] / expert) and record["value"] == record["score"]
     paper = load_config(SuiteProtocol, "suites/dmcontrol/gpu")
     assert paper.score == "return/10" and paper.normalised_score(TASK, 918.0) == pytest.approx(91.8)
+    cpu = load_config(SuiteProtocol, "suites/dmcontrol/cpu")  # the CPU profile: % of the expert over 250 steps
+    assert (cpu.score, cpu.horizon, cpu.demo_min_fraction) == ("expert", 250, 0.9) and set(cpu.expert_returns) >= set(cpu.tasks)

@@ -3,8 +3,8 @@
 # against cpu.yaml: a smaller corpus, 300 pre-training steps (19,200 images seen per encoder) and 60 post-pre-training
 # steps, 10 demos per MetaWorld task and 5 elsewhere, one evaluation point (the last epoch, so "best" = "last"), at
 # most 6 episodes per evaluation on MetaWorld and DMControl and 2 on the kitchen (whose steps cost 4x; sizing still
-# measures the floor and reports the half-width those episodes reach), DMControl episodes of
-# 250 steps (score = return / 10 over 250 steps, so at most 25), and no MaskViT trunk (its CPU stages take ~2.5 h: docs/maskvit.md).
+# measures the floor and reports the half-width those episodes reach), DMControl's 250-step cpu episodes
+# (score = % of the expert's return over 250 steps), and no MaskViT trunk (its CPU stages take ~2.5 h: docs/maskvit.md).
 _base_: cpu.yaml
 out: runs/benchmark_cpu_reduced
 corpus:
@@ -43,8 +43,7 @@ suites:
   - suite: dmcontrol
     seeds: [100, 200, 300]
     demo_base_seed: 5000
-    protocol_overrides: [num_demos=5, bc_eval_every=100, horizon=250]
-    demo_overrides: [keep_failed=true]   # "success" is 90% of the expert's 1000-step return: out of reach in 250 steps
+    protocol_overrides: [num_demos=5, bc_eval_every=100]   # 250-step episodes, demos >= 90% of the expert (cpu.yaml)
     post_pretrain_overrides: [data.frame_interval=4]
     attention_frames: [0, 60, 120, 180]
     max_episodes: 6
