@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from eval_rates import eval_rate  # benchmarks/ (this script's folder)
 
-from stp.io import read_jsonl
+from eval.records import load_records
 
 ROOT = Path(__file__).resolve().parents[1]
 STP = "import sys; from stp.cli import main; sys.exit(main(sys.argv[1:]))"
@@ -76,12 +76,12 @@ def measure(label: str, source: Path, suite: str, out: Path, workers: int) -> di
                                    "--demos", str(folder / "demos"), "--suite", suite, "--profile", "cpu",
                                    "--out", str(folder / "bc"), "--workers", str(workers), "--no-progress"],
                                log, folder / "cache")
-    records = read_jsonl(folder / "bc" / "results.jsonl")
-    last_epoch = max(r["epoch"] for r in records)
-    last = np.mean([r["value"] for r in records if r["epoch"] == last_epoch])
-    eval_seconds = sum(r["eval_time"] for r in records)
+    records = load_records(folder / "bc" / "results.jsonl")  # either layout: the baseline revision writes the old one
+    last_epoch = max(r.epoch for r in records)
+    last = np.mean([r.value for r in records if r.epoch == last_epoch])
+    eval_seconds = sum(r.eval_time for r in records)
     print(f"{label:>9}: demos {demos_wall:6.0f} s wall ({demos_cpu:6.0f} s CPU); BC {bc_wall:6.0f} s wall "
-          f"({bc_cpu:6.0f} s CPU) for {len({(r['task'], r['seed']) for r in records})} (task, seed) runs, "
+          f"({bc_cpu:6.0f} s CPU) for {len({(r.task, r.seed) for r in records})} (task, seed) runs, "
           f"{len(records)} evaluations taking {eval_seconds:.0f} s at a median "
           f"{np.median([eval_rate(r) for r in records]):.1f} env steps/s; success at the last evaluation "
           f"{last:.1f}% (mean over runs)", flush=True)

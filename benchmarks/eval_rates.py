@@ -14,12 +14,12 @@ from collections import defaultdict
 
 import numpy as np
 
-from stp.io import read_jsonl
+from eval.records import BCRecord, load_records
 
 
-def eval_rate(record: dict) -> float:
+def eval_rate(record: BCRecord) -> float:
     """Env steps per second of one evaluation record (episodes x mean episode length / eval_time)."""
-    return record["episodes"] * record["episode_length"] / record["eval_time"]
+    return record.episodes * record.episode_length / record.eval_time
 
 
 def main() -> None:
@@ -30,8 +30,8 @@ def main() -> None:
     args.results = args.results or sorted(glob.glob("docs/results-cpu/bc/*/*/results.jsonl"))
     rates: dict[str, list[float]] = defaultdict(list)
     for path in args.results:
-        for record in read_jsonl(path):
-            rates[record["suite"]].append(eval_rate(record))
+        for record in load_records(path):
+            rates[record.suite].append(eval_rate(record))
     for suite, values in rates.items():
         print(f"{suite}: {len(values)} evaluations, {np.min(values):.1f} / {np.median(values):.1f} / {np.max(values):.1f} "
               "env steps/s (min / median / max)")

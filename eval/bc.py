@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import functools
 import hashlib
 import json
 import logging
@@ -38,12 +39,13 @@ import torch.nn.functional as F
 import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
 from eval.policy import action_error, make_policy
+from eval.records import BCRecord, Episode, load_records, write_record
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
 from eval.suites.base import SUITES, SuiteProtocol, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
 from stp.data.lerobot import open_dataset
 from stp.errors import ConfigError, DataError
-from stp.io import append_jsonl, atomic_write, file_lock, read_jsonl, writable_folder
+from stp.io import atomic_write, file_lock, read_jsonl, writable_folder
 
 log = logging.getLogger("stp.bc")
 
@@ -199,7 +201,7 @@ def run_id(encoder_info: dict[str, Any], task: str, seed: int, mode: str, profil
 
 def completed_runs(path: Path) -> set[str]:
     """run_ids with a final record in a results JSONL file (a line cut by a kill is redone)."""
-    return {record["run_id"] for record in read_jsonl(path) if record.get("final")}
+    return {record.run_id for record in load_records(path) if record.final}
 
 
 def evaluation_epochs(epochs: int, every: int) -> list[int]:
@@ -335,6 +337,17 @@ def _heldout_episodes(demos: DemoData, num_demos: int) -> DemoData | None:
 SUMMARY_KEYS = ("value", "success", "success_any", "score", "return", "episode_length")
 
 
+def episode_means(summaries: Sequence[dict[str, Any]]) -> list[Episode]:
+    """The episodes of one evaluation in seed order; with several view sets, each episode's mean over them."""
+    details = [summary["episodes_detail"] for summary in summaries]  # per view, episodes in seed order
+    if len(details) == 1:
+        return [Episode(r["seed"], r["success"], r["success_any"], round(r["episode_return"], 4), round(r["value"], 4))
+                for r in details[0]]
+    return [Episode(d[0]["seed"], float(np.mean([r["success"] for r in d])), float(np.mean([r["success_any"] for r in d])),
+                    round(float(np.mean([r["episode_return"] for r in d])), 4), round(float(np.mean([r["value"] for r in d])), 4))
+            for d in zip(*details)]
+
+
 def view_sets(protocol: SuiteProtocol, encoder: Any = None) -> list[tuple[str, ...]]:
     """The camera sets that get a policy each: every camera alone ("per_view", R3M) or all together ("concat");
     a control row's own (state and blind: one, they do not depend on the camera)."""
@@ -365,59 +378,33 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
     errors: dict[int, list[float]] = {}  # epoch -> held-out action error of each view's policy (eval/probe.py)
     records = []
 
-    def write_record(epoch: int) -> None:
+    def finish_evaluation(epoch: int) -> None:
         done = evaluations[epoch]
         summaries = [summary for summary, _, _ in done.values()]
         mean = {k: float(np.mean([summary[k] for summary in summaries])) for k in SUMMARY_KEYS}
-        # Per episode [seed, success, success_any, return]; with several views the mean over them (fractions).
-        details = [summary["episodes_detail"] for summary in summaries]  # per view, episodes in seed order
-        if len(details) == 1:
-            episode_results = [[r["seed"], r["success"], r["success_any"], round(r["episode_return"], 4)] for r in details[0]]
-        else:
-            episode_results = [[d[0]["seed"], float(np.mean([r["success"] for r in d])), float(np.mean([r["success_any"] for r in d])),
-                                round(float(np.mean([r["episode_return"] for r in d])), 4)] for d in zip(*details)]
-        record = {
-            "run_id": rid,
-            "encoder": encoder_info,
-            "mode": mode,
-            "suite": config.suite,
-            "task": task,
-            "seed": seed,
-            "views": protocol.views,
-            "cameras": list(protocol.cameras),
-            "episodes": protocol.episodes,
-            "episode_seeds": [seeds[0], seeds[-1]],
-            "epoch": epoch,
-            "epochs": protocol.bc_epochs,
-            "final": epoch == protocol.bc_epochs,
-            "metric": protocol.metric,
+        record = BCRecord(
+            run_id=rid, encoder=encoder_info, mode=mode, suite=config.suite, task=task, seed=seed, views=protocol.views,
+            cameras=list(protocol.cameras), episodes=protocol.episodes, episode_seeds=[seeds[0], seeds[-1]], epoch=epoch,
+            epochs=protocol.bc_epochs, final=epoch == protocol.bc_epochs, metric=protocol.metric,
             **({"score_kind": protocol.score, "expert_return": protocol.expert_returns.get(task)} if protocol.metric == "score" else {}),
-            **mean,
-            "train_loss": float(np.mean([loss for _, loss, _ in done.values()])),
-            "heldout_action_error": float(np.mean(errors[epoch])) if errors.get(epoch) else None,
-            "heldout_episodes": heldout.num_episodes if heldout is not None else 0,
-            "wall_time": time.perf_counter() - start,
-            "eval_time": float(sum(seconds for _, _, seconds in done.values())),
-            "profile": config.profile,
-            "demos": {"root": str(demos.root), "hash": demos_hash, "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
-            "lr": lr,
-            "batch_size": batch_size,
-            "workers": config.workers,
-            "threads": config.threads,
-            "protocol": proto,
-            "render": pool.spec.render_version,
-            "rollout_schedule": pool.schedule(protocol.episodes),
-            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "episode_results": episode_results,
-        }
+            value=mean["value"], success=mean["success"], success_any=mean["success_any"], score=mean["score"],
+            return_=mean["return"], episode_length=mean["episode_length"],
+            train_loss=float(np.mean([loss for _, loss, _ in done.values()])),
+            heldout_action_error=float(np.mean(errors[epoch])) if errors.get(epoch) else None,
+            heldout_episodes=heldout.num_episodes if heldout is not None else 0, wall_time=time.perf_counter() - start,
+            eval_time=float(sum(seconds for _, _, seconds in done.values())), profile=config.profile,
+            demos={"root": str(demos.root), "hash": demos_hash, "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
+            lr=lr, batch_size=batch_size, workers=config.workers, threads=config.threads, protocol=proto,
+            render=pool.spec.render_version, rollout_schedule=pool.schedule(protocol.episodes),
+            time=time.strftime("%Y-%m-%dT%H:%M:%S%z"), episode_results=episode_means(summaries))
         if len(views) > 1:
-            record["view_results"] = {view: {k: summary[k] for k in SUMMARY_KEYS} for view, (summary, _, _) in done.items()}
-        append_jsonl(results, record)
-        records.append(record)
-        write_scalars(out / "tb" / task / f"seed{seed}", record)
+            record.view_results = {view: {k: summary[k] for k in SUMMARY_KEYS} for view, (summary, _, _) in done.items()}
+        write_record(results, record)
+        records.append(record.to_json())
+        write_scalars(out / "tb" / task / f"seed{seed}", records[-1])
         log.info("%s seed %d epoch %d: %s %.1f (success_any %.1f, return %.1f), loss %.5f, eval %.1fs%s",
-                 task, seed, epoch, protocol.metric, record["value"], record["success_any"], record["return"],
-                 record["train_loss"], record["eval_time"], f" (mean of views {list(done)})" if len(views) > 1 else "")
+                 task, seed, epoch, protocol.metric, record.value, record.success_any, record.return_,
+                 record.train_loss, record.eval_time, f" (mean of views {list(done)})" if len(views) > 1 else "")
 
     for cameras in views:
         torch.manual_seed(seed)
@@ -448,20 +435,17 @@ def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames
             record_videos = config.videos if epoch == protocol.bc_epochs and seed == first_seed and cameras == views[0] else 0
             episodes = pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress,
                                      record_episodes=record_videos)
-            summary = summarize(episodes, protocol.metric)
+            summary = summarize(episodes, protocol.metric, functools.partial(protocol.normalised_score, task))
             if heldout is not None and not config.finetune:
                 held = heldout.inputs(cameras, protocol.history_window, protocol.use_proprio)
                 errors.setdefault(epoch, []).append(action_error(policy, held, heldout.actions))
-            if protocol.metric == "score":  # the protocol's score: return / 10, or % of the expert's return
-                summary["score"] = protocol.normalised_score(task, summary["return"])
-                summary["value"] = summary["score"]
             if record_videos:
                 save_videos(episodes, out / "videos", encoder_info["name"], task)
             if config.finetune:
                 run_encoder.train()
             evaluations.setdefault(epoch, {})[view] = (summary, train_loss, time.perf_counter() - eval_start)
             if len(evaluations[epoch]) == len(views):
-                write_record(epoch)
+                finish_evaluation(epoch)
 
         desc = f"{task} seed {seed}" + (f" view {view}" if len(views) > 1 else "")
         losses = train_bc(features, demos.actions, policy, parameters, protocol.bc_epochs, batch_size, seed, marks, on_evaluate,

@@ -33,6 +33,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from eval.records import load_records
 from stp.errors import ConfigError
 from stp.io import append_jsonl, atomic_write, read_jsonl
 
@@ -309,11 +310,9 @@ def size_episodes(cfg: BenchmarkConfig, results: dict[str, Path]) -> dict[str, A
     for run in cfg.suites:
         protocol = _protocol(cfg, run)
         per_task: dict[str, list[float]] = {}
-        for record in read_jsonl(results[run.suite]):
-            if record.get("final"):
-                for _, success, _, episode_return in record["episode_results"]:
-                    per_task.setdefault(record["task"], []).append(
-                        100.0 * success if protocol.metric == "success" else episode_return / 10.0)
+        for record in load_records(results[run.suite]):
+            if record.final:
+                per_task.setdefault(record.task, []).extend(e.value for e in record.episode_results or ())
         variances = [np.var(v, ddof=1) for v in per_task.values() if len(v) > 1]
         std = float(np.sqrt(np.mean(variances))) if variances else 0.0
         tasks, seeds = len(run.tasks or protocol.tasks), len(run.seeds or protocol.seeds)
@@ -648,7 +647,8 @@ def scale_lines(sizing: dict[str, Any]) -> list[str]:
 def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
     """Markdown: per suite, every pre-trained encoder's paired difference to the floor and STP - MAE (frozen and
     post-pre-trained), at the last evaluation, and whether the decisiveness target is met."""
-    from eval.report import collect_runs, comparisons, paired, read_records
+    from eval.records import read_records
+    from eval.report import collect_runs, comparisons, paired
 
     runs, _ = collect_runs(read_records(results))
     pairs = [(name, cfg.baseline) for name in ("mae", "stp", "mae-post", "stp-post", MASKVIT)]

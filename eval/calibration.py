@@ -26,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from eval.records import BCRecord, as_record
 from eval.report import Run, collect_runs, estimate, read_records
 
 STATE_SHARE = 0.6
@@ -58,24 +59,24 @@ class TaskGate:
 
 def row_kind(run: Run) -> str | None:
     """'state', 'blind', 'random' (a random-init encoder) or None for any other encoder."""
-    encoder = run.evaluations[0]["encoder"]
+    encoder = run.evaluations[0].encoder
     if encoder.get("control") in ("state", "blind"):
         return encoder["control"]
     return "random" if encoder.get("path") is None and not encoder.get("control") and run.row[1] == "frozen" else None
 
 
-def expert_score(record: dict[str, Any]) -> float:
+def expert_score(record: BCRecord) -> float:
     """The expert's score in the record's normalised points (see the module docstring)."""
-    if record.get("metric") == "score":
-        if record.get("score_kind") != "expert":
-            raise ValueError(f"{record['suite']}/{record['task']}: score {record.get('score_kind', 'return/10')!r} is not "
+    if record.metric == "score":
+        if record.score_kind != "expert":
+            raise ValueError(f"{record.suite}/{record.task}: score {record.score_kind or 'return/10'!r} is not "
                              "normalised by the expert's return; calibrate with the protocol's score=expert")
         return 100.0
-    summary = Path((record.get("demos") or {}).get("root", "")) / "meta" / "stp_demos.json"
+    summary = Path((record.demos or {}).get("root", "")) / "meta" / "stp_demos.json"
     if summary.is_file():
         tasks = json.loads(summary.read_text()).get("tasks", {})
-        if record["task"] in tasks and tasks[record["task"]].get("expert_success_rate") is not None:
-            return 100.0 * float(tasks[record["task"]]["expert_success_rate"])
+        if record.task in tasks and tasks[record.task].get("expert_success_rate") is not None:
+            return 100.0 * float(tasks[record.task]["expert_success_rate"])
     return 100.0
 
 
@@ -115,8 +116,9 @@ def gate_task(suite: str, task: str, runs: dict[str, list[Run]], expert: float, 
     return gate
 
 
-def calibrate(records: Sequence[dict[str, Any]]) -> list[TaskGate]:
+def calibrate(records: Sequence[BCRecord | dict[str, Any]]) -> list[TaskGate]:
     """One TaskGate per (suite, task, demo set) of the records, in record order."""
+    records = [as_record(r) for r in records]
     runs, _ = collect_runs(records)
     grouped: dict[tuple[str, str, str], dict[str, list[Run]]] = {}
     experts: dict[tuple[str, str, str], float] = {}
@@ -128,13 +130,13 @@ def calibrate(records: Sequence[dict[str, Any]]) -> list[TaskGate]:
             grouped[key].setdefault(kind, []).append(run)
             if kind == "state":
                 experts[key] = expert_score(run.evaluations[-1])
-    order = list(dict.fromkeys((r["suite"], r["task"], _demo_set(r)) for r in records))
+    order = list(dict.fromkeys((r.suite, r.task, _demo_set(r)) for r in records))
     return [gate_task(key[0], key[1], grouped[key], experts.get(key, 100.0), demos=key[2]) for key in order if key in grouped]
 
 
-def _demo_set(record: dict[str, Any]) -> str:
+def _demo_set(record: BCRecord) -> str:
     """The demo set of a record: its dataset's folder and parent (e.g. dmcontrol-mlp/reacher-hard), else its hash."""
-    demos = record.get("demos") or {}
+    demos = record.demos or {}
     root = Path(str(demos.get("root") or ""))
     return f"{root.parent.name}/{root.name}" if root.name else str(demos.get("hash", ""))
 

@@ -39,8 +39,9 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
+from eval.records import BCRecord, as_record, read_records
 from stp.errors import ConfigError, DataError
-from stp.io import atomic_write, iter_jsonl, writable_folder
+from stp.io import atomic_write, writable_folder
 
 BOOTSTRAP_REPS = 5_000  # intervals of means and paired differences (arch loops in Python: ~0.1-1 ms a resample)
 POI_REPS = 1_000  # probability of improvement, IQM and profiles: a costlier function per resample (Mann-Whitney per task)
@@ -51,61 +52,17 @@ MIN_IQM_RUNS = 4  # below this the 25% trimmed mean trims nothing or almost ever
 Row = tuple[str, str]  # (encoder hash, mode)
 
 
-def read_records(paths: Iterable[str | Path]) -> list[dict[str, Any]]:
-    """All records of the JSONL files (a folder means its results.jsonl), strictly: a missing or empty file,
-    a line that is not a JSON object or a record without its required fields is a DataError naming file:line.
-    A last line cut by a kill is skipped with a warning (stp.io.iter_jsonl): that evaluation is being redone."""
-    records = []
-    for path in paths:
-        path = Path(path)
-        if path.is_dir():
-            path = path / "results.jsonl"
-        if not path.is_file():
-            raise DataError(f"results file {path} not found")
-        found = 0
-        for number, record in iter_jsonl(path, strict=True):
-            missing = [k for k in ("run_id", "encoder", "suite", "task", "seed", "epoch", "value") if k not in record]
-            if missing:
-                raise DataError(f"{path}:{number}: record lacks field(s) {missing}")
-            if not isinstance(record["encoder"], dict) or not record["encoder"].get("hash"):
-                raise DataError(f"{path}:{number}: record's encoder has no hash (expected {{'name', 'path', 'hash'}}), "
-                               f"got {record['encoder']!r}")
-            records.append(record)
-            found += 1
-        if not found:
-            raise DataError(f"results file {path} holds no records (an empty file?)")
-    return records
-
-
-def episode_outcomes(record: dict[str, Any]) -> dict[int, float] | None:
-    """Episode seed -> the metric of that episode (success in %, or the record's score: return / 10, or
-    100 x return / the expert's return where `score_kind` is "expert"), or None if not recorded."""
-    rows = record.get("episode_results") or record.get("episodes_detail")
-    if not rows:
-        return None
-    outcomes = {}
-    for row in rows:
-        seed, success, ret = (row["seed"], row["success"], row["episode_return"]) if isinstance(row, dict) else (row[0], row[1], row[3])
-        if record.get("metric", "success") == "success":
-            outcomes[int(seed)] = 100.0 * float(success)
-        elif record.get("score_kind") == "expert":
-            outcomes[int(seed)] = 100.0 * float(ret) / float(record["expert_return"])
-        else:
-            outcomes[int(seed)] = float(ret) / 10.0
-    return outcomes
-
-
-def demos_id(record: dict[str, Any]) -> str:
+def demos_id(record: BCRecord) -> str:
     """The demo set a run was trained on: its dataset fingerprint, else root / episodes / frames."""
-    demos = record.get("demos") or {}
+    demos = record.demos or {}
     if demos.get("hash"):
         return str(demos["hash"])
     return json.dumps([demos.get("root"), demos.get("episodes"), demos.get("frames")])
 
 
-def encoder_input(record: dict[str, Any]) -> dict[str, int]:
+def encoder_input(record: BCRecord) -> dict[str, int]:
     """What the encoder saw: image_size and num_tokens where the record has them."""
-    encoder = record["encoder"]
+    encoder = record.encoder
     return {k: encoder[k] for k in ("image_size", "num_tokens") if encoder.get(k) is not None}
 
 
@@ -114,53 +71,55 @@ class Run:
     """One complete BC run and its evaluations (sorted by epoch)."""
 
     run_id: str
-    evaluations: list[dict[str, Any]]
+    evaluations: list[BCRecord]
 
     def __post_init__(self) -> None:
         first = self.evaluations[0]
-        self.row: Row = (first["encoder"]["hash"], first.get("mode", "frozen"))
-        self.name = str(first["encoder"].get("name") or first["encoder"]["hash"])
-        self.suite, self.task, self.seed = first["suite"], first["task"], int(first["seed"])
-        self.profile = first.get("profile", "?")
-        self.protocol = first.get("protocol", {})
+        self.row: Row = (first.encoder["hash"], first.mode)
+        self.name = str(first.encoder.get("name") or first.encoder["hash"])
+        self.suite, self.task, self.seed = first.suite, first.task, int(first.seed)
+        self.profile = first.profile
+        self.protocol = first.protocol
         self.demos = demos_id(first)
         self.input = encoder_input(first)
 
-    def selected(self, selection: str) -> dict[str, Any]:
+    def selected(self, selection: str) -> BCRecord:
         """The final evaluation, or the first one with the highest value."""
         if selection == "last":
             return self.evaluations[-1]
-        return max(self.evaluations, key=lambda r: float(r["value"]))
+        return max(self.evaluations, key=lambda r: float(r.value))
 
     def score(self, selection: str) -> float:
-        return float(self.selected(selection)["value"])
+        return float(self.selected(selection).value)
 
     def outcomes(self, selection: str) -> dict[int, float] | None:
-        return episode_outcomes(self.selected(selection))
+        """Episode seed -> that episode's value (success in %, or the suite's score)."""
+        return self.selected(selection).outcomes
 
     def episode_seeds(self, selection: str) -> list[int] | None:
         outcomes = self.outcomes(selection)
         if outcomes is not None:
             return sorted(outcomes)
-        span = self.selected(selection).get("episode_seeds")
+        span = self.selected(selection).episode_seeds
         return list(range(span[0], span[1] + 1)) if span else None
 
 
-def collect_runs(records: Sequence[dict[str, Any]]) -> tuple[list[Run], list[str]]:
-    """(complete runs, incomplete run ids): the latest record per (run_id, epoch); a run never replaces another."""
-    latest: dict[tuple[str, int], dict[str, Any]] = {}
-    for record in records:  # later records (a rerun) replace earlier ones of the same run
-        latest[(record["run_id"], int(record["epoch"]))] = record
-    by_run: dict[str, list[dict[str, Any]]] = defaultdict(list)
+def collect_runs(records: Sequence[BCRecord | dict[str, Any]]) -> tuple[list[Run], list[str]]:
+    """(complete runs, incomplete run ids): the latest record per (run_id, epoch); a run never replaces another.
+    `records`: BCRecords, or their JSON objects."""
+    latest: dict[tuple[str, int], BCRecord] = {}
+    for record in map(as_record, records):  # later records (a rerun) replace earlier ones of the same run
+        latest[(record.run_id, int(record.epoch))] = record
+    by_run: dict[str, list[BCRecord]] = defaultdict(list)
     for record in latest.values():
-        by_run[record["run_id"]].append(record)
+        by_run[record.run_id].append(record)
     runs, incomplete = [], []
     for rid, evaluations in sorted(by_run.items()):
-        evaluations.sort(key=lambda r: int(r["epoch"]))
-        if not any(r.get("final") for r in evaluations):
+        evaluations.sort(key=lambda r: int(r.epoch))
+        if not any(r.final for r in evaluations):
             incomplete.append(rid)
             continue
-        hashes = {r["encoder"]["hash"] for r in evaluations}
+        hashes = {r.encoder["hash"] for r in evaluations}
         if len(hashes) > 1:
             raise DataError(f"run {rid} has records of several encoders {sorted(hashes)}: run ids must be unique per encoder")
         runs.append(Run(rid, evaluations))
@@ -696,12 +655,12 @@ def protocols(comparison: Comparison) -> str:
     for suite, (profile, proto) in comparison.protocols.items():
         runs = [r for r in comparison.runs() if r.suite == suite]
         first = runs[0].evaluations[0]
-        epochs = sorted({int(e["epoch"]) for r in runs for e in r.evaluations})
+        epochs = sorted({int(e.epoch) for r in runs for e in r.evaluations})
         mode = "/".join(sorted({r.row[1] for r in runs}))
-        lines.append(f"- {suite} `{profile}` ({mode}): {proto.get('episodes', first.get('episodes'))} episodes per evaluation "
+        lines.append(f"- {suite} `{profile}` ({mode}): {proto.get('episodes', first.episodes)} episodes per evaluation "
                      f"x base seeds {sorted({r.seed for r in runs})}, horizon {proto.get('horizon')}, "
-                     f"{first.get('demos', {}).get('episodes')} demos, {proto.get('image_size')} px, "
-                     f"history {proto.get('history_window')}, {first.get('epochs')} epochs evaluated at {epochs}; "
+                     f"{(first.demos or {}).get('episodes')} demos, {proto.get('image_size')} px, "
+                     f"history {proto.get('history_window')}, {first.epochs} epochs evaluated at {epochs}; "
                      f"encoders {sorted({comparison.labels[r.row] for r in runs})}")
     inputs: dict[str, set[str]] = defaultdict(set)
     for run in comparison.runs():

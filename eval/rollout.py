@@ -24,7 +24,7 @@ groups in a fixed order; each env keeps its own np.random state). So reruns of a
 bit-for-bit identical; another worker count can change the encoder's batches and so the float
 rounding. `EnvPool.schedule(E)` states what the batches depend on; bc.py records it with the
 results. Metrics per episode: success at the last step (the reference metric), success at any
-step, and the return (score = return / 10 for reward suites).
+step, and the return (its score on 0-100 is the protocol's: `SuiteProtocol.normalised_score`).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import multiprocessing as mp
 import os
 import pickle
 from dataclasses import dataclass, field, fields
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -404,19 +404,26 @@ def episode_seeds(base_seed: int, episodes: int) -> list[int]:
     return [base_seed + ep for ep in range(episodes)]
 
 
-def summarize(results: Sequence[EpisodeResult], metric: str) -> dict[str, Any]:
-    """Percent success (last step / any step), mean return, score = return / 10, and the headline `value`."""
+def summarize(results: Sequence[EpisodeResult], metric: str, score: Callable[[float], float]) -> dict[str, Any]:
+    """Percent success (last step / any step), mean return, the protocol's `score` of it
+    (`SuiteProtocol.normalised_score`, e.g. return / 10), and the headline `value`; per episode its fields and
+    its `value` on the same scale."""
     n = len(results)
     success = 100.0 * sum(r.success for r in results) / n
     success_any = 100.0 * sum(r.success_any for r in results) / n
     mean_return = float(np.mean([r.episode_return for r in results]))
-    score = mean_return / 10.0
+    mean_score = float(score(mean_return))
+
+    def value(r: EpisodeResult) -> float:
+        return 100.0 * float(r.success) if metric == "success" else float(score(r.episode_return))
+
     return {
-        "value": success if metric == "success" else score,
+        "value": success if metric == "success" else mean_score,
         "success": success,
         "success_any": success_any,
         "return": mean_return,
-        "score": score,
+        "score": mean_score,
         "episode_length": float(np.mean([r.length for r in results])),
-        "episodes_detail": [{f.name: getattr(r, f.name) for f in fields(r) if f.name != "frames"} for r in results],
+        "episodes_detail": [{**{f.name: getattr(r, f.name) for f in fields(r) if f.name != "frames"}, "value": value(r)}
+                            for r in results],
     }

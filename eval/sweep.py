@@ -26,9 +26,9 @@ from typing import Any
 from eval.bc import SHORTCUTS as BC_SHORTCUTS
 from eval.bc import BCConfig, load_protocol, protocol_record, run_bc
 from eval.suites.base import get_suite
+from eval.records import load_records
 from stp.config import Shortcut, add_config_arguments, config_from_args, save_config
 from stp.errors import ConfigError
-from stp.io import read_jsonl
 
 log = logging.getLogger("stp.sweep")
 
@@ -125,8 +125,8 @@ def run_configs(config: SweepConfig) -> list[BCConfig]:
 
 def is_complete(run: BCConfig, protocol: dict[str, Any]) -> bool:
     """The run's results.jsonl holds its final record under this protocol (cheap: no encoder is loaded)."""
-    return any(r.get("final") and r.get("task") == run.tasks[0] and r.get("seed") == run.seeds[0] and r.get("protocol") == protocol
-               for r in read_jsonl(Path(run.out) / "results.jsonl"))
+    return any(r.final and r.task == run.tasks[0] and r.seed == run.seeds[0] and r.protocol == protocol
+               for r in load_records(Path(run.out) / "results.jsonl"))
 
 
 def run_job(run: BCConfig, threads: int = 0) -> int:

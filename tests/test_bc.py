@@ -149,7 +149,7 @@ def test_per_view_policies_and_their_mean(tmp_path):
         assert list(views) == ["top_cap2", "corner"]
         for key in ("value", "success", "success_any", "return"):
             assert record[key] == pytest.approx((views["top_cap2"][key] + views["corner"][key]) / 2)
-        assert [e[0] for e in record["episode_results"]] == [100, 101]
+        assert [e["seed"] for e in record["episode_results"]] == [100, 101]
     embed_dim = 192
     for camera in ("top_cap2", "corner"):  # each policy sees one view: 3 fused frames + 4 proprio
         path = out / "policies" / "drawer-open" / f"seed100_{camera}-{records[0]['run_id']}.safetensors"
@@ -187,7 +187,7 @@ def test_stp_bc_end_to_end_writes_jsonl_and_resumes(demos, tmp_path, capsys):
         # Loaded at the cpu protocol's encoder_image_size, not its own 64 px.
         assert (record["encoder"]["image_size"], record["encoder"]["patch_size"], record["encoder"]["num_tokens"]) == (112, 16, 49)
         assert (record["suite"], record["task"], record["seed"], record["episodes"]) == ("metaworld", "drawer-open", 100, 2)
-        assert [e[0] for e in record["episode_results"]] == [100, 101]
+        assert [e["seed"] for e in record["episode_results"]] == [100, 101]
         assert 0 <= record["success"] <= record["success_any"] <= 100 and record["value"] == record["success"]
         assert record["protocol"]["horizon"] == 20 and record["demos"]["episodes"] == 2
     assert records[0]["run_id"] == records[1]["run_id"] in completed_runs(out / "results.jsonl")

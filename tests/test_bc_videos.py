@@ -26,7 +26,7 @@ def test_stp_bc_saves_rollout_videos_and_grid(tmp_path_factory, tmp_path, monkey
     final = [r for r in records if r["final"] and r["seed"] == 100][0]
     folder = out / "videos" / "random_tiny" / "drawer-open"  # the first seed's final evaluation only
     assert sorted(p.name for p in folder.iterdir()) == ["grid.png", "seed100.mp4", "seed101.mp4"]
-    for seed, success, _, episode_return in final["episode_results"][:2]:
+    for seed in [e["seed"] for e in final["episode_results"][:2]]:
         with av.open(str(folder / f"seed{seed}.mp4")) as container:
             frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
         assert len(frames) == 12 + 1 and frames[0].shape[1] == 64  # reset + every step; one 64 px camera

@@ -238,8 +238,9 @@ def test_paired_report_on_real_bc_records(demos, tmp_path, capsys):
     records = [json.loads(line) for arch in ("tiny", "small") for line in (tmp_path / arch / "results.jsonl").read_text().splitlines()]
     last = {(r["encoder"]["name"], r["seed"]): r for r in records if r["final"]}
     # The paired difference by hand: per (BC seed, episode seed), small's success minus tiny's, averaged.
-    diffs = [100.0 * (a[1] - b[1]) for s in (100, 200) for a, b in zip(last[("small", s)]["episode_results"], last[("tiny", s)]["episode_results"])]
-    assert len(diffs) == 4 and all(a[0] == b[0] for s in (100, 200) for a, b in zip(last[("small", s)]["episode_results"], last[("tiny", s)]["episode_results"]))
+    pairs = [(a, b) for s in (100, 200) for a, b in zip(last[("small", s)]["episode_results"], last[("tiny", s)]["episode_results"])]
+    diffs = [100.0 * (a["success"] - b["success"]) for a, b in pairs]
+    assert len(diffs) == 4 and all(a["seed"] == b["seed"] for a, b in pairs)
     assert summary_row(md, "small", baseline="tiny").startswith(f"| small | {np.mean(diffs):+.1f} [")
     assert "| small | " in md.split("### Summary, last evaluation")[1] and "| tiny | " in md
     assert "not paired" not in md

@@ -6,6 +6,7 @@ import torch
 
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, EpisodeResult, PolicyAgent, episode_seeds, summarize
+from eval.suites.base import get_suite
 from stp.formats.random_init import random_encoder
 
 SPEC = EnvSpec("metaworld", "drawer-open", ("top_cap2",), 64)
@@ -136,16 +137,19 @@ def test_recorded_episodes_keep_the_results(pool):
     frames = recorded[0].frames["top_cap2"]
     assert frames.shape == (6, 64, 64, 3) and frames.dtype == np.uint8  # the reset frame + 5 steps
     assert not np.array_equal(frames[0], frames[-1])  # the arm moved
-    assert "frames" not in summarize(recorded, "success")["episodes_detail"][0]
+    assert "frames" not in summarize(recorded, "success", lambda r: r / 10)["episodes_detail"][0]
 
 
 def test_summary_metrics_by_hand():
     results = [EpisodeResult(1, True, True, 100.0, 5), EpisodeResult(2, False, True, 300.0, 5),
                EpisodeResult(3, False, False, 200.0, 4), EpisodeResult(4, True, True, 400.0, 5)]
-    summary = summarize(results, "success")
+    score = get_suite("dmcontrol").protocol("cpu").normalised_score
+    summary = summarize(results, "success", lambda r: score("reacher-hard", r))
     assert summary["value"] == summary["success"] == 50.0 and summary["success_any"] == 75.0
     assert summary["return"] == 250.0 and summary["score"] == 25.0 and summary["episode_length"] == 4.75
-    assert summarize(results, "score")["value"] == 25.0
+    assert [e["value"] for e in summary["episodes_detail"]] == [100.0, 0.0, 0.0, 100.0]
+    by_score = summarize(results, "score", lambda r: score("reacher-hard", r))
+    assert by_score["value"] == 25.0 and [e["value"] for e in by_score["episodes_detail"]] == [10.0, 30.0, 20.0, 40.0]
 
 
 def test_worker_errors_surface_in_the_main_process():
@@ -162,4 +166,4 @@ def test_the_same_loop_runs_other_suites(suite, task, cameras):
         policy = make_policy("mlp3_relu", 3 * encoder.embed_dim * len(cameras), pool.action_dim)
         results = pool.evaluate(PolicyAgent(encoder, policy, cameras, 3, use_proprio=False), [100, 101], horizon=5)
     assert [r.seed for r in results] == [100, 101] and all(r.length == 5 for r in results)
-    assert np.isfinite(summarize(results, "score")["value"])
+    assert np.isfinite(summarize(results, "score", lambda r: r / 10)["value"])

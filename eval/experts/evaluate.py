@@ -82,7 +82,7 @@ def evaluate_experts(
             "first_success_max": int(max(firsts)) if firsts else None,
             "return_mean": float(returns.mean()),
             "return_std": float(returns.std()),
-            "score_mean": float(returns.mean() / 10),  # DMControl's score: return / 10
+            "score_mean": protocol.normalised_score(task, float(returns.mean())),  # the protocol's score (return / 10)
             "seconds_per_episode": float(np.mean(seconds)),
         }
         log.info("%s", json.dumps(record))
@@ -101,7 +101,7 @@ def markdown_table(records: list[dict[str, Any]]) -> str:
             first = "-" if r["first_success_mean"] is None else f"{r['first_success_mean']:.0f} / {r['first_success_max']}"
             lines.append(f"| {r['task']} | {r['success_rate']:.2f} | {r['ever_success_rate']:.2f} | {first} | {r['seconds_per_episode']:.3f} |")
     else:
-        lines = ["| task | return mean | return std | score (return / 10) | s / episode |", "|---|---|---|---|---|"]
+        lines = ["| task | return mean | return std | score (the suite's, of the mean return) | s / episode |", "|---|---|---|---|---|"]
         for r in records:
             lines.append(f"| {r['task']} | {r['return_mean']:.1f} | {r['return_std']:.1f} | {r['score_mean']:.1f} | {r['seconds_per_episode']:.3f} |")
     r = records[0]

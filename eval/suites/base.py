@@ -168,7 +168,7 @@ class SuiteProtocol:
 
     `seeds` are base seeds: episode `ep` of base seed `s` uses seed `s + ep`.
     `metric` is "success" (success at the last step, the reference metric) or
-    "score" (episode return / 10, DMControl).
+    "score" (`normalised_score` of the episode return, e.g. DMControl's return / 10).
     `image_size` is the render size of demos and rollouts; `encoder_image_size` the input size that
     every encoder of a comparison is loaded at (checkpoints' position embeddings resampled, random
     inits built at it), so all see the same pixels and the same number of tokens.
