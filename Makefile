@@ -65,7 +65,7 @@ maskvit-cpu: setup
 	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit predict --out predict_shuffled --shuffle-actions $(MASKVIT_ARGS)
 	OMP_NUM_THREADS=1 $(VENV)/bin/stp maskvit plan $(MASKVIT_ARGS)
 
-# The whole CPU benchmark (eval/benchmark.py, configs/benchmark/cpu.yaml): corpus of three simulators, tiny MAE and
+# The whole CPU benchmark (eval/benchmark/, configs/benchmark/cpu.yaml): corpus of three simulators, tiny MAE and
 # STP, post-pre-training, frozen BC of six encoders on 15 tasks x 3 seeds, report -> docs/results-cpu.md.
 # Resumable: rerunning continues after the last finished stage (runs/benchmark_cpu/stages.jsonl).
 # BENCHMARK=benchmark/cpu_reduced runs the variant that fits 3 hours on 2 cores.

@@ -1,4 +1,4 @@
-"""The CPU benchmark (eval/benchmark.py): its rules, and the whole chain at tiny sizes (configs/benchmark/smoke.yaml)."""
+"""The CPU benchmark (eval/benchmark/): its rules, and the whole chain at tiny sizes (configs/benchmark/smoke.yaml)."""
 
 from __future__ import annotations
 
@@ -13,11 +13,12 @@ import pytest
 from eval.benchmark import (
     STAGE_LOG, Z95, BenchmarkConfig, CorpusPart, check_corpus, episodes_for, run_benchmark, same_images, size_episodes,
 )
+from eval.records import BCRecord, Episode, write_record
 from eval.suites.base import get_suite
 from eval.suites.motions import RandomMotion, split_task
 from stp.config import load_config
 from stp.errors import ConfigError
-from stp.io import append_jsonl, read_jsonl
+from stp.io import read_jsonl
 
 
 def smoke(tmp_path, *overrides: str) -> BenchmarkConfig:
@@ -42,8 +43,10 @@ def test_sizing_pools_within_tasks_and_a_floor_without_variance_gets_the_cap(tmp
         paths[run.suite] = tmp_path / run.suite / "results.jsonl"
         outcomes = {"metaworld": {"a": [0, 0, 0, 0], "b": [1, 0, 1, 0]}}.get(run.suite, {"a": [0, 0, 0, 0]})
         for task, successes in outcomes.items():
-            append_jsonl(paths[run.suite], {"final": True, "task": task, "episode_results": [
-                [100 + i, bool(x), bool(x), 0.0] for i, x in enumerate(successes)]})
+            write_record(paths[run.suite], BCRecord(
+                run_id=task, encoder={"hash": "h"}, suite=run.suite, task=task, seed=100, epoch=1, final=True,
+                value=100.0 * float(np.mean(successes)),
+                episode_results=[Episode(100 + i, bool(x), bool(x), 0.0, 100.0 * x) for i, x in enumerate(successes)]))
     sized = size_episodes(cfg, paths)
     expected = math.sqrt((0.0 + np.var([100, 0, 100, 0], ddof=1)) / 2)
     assert sized["metaworld"]["std"] == pytest.approx(expected) and sized["metaworld"]["measured_tasks"] == 2

@@ -1,4 +1,4 @@
-# `make benchmark-cpu`: the whole CPU benchmark (eval/benchmark.py; docs/results-cpu.md is generated from its run).
+# `make benchmark-cpu`: the whole CPU benchmark (eval/benchmark/; docs/results-cpu.md is generated from its run).
 # Random init vs tiny MAE vs tiny STP, frozen and post-pre-trained, and the MaskViT trunk, on 5 MetaWorld,
 # 5 DMControl and 5 Kitchen tasks x 3 seeds, identical episode seeds for every encoder; episodes per evaluation
 # sized from the random-init floor's measured variance (sizing). See `--estimate` for its cost; the reduced variant

@@ -13,7 +13,7 @@ Control rates differ (MetaWorld 80 Hz, DMControl 50-100 Hz, Kitchen 12.5 Hz), so
 is `round(fps / FRAME_RATE)` control steps (the motion acts at every one), and one training frame
 interval spans a similar stretch of motion in every part of the corpus. A corpus suite evaluates
 nothing (`evaluation_tasks` is empty); which tasks go into the benchmark corpus, away from the
-evaluation tasks, is eval/benchmark.py's rule.
+evaluation tasks, is eval/benchmark/'s rule.
 """
 
 from __future__ import annotations

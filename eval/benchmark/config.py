@@ -1,0 +1,112 @@
+"""The benchmark's typed config (configs/benchmark/*.yaml) and each suite's protocol under it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from stp.errors import ConfigError
+
+
+# The MaskViT trunk's label (stage, run folder, encoder name). eval/ imports nothing of maskvit/ (tests/test_layering.py):
+# its stages run the `stp maskvit` command by name and BC loads the checkpoint through the encoder-format registry.
+MASKVIT = "maskvit-trunk"
+
+
+@dataclass
+class CorpusPart:
+    """One simulator's part of the corpus: `stp demos --suite {suite}-corpus`, every episode kept."""
+
+    suite: str  # metaworld | dmcontrol | kitchen
+    tasks: list[str]  # TASK:MOTION (eval/suites/motions.py), none an evaluation task
+    episodes: int  # per task
+    horizon: int  # recorded frames per episode at most
+    base_seed: int  # episode seeds base_seed, base_seed + 1, ... (away from every evaluation seed)
+    action_noise: float = 0.0  # std of the Gaussian noise on expert actions
+    stop_after_success: int | None = None
+
+
+@dataclass
+class SuiteRun:
+    """One evaluation suite: its demos, post-pre-training and BC settings."""
+
+    suite: str
+    tasks: list[str] = field(default_factory=list)  # default: the protocol's five
+    seeds: list[int] = field(default_factory=list)  # BC base seeds (default: the protocol's)
+    protocol_overrides: list[str] = field(default_factory=list)  # SuiteProtocol key=value for demos and BC
+    demo_base_seed: int = 5000  # demo episode seeds, away from the evaluation seeds
+    demo_overrides: list[str] = field(default_factory=list)  # DemosConfig key=value (e.g. keep_failed=true)
+    post_pretrain_overrides: list[str] = field(default_factory=list)  # e.g. data.frame_interval=2 (Table 5)
+    attention_frames: list[int] = field(default_factory=lambda: [0, 40, 80])
+    max_episodes: int | None = None  # this suite's cap on the sized episodes (default: sizing.max_episodes)
+
+    def episode_cap(self, sizing: "Sizing") -> int:
+        return int(self.max_episodes or sizing.max_episodes)
+
+
+@dataclass
+class Sizing:
+    """How many episodes per evaluation: from the random-init floor's per-episode variance."""
+
+    enabled: bool = True
+    tasks: int = 5  # first tasks of each suite measured
+    episodes: int = 4  # episodes per measured task (one base seed)
+    target_half_width: float = 10.0  # points (0-100) of the suite average's paired-difference 95% interval
+    min_episodes: int = 5
+    max_episodes: int = 25
+
+
+@dataclass
+class BenchmarkConfig:
+    out: str = "runs/benchmark_cpu"
+    profile: str = "cpu"
+    corpus: list[CorpusPart] = field(default_factory=list)
+    image_size: int = 112  # corpus renders, pre-training, and every suite's protocol (all encoders see the same pixels)
+    pretrain: dict[str, str] = field(default_factory=lambda: {"mae": "pretrain/bench_mae", "stp": "pretrain/bench_stp"})
+    post_pretrain: dict[str, str] = field(default_factory=lambda: {"mae": "pretrain/bench_mae_post", "stp": "pretrain/bench_stp_post"})
+    images_per_step: int = 64  # frames per optimizer step for both objectives: batch = this / frames per sample (same budget)
+    pretrain_overrides: list[str] = field(default_factory=list)  # for both objectives
+    post_pretrain_overrides: list[str] = field(default_factory=list)
+    random_arch: str = "vit_tiny_patch8"  # the random-init floor: the pre-trained encoders' architecture
+    baseline: str = "random-init"
+    suites: list[SuiteRun] = field(default_factory=list)
+    sizing: Sizing = field(default_factory=Sizing)
+    maskvit: bool = True
+    maskvit_config: str = "maskvit/cpu"
+    maskvit_overrides: list[str] = field(default_factory=list)
+    workers: int = 2
+    results_page: str = "docs/results-cpu.md"  # where the generated page goes ("" : {out}/results.md)
+    command: str = "make benchmark-cpu"  # how this config is run (shown on the page)
+
+    def validate(self) -> None:
+        if not self.corpus:
+            raise ValueError("corpus is empty: give at least one part")
+        if not self.suites:
+            raise ValueError("suites is empty")
+        for part in self.corpus:
+            if part.episodes < 1 or part.horizon < 1:
+                raise ValueError(f"corpus part {part.suite}: episodes and horizon must be >= 1")
+        if set(self.pretrain) != {"mae", "stp"} or set(self.post_pretrain) != {"mae", "stp"}:
+            raise ValueError("pretrain and post_pretrain name exactly the objectives mae and stp")
+
+
+def suite_protocol(cfg: BenchmarkConfig, run: SuiteRun):
+    from eval.bc import BCConfig, load_protocol
+
+    return load_protocol(BCConfig(encoder="", demos="", suite=run.suite, profile=cfg.profile,
+                                  protocol_overrides=tuple(protocol_overrides(cfg, run))))
+
+
+def protocol_overrides(cfg: BenchmarkConfig, run: SuiteRun) -> list[str]:
+    """Renders and every encoder's input at the benchmark's image size."""
+    return [f"image_size={cfg.image_size}", f"encoder_image_size={cfg.image_size}", *run.protocol_overrides]
+
+
+def same_images(cfg: BenchmarkConfig, objective: str) -> int:
+    """The batch size giving `images_per_step` frames per step (STP: pairs, MAE: single frames)."""
+    from stp.config import load_config
+    from stp.train_config import TrainConfig
+
+    frames = load_config(TrainConfig, cfg.pretrain[objective], cfg.pretrain_overrides).data.num_frames
+    if cfg.images_per_step % frames:
+        raise ConfigError(f"images_per_step={cfg.images_per_step} is not a multiple of {objective}'s {frames} frames per sample")
+    return cfg.images_per_step // frames

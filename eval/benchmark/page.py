@@ -1,0 +1,233 @@
+"""The results page (docs/results-cpu.md) from a run folder, and the page of a benchmark not yet run; its fixed text is page.md."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import re
+import shutil
+import string
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from eval.benchmark.config import MASKVIT, BenchmarkConfig
+from eval.benchmark.costs import estimate_section
+from eval.benchmark.runner import STAGE_LOG
+from eval.benchmark.sizing import episodes_for
+from stp.errors import ConfigError
+from stp.io import atomic_write, read_jsonl
+
+
+TEMPLATE = Path(__file__).with_name("page.md")
+
+
+def section(name: str, **values: Any) -> list[str]:
+    """The lines of one section of page.md with its `$placeholders` filled, and a blank line after it."""
+    parts = re.split(r"^<!-- section: ([a-z-]+) -->\n", TEMPLATE.read_text(), flags=re.M)
+    sections = dict(zip(parts[1::2], parts[2::2]))
+    return string.Template(sections[name].strip("\n")).substitute(values).split("\n") + [""]
+
+
+def machine() -> str:
+    import torch
+
+    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").is_file() else platform.processor()
+    return (f"{model}, {os.cpu_count()} CPU cores visible, {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}, torch {torch.__version__}")
+
+
+def _pretrain_rows(out: Path, rel: Callable[[Path], str]) -> list[str]:
+    """The pre-training table; `rel` publishes a run file next to the page and returns its link."""
+    rows = ["| run | objective | steps | images seen | final loss | mean samples/s | loss curve, last preview |",
+            "|---|---|---|---|---|---|---|"]
+    for metrics in sorted(out.glob("**/metrics.jsonl")):
+        if MASKVIT in metrics.parts or "bc" in metrics.parts:
+            continue
+        records = [r for r in read_jsonl(metrics) if "loss" in r]
+        config = (metrics.parent / "config.yaml")
+        if not records or not config.is_file():
+            continue
+        from stp.config import load_config
+        from stp.train_config import TrainConfig
+
+        train = load_config(TrainConfig, config)
+        images = records[-1]["step"] * train.batch_size * train.accum_iter * train.data.num_frames
+        speed = np.mean([r["samples_per_s"] for r in records if "samples_per_s" in r]) if records else float("nan")
+        previews = sorted((metrics.parent / "previews").glob("*.png"))
+        links = f"[metrics.jsonl]({rel(metrics)})" + (f", [{previews[-1].name}]({rel(previews[-1])})" if previews else "")
+        rows.append(f"| {metrics.parent.relative_to(out)} | {train.model.name} | {records[-1]['step']} | {images} | "
+                    f"{records[-1]['loss']:.4f} | {speed:.1f} | {links} |")
+    return rows
+
+
+def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
+    """docs/results-cpu.md from the run folder: how to run, machine, stages, corpus, sizing, the report."""
+    out = Path(cfg.out)
+    stages = read_jsonl(out / STAGE_LOG)
+
+    assets = page.with_suffix("")  # docs/results-cpu/: the run's plots and records, so the page's links work in git
+
+    def rel(path: Path) -> str:
+        """Copy a file of the run folder into the page's asset folder; its link from the page."""
+        path = Path(path)
+        if path.is_file() and path.resolve().is_relative_to(out.resolve()):
+            target = assets / path.resolve().relative_to(out.resolve())
+            target.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(path, target)
+            path = target
+        return os.path.relpath(path, page.parent)
+
+    lines = [
+        *section("head", command=cfg.command, out=cfg.out, date=time.strftime("%Y-%m-%d")),
+        *section("how-to-run"),
+        *section("what-it-runs"),
+        *section("stages", out=cfg.out, stage_log=STAGE_LOG, machine=machine(), minutes=f"{seconds / 60:.1f}",
+                 stage_minutes=f"{sum(s['seconds'] for s in stages) / 60:.1f}")[:-1],
+    ]
+    for s in stages:
+        commands = "<br>".join(f"`{c}`" for c in s["commands"]) or "(python: eval/benchmark/)"
+        lines.append(f"| {s['stage']} | {s['seconds']:.1f} | {s['finished']} | {commands} |")
+    comp_path = out / "corpus" / "composition.json"
+    if comp_path.is_file():
+        comp = json.loads(comp_path.read_text())
+        lines += ["", "## Pre-training corpus", "",
+                  f"{comp['episodes']} episodes, {comp['frames']} frames; episode seeds avoid every evaluation seed "
+                  f"({comp['evaluation_seeds_avoided'][0]}-{comp['evaluation_seeds_avoided'][1]}). Composition: "
+                  f"`{rel(comp_path)}`.", "",
+                  "| simulator | task:motion | recorded fps | action noise | episodes | frames | seeds |",
+                  "|---|---|---|---|---|---|---|"]
+        for part in comp["parts"]:
+            for task, info in part["tasks"].items():
+                seeds = info["seeds"]
+                span = f"{seeds[0]}-{seeds[-1]}" if seeds else "-"
+                lines.append(f"| {part['suite']} | {task} | {info['fps']} | {part['action_noise']} | {info['episodes']} | "
+                             f"{info['frames']} | {span} |")
+    lines += ["", "## Pre-training and post-pre-training", "",
+              "Same budget = the same images seen and the same steps (STP: pairs, MAE: single frames); compute is "
+              "the samples/s and the stage wall times.", "", *_pretrain_rows(out, rel)]
+    sizing_path = out / "sizing.json"
+    if sizing_path.is_file():
+        lines += ["", "## Sizing (episodes per evaluation from measured variance)", "",
+                  "The random-init floor is evaluated on each suite's tasks; its per-episode std (0-100, pooled within tasks) gives "
+                  "the episodes per evaluation at which the suite average's paired difference to random init has a 95% "
+                  "half-width at most the target (variance of a paired episode difference <= 2 std^2; "
+                  "`eval.benchmark.episodes_for`), clipped to the configured range.", "",
+                  "| suite | measured tasks, episodes | floor mean | std (pooled within tasks) | rule | needed | chosen | tasks x seeds | half-width | target |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for suite, s in json.loads(sizing_path.read_text()).items():
+            lines.append(f"| {suite} | {s['measured_tasks']}, {s['measured_episodes']} | {s['floor_mean']:.1f} | "
+                         f"{s['std']:.1f} | {s['rule']} | {s['needed']} | {s['episodes']} | "
+                         f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
+        lines += ["", *scale_lines(json.loads(sizing_path.read_text()))]
+    results = sorted(out.glob("bc/*/*/results.jsonl"))
+    if results:
+        lines += ["", *verdict_lines(cfg, results)]
+        lines += ["", "Records (reproduce every table: `stp report " + " ".join(rel(r) for r in results)
+                  + f" --baseline {cfg.baseline}`)."]
+    reports = [("report", f"Results (`stp report`, baseline {cfg.baseline})"), ("report_stp_vs_mae", "STP vs MAE (paired, baseline mae)")]
+    reports += [(f"report_stp-post_vs_mae-post/{run.suite}", f"{run.suite}: STP post-PT vs MAE post-PT (paired, baseline mae-post)")
+                for run in cfg.suites]
+    for folder, title in reports:
+        report = out / folder / "report.md"
+        if not report.is_file():
+            continue
+        lines += ["", f"## {title}", ""]
+        lines += [report.read_text().replace("\n## ", "\n### ").replace("## BC results", "### BC results"), ""]
+        lines += [f"![{plot.stem}]({rel(plot)})" for plot in sorted((out / folder).glob("*.png"))]
+    attention = sorted((out / "attention").glob("*/attention.png"))
+    if attention:
+        lines += ["", "## Attention maps ([CLS], last layer; rows: encoders)", ""]
+        lines += [f"{a.parent.name}: ![{a.parent.name}]({rel(a)})" for a in attention]
+    try:
+        lines += ["", *estimate_section([(f"this run's config (`{cfg.out}/config.yaml`)", cfg)])]
+    except (KeyError, ConfigError, FileNotFoundError) as error:  # no unit costs for this config's suites
+        lines += ["", f"(no time estimate: {error})"]
+    page.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(page) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+PAPER_GAPS = (4.1, 3.9)  # STP paper Table 1: STP - MAE on the weighted average, frozen (59.6 -> 63.7) and post-PT (72.5 -> 76.4)
+
+
+PAPER_GAP_HALF_WIDTH = 4.0  # the half-width that resolves a gap of about that size
+
+
+def scale_lines(sizing: dict[str, Any]) -> list[str]:
+    """Markdown: this run's scale against the paper's, and the episodes a paper-sized gap would need."""
+    lines = ["## This scale and the paper's", "",
+             "The STP paper pre-trains ViT-B/16 at 224 px on 3.8M EgoClip clips for 50 epochs at batch 4096 (its Table 4), "
+             "and evaluates with 25-50 episodes x 3 seeds per task. Here: ViT-tiny, 112 px, a sim-rendered corpus and the "
+             "steps in the pre-training table. The paper's STP - MAE gaps are small: "
+             f"+{PAPER_GAPS[0]} (frozen) and +{PAPER_GAPS[1]} (post-pre-trained) on its weighted average (Table 1). "
+             "Resolving a gap that size (95% half-width at most the gap) with this run's floor variance and tasks x seeds "
+             "would take, per evaluation:", "",
+             f"| suite | floor std | tasks x seeds | episodes for a half-width of {PAPER_GAP_HALF_WIDTH:g} points | this run's episodes | its half-width |",
+             "|---|---|---|---|---|---|"]
+    for suite, s in sizing.items():
+        lines.append(f"| {suite} | {s['std']:.1f} | {s['tasks']} x {s['seeds']} | "
+                     f"{episodes_for(s['std'], s['tasks'], s['seeds'], PAPER_GAP_HALF_WIDTH)} | {s['episodes']} | {s['half_width']:.1f} |")
+    lines += ["", "(The bound assumes uncorrelated paired episodes; shared scenes make the true interval narrower, and "
+              "seed-to-seed BC variance, which it leaves out, wider.)"]
+    return lines
+
+
+def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
+    """Markdown: per suite, every pre-trained encoder's paired difference to the floor and STP - MAE (frozen and
+    post-pre-trained), at the last evaluation, and whether the decisiveness target is met."""
+    from eval.records import read_records
+    from eval.report import collect_runs, comparisons, paired
+
+    runs, _ = collect_runs(read_records(results))
+    pairs = [(name, cfg.baseline) for name in ("mae", "stp", "mae-post", "stp-post", MASKVIT)]
+    pairs += [("stp", "mae"), ("stp-post", "mae-post")]
+    lines = ["## Verdict (last evaluation, paired on identical episode seeds)", "",
+             "Suite averages of the paired difference (points, 0-100; DMControl: score), 95% stratified-bootstrap "
+             "interval over episodes within tasks (rliable), and P(improvement). \"decides\": the interval excludes zero.",
+             "", "| suite | encoder | vs | difference [95%] | decides | P(improvement) [95%] |", "|---|---|---|---|---|---|"]
+    decided: dict[str, list[str]] = {}
+    for run in cfg.suites:
+        suite_runs = [r for r in runs if r.suite == run.suite]
+        if not suite_runs:
+            continue
+        found = comparisons(suite_runs)
+        if len(found) != 1:
+            lines.append(f"| {run.suite} | - | - | {len(found)} protocols among its results: not compared | - | - |")
+            continue
+        rows = {r.name: r.row for r in suite_runs}  # the benchmark's encoder names; one checkpoint each per suite
+        for name, base in pairs:
+            if name not in rows or base not in rows:
+                continue
+            result = paired(found[0], rows[base], rows[name], "last")
+            cell = result.suites.get(run.suite)
+            if cell is None:
+                lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(result.failures) or 'no shared seeds'} | - | - |")
+                continue
+            decides = cell.low > 0 or cell.high < 0
+            if decides and base == cfg.baseline:
+                decided.setdefault(run.suite, []).append(name)
+            poi = result.poi.get(run.suite)
+            lines.append(f"| {run.suite} | {name} | {base} | {cell.mean:+.1f} [{cell.low:+.1f}, {cell.high:+.1f}] | "
+                         f"{'yes' if decides else 'no'} | {'-' if poi is None else f'{poi[0]:.2f} [{poi[1]:.2f}, {poi[2]:.2f}]'} |")
+    met = len(decided) >= 2
+    lines += ["", f"Target (a pre-trained encoder's interval against {cfg.baseline} excludes zero on the suite average in "
+              f"at least two of the three suites): **{'met' if met else 'not met'}**; suites where one does: "
+              + (", ".join(f"{s} ({', '.join(n)})" for s, n in decided.items()) or "none") + "."]
+    return lines
+
+
+def write_plan(page: Path) -> None:
+    """The page before any run: how to run, what runs, the estimates (the run replaces it with its results)."""
+    from stp.config import load_config
+
+    lines = [*section("plan-head", page=page), *section("how-to-run"), *section("what-it-runs"),
+             *estimate_section([(f"configs/{name}.yaml", load_config(BenchmarkConfig, name))
+                                for name in ("benchmark/cpu", "benchmark/cpu_reduced")]),
+             *section("plan-tail")]
+    with atomic_write(page) as tmp:
+        tmp.write_text("\n".join(lines))

@@ -1,0 +1,42 @@
+"""Seed checks: no corpus or demo episode seed is one that a BC evaluation (or the sizing stage) resets with."""
+
+from __future__ import annotations
+
+from eval.benchmark.config import BenchmarkConfig, suite_protocol
+from stp.errors import ConfigError
+
+
+def evaluation_seeds(cfg: BenchmarkConfig) -> set[int]:
+    """Every episode seed any BC evaluation (or the sizing stage) of this benchmark can reset with."""
+    seeds = set()
+    for run in cfg.suites:
+        protocol = suite_protocol(cfg, run)
+        episodes = max(protocol.episodes, run.episode_cap(cfg.sizing), cfg.sizing.episodes)
+        for base in run.seeds or protocol.seeds:
+            seeds.update(range(int(base), int(base) + episodes))
+    return seeds
+
+
+def check_corpus(cfg: BenchmarkConfig) -> None:
+    """No corpus task is an evaluation task (MetaWorld: nor shares its object), no corpus seed an evaluation seed."""
+    from eval.corpus import held_out_tasks
+    from eval.suites.base import get_suite
+    from eval.suites.motions import split_task
+
+    evaluation = evaluation_seeds(cfg)
+    for part in cfg.corpus:
+        suite = get_suite(part.suite)
+        held = held_out_tasks(suite.evaluation_tasks) if part.suite == "metaworld" else set(suite.evaluation_tasks)
+        bad = sorted({split_task(t)[0] for t in part.tasks} & held)
+        if bad:
+            raise ConfigError(f"corpus part {part.suite}: tasks {bad} are (or share objects with) evaluation tasks")
+        seeds = set(range(part.base_seed, part.base_seed + 3 * part.episodes + 10))  # collect_demos' max attempts
+        if seeds & evaluation:
+            raise ConfigError(f"corpus part {part.suite}: base_seed {part.base_seed} reaches evaluation seeds "
+                              f"{sorted(seeds & evaluation)[:5]}")
+    for run in cfg.suites:
+        protocol = suite_protocol(cfg, run)
+        demo = set(range(run.demo_base_seed, run.demo_base_seed + 3 * protocol.num_demos + 10))
+        if demo & evaluation:
+            raise ConfigError(f"suites {run.suite}: demo_base_seed {run.demo_base_seed} reaches evaluation seeds "
+                              f"{sorted(demo & evaluation)[:5]}")
