@@ -5,6 +5,7 @@ import json
 import pytest
 
 from eval.calibration import MIN_GAP, calibrate, expert_score, markdown
+from eval.records import BCRecord
 
 
 def _records(kind, task, outcomes, suite="metaworld", seeds=(100, 200)):
@@ -53,11 +54,13 @@ def test_dmcontrol_points_are_percent_of_the_experts_return(tmp_path):
     records = _records("state", "walker-walk", [160] * 6, "dmcontrol") + _records("blind", "walker-walk", [20] * 6, "dmcontrol")
     (gate,) = calibrate(records)
     assert gate.rows["state"].mean == pytest.approx(80) and gate.gap.mean == pytest.approx(70) and gate.admitted
-    paper = dict(records[0], score_kind="return/10")
+    paper = BCRecord.from_json(dict(records[0], score_kind="return/10"))
     with pytest.raises(ValueError, match="not normalised by the expert's return"):
         expert_score(paper)
     # success suites: the expert's success rate from the demos' collection summary
     meta = tmp_path / "meta"
     meta.mkdir()
     (meta / "stp_demos.json").write_text(json.dumps({"tasks": {"hammer": {"expert_success_rate": 0.8}}}))
-    assert expert_score({"metric": "success", "task": "hammer", "demos": {"root": str(tmp_path)}}) == pytest.approx(80)
+    hammer = BCRecord(run_id="r", encoder={"hash": "h"}, suite="metaworld", task="hammer", seed=100, epoch=1, value=0.0,
+                      metric="success", demos={"root": str(tmp_path)})
+    assert expert_score(hammer) == pytest.approx(80)
