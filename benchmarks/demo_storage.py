@@ -14,11 +14,12 @@ further than one control step does.
 from __future__ import annotations
 
 import argparse
-import os
 import tempfile
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from stp.env import setup_environment  # noqa: E402
+
+setup_environment()  # headless rendering, before mujoco loads
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

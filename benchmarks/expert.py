@@ -32,9 +32,11 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-import eval  # noqa: F401  (headless rendering)
+from stp.env import setup_environment
+
+setup_environment()  # headless rendering, before mujoco loads
 from eval.episode import rollout_expert
-from eval.experts.planner import PlannerConfig, PlanningExpert, SamplingPlanner, load_experts_config
+from eval.suites.experts.planner import PlannerConfig, PlanningExpert, SamplingPlanner, load_experts_config
 from eval.suites.dmcontrol import DMControlEnv
 from stp.io import append_jsonl, read_jsonl
 

@@ -10,10 +10,11 @@ separately: benchmarks/render_settings.py.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from stp.env import setup_environment  # noqa: E402
+
+setup_environment()  # headless rendering, before mujoco loads
 
 from dataclasses import replace  # noqa: E402
 

@@ -13,9 +13,10 @@ Spearman correlation is not clearly positive gives a cost that a perfect planner
 from __future__ import annotations
 
 import argparse
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from stp.env import setup_environment  # noqa: E402
+
+setup_environment()  # headless rendering, before mujoco loads
 
 import numpy as np  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402

@@ -17,7 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from stp.env import setup_environment  # noqa: E402
+
+setup_environment()  # headless rendering, before mujoco loads
 
 from eval.collect import collect_demos  # noqa: E402
 from eval.suites import RenderConfig, get_suite  # noqa: E402

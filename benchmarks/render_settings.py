@@ -24,7 +24,9 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-import eval  # noqa: F401  (headless rendering)
+from stp.env import setup_environment
+
+setup_environment()  # headless rendering, before mujoco loads
 from eval.suites.base import BASELINE_RENDER, RenderConfig, get_suite
 
 SUITES = {"metaworld": ("drawer-open", "top_cap2"), "dmcontrol": ("reacher-hard", "0"), "kitchen": ("microwave", "left_cap")}

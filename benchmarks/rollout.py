@@ -44,7 +44,9 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-import eval  # noqa: F401  (headless rendering)
+from stp.env import setup_environment
+
+setup_environment()  # headless rendering, before mujoco loads
 from eval.features import History, policy_inputs
 from eval.policy import make_policy
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds

@@ -272,6 +272,9 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
+STP_COMMANDS = {"attention": "register"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """[CLS] attention maps of encoders, as a PNG grid."""
     add_config_arguments(parser, "attention/default", SHORTCUTS, "layer=-2 alpha=0.4 cmap=viridis", cls=AttentionConfig)

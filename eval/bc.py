@@ -36,7 +36,6 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
 from eval.policy import action_error, make_policy
 from eval.records import BCRecord, Episode, load_records, write_record
@@ -239,13 +238,12 @@ def train_bc(
     seed: int,
     eval_epochs: Sequence[int],
     on_evaluate: Callable[[int, float], None],
-    progress: bool = True,
-    desc: str = "bc",
+    desc: str | None = "bc",
 ) -> list[float]:
     """MSE behaviour cloning with Adam; calls `on_evaluate(epoch, train_loss)` at `eval_epochs`.
 
     `features(rows)` gives the policy inputs of demo rows (cached embeddings, or the encoder for
-    fine-tuning). Returns the mean training loss of every epoch.
+    fine-tuning); `desc` labels the progress bar (None: no bar). Returns the mean training loss of every epoch.
     """
     from stp.progress import bar
 
@@ -257,7 +255,7 @@ def train_bc(
     generator = torch.Generator().manual_seed(seed)
     device = next(policy.parameters()).device
     losses = []
-    for epoch in bar(range(1, epochs + 1), desc=desc, unit="epoch", progress=progress, leave=False):
+    for epoch in bar(range(1, epochs + 1), desc=desc or "bc", unit="epoch", progress=desc is not None, leave=False):
         policy.train()
         order = torch.randperm(n, generator=generator)
         total = 0.0
@@ -274,6 +272,47 @@ def train_bc(
     return losses
 
 
+@dataclass
+class BCRun:
+    """One task's BC runs: what every BC seed of it shares, built once by `run_task` (the demos, the
+    held-out demos, the frames for fine-tuning, the env pool) and passed whole instead of field by field."""
+
+    config: BCConfig
+    protocol: SuiteProtocol
+    encoder: Any
+    encoder_info: dict[str, Any]
+    task: str
+    seeds: list[int]  # the task's base seeds; the first one's final evaluation records the videos
+    results: Path
+    device: torch.device
+    demos_hash: str = ""
+    demos: DemoData | None = None
+    heldout: DemoData | None = None  # the demo episodes after num_demos (for heldout_action_error)
+    frames: dict[str, np.ndarray] | None = None  # fine-tuning: the demo frames per camera
+    pool: EnvPool | None = None
+
+    @property
+    def mode(self) -> str:
+        return "finetune" if self.config.finetune else "frozen"
+
+    @functools.cached_property
+    def proto(self) -> dict[str, Any]:
+        return protocol_record(self.protocol)
+
+    @property
+    def out(self) -> Path:
+        return Path(self.config.out)
+
+    def run_id(self, seed: int) -> str:
+        return run_id(self.encoder_info, self.task, seed, self.mode, self.config.profile, self.proto, self.demos_hash)
+
+    def env_spec(self) -> EnvSpec:
+        """State and blind rows render nothing (their rollouts read the state; frames would only cost time)."""
+        images = getattr(self.encoder, "uses_images", True) or self.config.videos
+        cameras = tuple(self.protocol.cameras) if images else ()
+        return EnvSpec(self.config.suite, self.task, cameras, self.protocol.image_size, self.protocol.render)
+
+
 def run_task(
     config: BCConfig,
     protocol: SuiteProtocol,
@@ -285,45 +324,45 @@ def run_task(
     device: torch.device,
 ) -> list[dict[str, Any]]:
     """Every pending seed of one task: embed (cached) demos, train, evaluate, append records."""
-    from eval.features import dataset_fingerprint, default_cache_dir
+    from eval.features import dataset_fingerprint
 
-    out = Path(config.out)
+    run = BCRun(config, protocol, encoder, encoder_info, task, [int(s) for s in seeds], results, device)
     root = demo_root(config.demos, task)
-    mode = "finetune" if config.finetune else "frozen"
-    proto = protocol_record(protocol)
-    demos_hash = dataset_fingerprint(root)[:16]
+    run.demos_hash = dataset_fingerprint(root)[:16]
     done = completed_runs(results)
-    pending = [s for s in seeds if run_id(encoder_info, task, s, mode, config.profile, proto, demos_hash) not in done]
-    for seed in seeds:
-        if seed not in pending:
-            log.info("%s seed %d: complete in %s, skipped", task, seed, results)
+    pending = [s for s in run.seeds if run.run_id(s) not in done]
+    for seed in sorted(set(run.seeds) - set(pending)):
+        log.info("%s seed %d: complete in %s, skipped", task, seed, results)
     if not pending:
         return []
+    load_run_demos(run, root)
+    records: list[dict[str, Any]] = []
+    with EnvPool(run.env_spec(), config.workers) as run.pool:
+        if run.pool.action_dim != run.demos.actions.shape[1]:
+            raise DataError(f"{root}: actions have {run.demos.actions.shape[1]} dims, the {task} env has {run.pool.action_dim}")
+        for seed in pending:
+            records += run_seed(run, seed)
+    return records
+
+
+def load_run_demos(run: BCRun, root: Path) -> None:
+    """Check the demos against the protocol, embed them (cached) and keep the first num_demos episodes."""
+    from eval.features import default_cache_dir
+
+    config, protocol, task = run.config, run.protocol, run.task
     check_demos(root, protocol)
-    check_demo_seeds(root, task, protocol, seeds)
+    check_demo_seeds(root, task, protocol, run.seeds)
     if protocol.metric == "score" and protocol.score == "expert":
         protocol.expert_return(task)  # fail before any work when the protocol lacks it
     cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
-    demos = load_demos(encoder, root, protocol.cameras, cache_dir, encoder_info["hash"], progress=config.progress, task=task)
+    demos = load_demos(run.encoder, root, protocol.cameras, cache_dir, run.encoder_info["hash"], progress=config.progress, task=task)
     if demos.num_episodes < protocol.num_demos:
         log.warning("%s: %s has %d demos, the protocol asks for %d; using all", task, root, demos.num_episodes, protocol.num_demos)
-    heldout = _heldout_episodes(demos, protocol.num_demos)
-    demos = demos.first_episodes(protocol.num_demos)
-    log.info("%s: %d demos, %d frames from %s (embedding cache %s: %s)", task, demos.num_episodes, len(demos.actions), root,
-             "hit" if all(demos.cache_hits.values()) else "miss", ", ".join(str(p) for p in demos.cache_files.values()))
-    frames = load_frames(root, protocol.cameras) if config.finetune else None
-    # State and blind rows render nothing (their rollouts read the state; frames would only cost time).
-    rendered = tuple(protocol.cameras) if getattr(encoder, "uses_images", True) or config.videos else ()
-    spec = EnvSpec(config.suite, task, rendered, protocol.image_size, protocol.render)
-    records: list[dict[str, Any]] = []
-    with EnvPool(spec, config.workers) as pool:
-        if pool.action_dim != demos.actions.shape[1]:
-            raise DataError(f"{root}: actions have {demos.actions.shape[1]} dims, the {task} env has {pool.action_dim}")
-        for seed in pending:
-            records += _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results,
-                                 mode, proto, run_id(encoder_info, task, seed, mode, config.profile, proto, demos_hash), device, out,
-                                 first_seed=seeds[0], demos_hash=demos_hash, heldout=heldout)
-    return records
+    run.heldout = _heldout_episodes(demos, protocol.num_demos)
+    run.demos = demos.first_episodes(protocol.num_demos)
+    log.info("%s: %d demos, %d frames from %s (embedding cache %s: %s)", task, run.demos.num_episodes, len(run.demos.actions),
+             root, "hit" if all(demos.cache_hits.values()) else "miss", ", ".join(str(p) for p in demos.cache_files.values()))
+    run.frames = load_frames(root, protocol.cameras) if config.finetune else None
 
 
 def _heldout_episodes(demos: DemoData, num_demos: int) -> DemoData | None:
@@ -366,94 +405,130 @@ def write_scalars(folder: Path, record: dict[str, Any]) -> None:
             writer.add_scalar(f"bc/{tag}", record[key], record["epoch"])
 
 
-def _run_seed(config, protocol, encoder, encoder_info, task, seed, demos, frames, pool, results, mode, proto, rid, device, out,
-              first_seed=None, demos_hash=None, heldout=None):
-    """Train and evaluate one policy per view set (`view_sets`); one record per evaluation epoch, its
-    numbers the mean over the view sets (per view in `view_results` when there are several)."""
-    start = time.perf_counter()
-    views = view_sets(protocol, encoder)
+@dataclass
+class Evaluation:
+    """One view set's policy evaluated once: the rollouts' summary (rollout.summarize) and how it was trained."""
+
+    summary: dict[str, Any]
+    train_loss: float
+    seconds: float
+    lr: float
+    batch_size: int
+    action_error: float | None = None  # on the held-out demos (eval/probe.py), when there are some
+
+
+def build_record(run: BCRun, seed: int, epoch: int, evaluations: dict[str, Evaluation], wall_time: float,
+                 timestamp: str) -> BCRecord:
+    """The record of one evaluation epoch: the mean over the view sets' evaluations (each under `view_results`
+    when there are several). Pure: everything comes from its arguments."""
+    protocol, demos, done = run.protocol, run.demos, list(evaluations.values())
+    mean = {k: float(np.mean([e.summary[k] for e in done])) for k in SUMMARY_KEYS}
+    errors = [e.action_error for e in done if e.action_error is not None]
     seeds = episode_seeds(seed, protocol.episodes)
-    marks = evaluation_epochs(protocol.bc_epochs, protocol.bc_eval_every)
-    evaluations: dict[int, dict[str, tuple[dict[str, Any], float, float]]] = {}
-    errors: dict[int, list[float]] = {}  # epoch -> held-out action error of each view's policy (eval/probe.py)
+    record = BCRecord(
+        run_id=run.run_id(seed), encoder=run.encoder_info, mode=run.mode, suite=run.config.suite, task=run.task, seed=seed,
+        views=protocol.views, cameras=list(protocol.cameras), episodes=protocol.episodes, episode_seeds=[seeds[0], seeds[-1]],
+        epoch=epoch, epochs=protocol.bc_epochs, final=epoch == protocol.bc_epochs, metric=protocol.metric,
+        **({"score_kind": protocol.score, "expert_return": protocol.expert_returns.get(run.task)} if protocol.metric == "score" else {}),
+        value=mean["value"], success=mean["success"], success_any=mean["success_any"], score=mean["score"],
+        return_=mean["return"], episode_length=mean["episode_length"], train_loss=float(np.mean([e.train_loss for e in done])),
+        heldout_action_error=float(np.mean(errors)) if errors else None,
+        heldout_episodes=run.heldout.num_episodes if run.heldout is not None else 0, wall_time=wall_time,
+        eval_time=float(sum(e.seconds for e in done)), profile=run.config.profile,
+        demos={"root": str(demos.root), "hash": run.demos_hash, "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
+        lr=done[-1].lr, batch_size=done[-1].batch_size, workers=run.config.workers, threads=run.config.threads,
+        protocol=run.proto, render=run.pool.spec.render_version, rollout_schedule=run.pool.schedule(protocol.episodes),
+        time=timestamp, episode_results=episode_means([e.summary for e in done]))
+    if len(evaluations) > 1:
+        record.view_results = {view: {k: e.summary[k] for k in SUMMARY_KEYS} for view, e in evaluations.items()}
+    return record
+
+
+def run_seed(run: BCRun, seed: int) -> list[dict[str, Any]]:
+    """Train and evaluate one policy per view set (`view_sets`); one record per evaluation epoch, appended
+    once every view set has been evaluated at that epoch."""
+    start = time.perf_counter()
+    views = view_sets(run.protocol, run.encoder)
+    evaluations: dict[int, dict[str, Evaluation]] = {}
     records = []
 
-    def finish_evaluation(epoch: int) -> None:
-        done = evaluations[epoch]
-        summaries = [summary for summary, _, _ in done.values()]
-        mean = {k: float(np.mean([summary[k] for summary in summaries])) for k in SUMMARY_KEYS}
-        record = BCRecord(
-            run_id=rid, encoder=encoder_info, mode=mode, suite=config.suite, task=task, seed=seed, views=protocol.views,
-            cameras=list(protocol.cameras), episodes=protocol.episodes, episode_seeds=[seeds[0], seeds[-1]], epoch=epoch,
-            epochs=protocol.bc_epochs, final=epoch == protocol.bc_epochs, metric=protocol.metric,
-            **({"score_kind": protocol.score, "expert_return": protocol.expert_returns.get(task)} if protocol.metric == "score" else {}),
-            value=mean["value"], success=mean["success"], success_any=mean["success_any"], score=mean["score"],
-            return_=mean["return"], episode_length=mean["episode_length"],
-            train_loss=float(np.mean([loss for _, loss, _ in done.values()])),
-            heldout_action_error=float(np.mean(errors[epoch])) if errors.get(epoch) else None,
-            heldout_episodes=heldout.num_episodes if heldout is not None else 0, wall_time=time.perf_counter() - start,
-            eval_time=float(sum(seconds for _, _, seconds in done.values())), profile=config.profile,
-            demos={"root": str(demos.root), "hash": demos_hash, "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
-            lr=lr, batch_size=batch_size, workers=config.workers, threads=config.threads, protocol=proto,
-            render=pool.spec.render_version, rollout_schedule=pool.schedule(protocol.episodes),
-            time=time.strftime("%Y-%m-%dT%H:%M:%S%z"), episode_results=episode_means(summaries))
-        if len(views) > 1:
-            record.view_results = {view: {k: summary[k] for k in SUMMARY_KEYS} for view, (summary, _, _) in done.items()}
-        write_record(results, record)
+    def evaluated(epoch: int, view: str, evaluation: Evaluation) -> None:
+        evaluations.setdefault(epoch, {})[view] = evaluation
+        if len(evaluations[epoch]) < len(views):
+            return
+        record = build_record(run, seed, epoch, evaluations[epoch], time.perf_counter() - start, time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+        write_record(run.results, record)
         records.append(record.to_json())
-        write_scalars(out / "tb" / task / f"seed{seed}", records[-1])
+        write_scalars(run.out / "tb" / run.task / f"seed{seed}", records[-1])
         log.info("%s seed %d epoch %d: %s %.1f (success_any %.1f, return %.1f), loss %.5f, eval %.1fs%s",
-                 task, seed, epoch, protocol.metric, record.value, record.success_any, record.return_,
-                 record.train_loss, record.eval_time, f" (mean of views {list(done)})" if len(views) > 1 else "")
+                 run.task, seed, epoch, run.protocol.metric, record.value, record.success_any, record.return_,
+                 record.train_loss, record.eval_time, f" (mean of views {list(evaluations[epoch])})" if len(views) > 1 else "")
 
     for cameras in views:
+        ViewTraining(run, seed, tuple(cameras), len(views) > 1, videos=cameras == views[0]).train(evaluated)
+    return records
+
+
+class ViewTraining:
+    """One policy on one view set of one BC seed: trained by `train_bc`, evaluated at the protocol's epochs."""
+
+    def __init__(self, run: BCRun, seed: int, cameras: tuple[str, ...], several_views: bool, videos: bool):
+        self.run, self.seed, self.cameras, self.several_views = run, seed, cameras, several_views
+        self.view = "+".join(cameras)
+        self.videos = run.config.videos if videos and seed == run.seeds[0] else 0
         torch.manual_seed(seed)
         np.random.seed(seed)
+        config, protocol, demos = run.config, run.protocol, run.demos
         if config.finetune:
-            run_encoder = copy.deepcopy(encoder).to(device).requires_grad_(True).train()
-            features = FineTuneFeatures(run_encoder, frames, demos, cameras, protocol.history_window, protocol.use_proprio)
+            self.encoder = copy.deepcopy(run.encoder).to(run.device).requires_grad_(True).train()
+            self.features = FineTuneFeatures(self.encoder, run.frames, demos, cameras, protocol.history_window, protocol.use_proprio)
             with torch.no_grad():
-                input_dim = features(torch.arange(2)).shape[1]
-            lr, batch_size = protocol.finetune_lr, protocol.finetune_batch_size
+                self.input_dim = self.features(torch.arange(2)).shape[1]
+            self.lr, self.batch_size = protocol.finetune_lr, protocol.finetune_batch_size
         else:
-            run_encoder = encoder.to(device)
+            self.encoder = run.encoder.to(run.device)
             inputs = demos.inputs(cameras, protocol.history_window, protocol.use_proprio)
-            features = inputs.__getitem__
-            input_dim = inputs.shape[1]
-            lr, batch_size = protocol.bc_lr, protocol.bc_batch_size
-        policy = make_policy(protocol.bc_policy, input_dim, demos.actions.shape[1], protocol.bc_small_init).to(device)
-        parameters = [{"params": policy.parameters(), "lr": lr}]
-        if config.finetune:
-            parameters.append({"params": run_encoder.parameters(), "lr": lr})
-        agent = PolicyAgent(run_encoder, policy, cameras, protocol.history_window, protocol.use_proprio)
-        view = "+".join(cameras)
+            self.features, self.input_dim = inputs.__getitem__, inputs.shape[1]
+            self.lr, self.batch_size = protocol.bc_lr, protocol.bc_batch_size
+        self.policy = make_policy(protocol.bc_policy, self.input_dim, demos.actions.shape[1], protocol.bc_small_init).to(run.device)
+        self.agent = PolicyAgent(self.encoder, self.policy, cameras, protocol.history_window, protocol.use_proprio)
 
-        def on_evaluate(epoch: int, train_loss: float) -> None:
-            eval_start = time.perf_counter()
-            policy.eval()
-            run_encoder.eval()
-            record_videos = config.videos if epoch == protocol.bc_epochs and seed == first_seed and cameras == views[0] else 0
-            episodes = pool.evaluate(agent, seeds, protocol.horizon, progress=config.progress,
-                                     record_episodes=record_videos)
-            summary = summarize(episodes, protocol.metric, functools.partial(protocol.normalised_score, task))
-            if heldout is not None and not config.finetune:
-                held = heldout.inputs(cameras, protocol.history_window, protocol.use_proprio)
-                errors.setdefault(epoch, []).append(action_error(policy, held, heldout.actions))
-            if record_videos:
-                save_videos(episodes, out / "videos", encoder_info["name"], task)
-            if config.finetune:
-                run_encoder.train()
-            evaluations.setdefault(epoch, {})[view] = (summary, train_loss, time.perf_counter() - eval_start)
-            if len(evaluations[epoch]) == len(views):
-                finish_evaluation(epoch)
+    def train(self, evaluated: Callable[[int, str, Evaluation], None]) -> None:
+        """Train (evaluating at the protocol's epochs, each result to `evaluated`), then save the policy."""
+        run, protocol = self.run, self.run.protocol
+        parameters = [{"params": self.policy.parameters(), "lr": self.lr}]
+        if run.config.finetune:
+            parameters.append({"params": self.encoder.parameters(), "lr": self.lr})
+        desc = f"{run.task} seed {self.seed}" + (f" view {self.view}" if self.several_views else "")
+        losses = train_bc(self.features, run.demos.actions, self.policy, parameters, protocol.bc_epochs, self.batch_size,
+                          self.seed, evaluation_epochs(protocol.bc_epochs, protocol.bc_eval_every),
+                          lambda epoch, loss: evaluated(epoch, self.view, self.evaluate(epoch, loss)),
+                          desc=desc if run.config.progress else None)
+        rid = run.run_id(self.seed)  # one file per run
+        name = f"seed{self.seed}_{self.view}-{rid}.safetensors" if self.several_views else f"seed{self.seed}-{rid}.safetensors"
+        save_policy(run.out / "policies" / run.task / name, self.policy, {
+            "run_id": rid, "input_dim": self.input_dim, "cameras": list(self.cameras),
+            "policy": protocol.bc_policy, "small_init": self.policy.small_init, "losses": losses})
 
-        desc = f"{task} seed {seed}" + (f" view {view}" if len(views) > 1 else "")
-        losses = train_bc(features, demos.actions, policy, parameters, protocol.bc_epochs, batch_size, seed, marks, on_evaluate,
-                          config.progress, desc=desc)
-        name = f"seed{seed}-{rid}.safetensors" if len(views) == 1 else f"seed{seed}_{view}-{rid}.safetensors"  # one file per run
-        save_policy(out / "policies" / task / name, policy, {"run_id": rid, "input_dim": input_dim, "cameras": list(cameras),
-                    "policy": protocol.bc_policy, "small_init": policy.small_init, "losses": losses})
-    return records
+    def evaluate(self, epoch: int, train_loss: float) -> Evaluation:
+        """The policy's rollouts on the BC seed's episode seeds (and its held-out action error)."""
+        run, protocol = self.run, self.run.protocol
+        start = time.perf_counter()
+        self.policy.eval()
+        self.encoder.eval()
+        record = self.videos if epoch == protocol.bc_epochs else 0
+        episodes = run.pool.evaluate(self.agent, episode_seeds(self.seed, protocol.episodes), protocol.horizon,
+                                     progress=run.config.progress, record_episodes=record)
+        summary = summarize(episodes, protocol.metric, functools.partial(protocol.normalised_score, run.task))
+        error = None
+        if run.heldout is not None and not run.config.finetune:
+            held = run.heldout.inputs(self.cameras, protocol.history_window, protocol.use_proprio)
+            error = action_error(self.policy, held, run.heldout.actions)
+        if record:
+            save_videos(episodes, run.out / "videos", run.encoder_info["name"], run.task)
+        if run.config.finetune:
+            self.encoder.train()
+        return Evaluation(summary, train_loss, time.perf_counter() - start, self.lr, self.batch_size, error)
 
 
 def save_videos(episodes: Sequence[Any], folder: Path, encoder_name: str, task: str) -> list[Path]:
@@ -568,6 +643,9 @@ SHORTCUTS = (
     Shortcut("--amp", "amp", "frozen-encoder precision: auto (bf16 on CUDA and AMX / AVX512-BF16 CPUs, else fp32) | bf16 | fp16 | none"),
     Shortcut("--no-progress", "progress", "no progress bars", "false"),
 )
+
+
+STP_COMMANDS = {"bc": "register"}  # the `stp` subcommands of this module (stp/registry.py)
 
 
 def register(parser: argparse.ArgumentParser) -> None:

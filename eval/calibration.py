@@ -161,6 +161,9 @@ def markdown(gates: Sequence[TaskGate]) -> str:
     return "\n".join(lines)
 
 
+STP_COMMANDS = {"calibrate": "register"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Admit the tasks where a privileged-state policy succeeds and a blind one does not (the calibration gate)."""
     parser.add_argument("results", nargs="+", help="BC results JSONL files (or run folders) of the state, blind and random-init rows")

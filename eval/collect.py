@@ -41,7 +41,6 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-import eval  # noqa: F401  (headless rendering, offline hub)
 from eval.episode import rollout_expert
 from eval.suites.base import RenderConfig, Suite, get_suite
 from stp.data.lerobot import is_dataset, write_dataset
@@ -217,86 +216,107 @@ class _Scheduler:
         self.results[info["task"]][info["seed"]] = info
 
 
-def collect_demos(
-    suite_name: str,
-    tasks: str | Sequence[str],
-    root: str | Path,
-    num_episodes: int | None = None,
-    base_seed: int | None = None,
-    cameras: Sequence[str] | None = None,
-    image_size: int | None = None,
-    render: RenderConfig | None = None,
-    action_noise: float = 0.0,
-    horizon: int | None = None,
-    stop_after_success: int | None = None,
-    workers: int = 1,
-    keep_failed: bool = False,
-    max_attempts: int | None = None,
-    profile: str = "cpu",
-    overwrite: bool = False,
-    progress: bool = True,
-    video: bool = False,
-    expert_options: dict[str, Any] | None = None,
-    protocol: Any = None,
-) -> dict[str, Any]:
-    """Roll out the suite's expert and write one LeRobot dataset at `root`; returns a summary.
+@dataclass(frozen=True)
+class DemoOptions:
+    """How `collect_demos` collects; None fields come from the suite's protocol (`configs/suites/{suite}/{profile}.yaml`
+    or `protocol`): num_demos, cameras, image_size, render settings, horizon, demo_base_seed. Validated when made."""
 
-    Unset arguments come from the suite's protocol (`configs/suites/{suite}/{profile}.yaml`):
-    num_demos, cameras, image_size, render settings, horizon, demo_base_seed. Episode seeds are
-    base_seed, base_seed + 1, ... per task (at most `max_attempts`, default 3 * num_episodes + 10).
-    Frames are stored losslessly (PNG); `video=True` stores lossy AV1 video (smaller, but the
-    embeddings of decoded frames differ from those of the rendered ones: docs/evaluation.md).
-    `protocol` (a SuiteProtocol) replaces the profile's. With the protocol's `demo_min_fraction`, an episode
-    is kept when its return reaches that fraction of the expert's return over the horizon (`expert_returns`).
-    """
-    from stp.progress import bar as progress_bar
+    num_episodes: int | None = None  # kept episodes per task
+    base_seed: int | None = None  # episode seeds base_seed, base_seed + 1, ... per task
+    cameras: Sequence[str] | None = None
+    image_size: int | None = None
+    render: RenderConfig | None = None
+    action_noise: float = 0.0  # std of Gaussian noise added to the expert's actions
+    horizon: int | None = None
+    stop_after_success: int | None = None  # end an episode this many steps after its first success
+    workers: int = 1
+    keep_failed: bool = False
+    max_attempts: int | None = None  # episode seeds tried per task (default 3 * num_episodes + 10)
+    profile: str = "cpu"
+    overwrite: bool = False
+    progress: bool = True
+    video: bool = False  # lossy AV1 video instead of lossless PNG frames (docs/evaluation.md)
+    expert_options: dict[str, Any] | None = None  # extra keyword arguments of Suite.make_expert
+    protocol: Any = None  # a SuiteProtocol replacing the profile's
 
+    def __post_init__(self) -> None:
+        if self.num_episodes is not None and int(self.num_episodes) < 1:
+            raise ConfigError(f"num_episodes must be >= 1, got {self.num_episodes}")
+        if self.workers < 1:
+            raise ConfigError(f"workers must be >= 1, got {self.workers}")
+        if self.action_noise < 0:
+            raise ConfigError(f"action_noise must be >= 0, got {self.action_noise}")
+        if self.max_attempts is not None and int(self.max_attempts) < 1:
+            raise ConfigError(f"max_attempts must be >= 1, got {self.max_attempts}")
+
+
+@dataclass(frozen=True)
+class CollectionPlan:
+    """A collection with every default resolved: what is rolled out and how many."""
+
+    suite: str
+    tasks: list[str]
+    spec: CollectionSpec
+    num_episodes: int
+    base_seed: int
+    max_attempts: int
+
+
+def plan_collection(suite_name: str, tasks: str | Sequence[str], options: DemoOptions) -> CollectionPlan:
+    """The options resolved against the suite's protocol; ConfigError for unknown tasks or a missing camera."""
     suite = get_suite(suite_name)
-    protocol = suite.protocol(profile) if protocol is None else protocol
+    protocol = suite.protocol(options.profile) if options.protocol is None else options.protocol
     tasks = [tasks] if isinstance(tasks, str) else list(tasks)
     if not tasks:
         raise ConfigError("no tasks given")
     suite.check_tasks(tasks)
-    num_episodes = protocol.num_demos if num_episodes is None else int(num_episodes)
-    if num_episodes < 1:
-        raise ConfigError(f"num_episodes must be >= 1, got {num_episodes}")
-    render = protocol.render if render is None else render
-    base_seed = protocol.demo_base_seed if base_seed is None else int(base_seed)
-    horizon = int(protocol.horizon if horizon is None else horizon)
-    expert_options = dict(expert_options or {})
+    num_episodes = protocol.num_demos if options.num_episodes is None else int(options.num_episodes)
+    render = protocol.render if options.render is None else options.render
+    horizon = int(protocol.horizon if options.horizon is None else options.horizon)
+    expert_options = dict(options.expert_options or {})
     if protocol.demo_expert and "replay_from" not in expert_options:
         expert_options.setdefault("expert", protocol.demo_expert)
     min_returns = ()
-    if protocol.demo_min_fraction > 0 and not keep_failed:
+    if protocol.demo_min_fraction > 0 and not options.keep_failed:
         if horizon == protocol.horizon:
             min_returns = tuple((task, protocol.demo_min_fraction * protocol.expert_return(task)) for task in tasks)
         else:  # the expert's return is known over the protocol's horizon only
             log.warning("demos of %d steps, not the protocol's %d: kept by the suite's success signal, not by "
                         "demo_min_fraction x the expert's return over %d steps", horizon, protocol.horizon, protocol.horizon)
     spec = CollectionSpec(
-        suite=suite_name,
-        cameras=tuple(protocol.cameras if cameras is None else cameras),
-        image_size=int(protocol.image_size if image_size is None else image_size),
-        render=render.resolve(suite_name),
-        render_version=render.version(suite_name),
-        action_noise=float(action_noise),
-        horizon=horizon,
-        stop_after_success=stop_after_success,
-        expert_options=tuple(sorted(expert_options.items())),
-        min_returns=min_returns,
+        suite=suite_name, cameras=tuple(protocol.cameras if options.cameras is None else options.cameras),
+        image_size=int(protocol.image_size if options.image_size is None else options.image_size),
+        render=render.resolve(suite_name), render_version=render.version(suite_name),
+        action_noise=float(options.action_noise), horizon=horizon, stop_after_success=options.stop_after_success,
+        expert_options=tuple(sorted(expert_options.items())), min_returns=min_returns,
     )
     if not spec.cameras:
         raise ConfigError("a demo dataset needs at least one camera")
     for key in ("image_size", "horizon"):
         if getattr(spec, key) < 1:
             raise ConfigError(f"{key} must be >= 1, got {getattr(spec, key)}")
-    max_attempts = 3 * num_episodes + 10 if max_attempts is None else int(max_attempts)
+    base_seed = protocol.demo_base_seed if options.base_seed is None else int(options.base_seed)
+    max_attempts = 3 * num_episodes + 10 if options.max_attempts is None else int(options.max_attempts)
+    return CollectionPlan(suite_name, tasks, spec, num_episodes, base_seed, max_attempts)
 
+
+def collect_demos(suite_name: str, tasks: str | Sequence[str], root: str | Path, options: DemoOptions | None = None,
+                  **fields: Any) -> dict[str, Any]:
+    """Roll out the suite's expert and write one LeRobot dataset at `root`; returns a summary.
+
+    `options` (a DemoOptions), with any of its `fields` given as keywords replacing its own. Frames are stored
+    losslessly (PNG); `video=True` stores lossy AV1 video (smaller, but the embeddings of decoded frames differ
+    from those of the rendered ones). With the protocol's `demo_min_fraction`, an episode is kept when its
+    return reaches that fraction of the expert's return over the horizon (`expert_returns`). A rerun of the
+    same collection returns the stored summary; an interrupted one resumes from its finished episodes.
+    """
+    options = dataclasses.replace(options or DemoOptions(), **fields)
+    plan = plan_collection(suite_name, tasks, options)
     root = Path(root).expanduser().resolve()
-    partial = root.with_name(root.name + ".partial")
     with file_lock(root.with_name(root.name + ".lock"), "a demo collection into the same root"):
-        if is_dataset(root) and not overwrite:
-            finished = _same_collection(root, spec, tasks, num_episodes, base_seed, max_attempts, video)
+        if is_dataset(root) and not options.overwrite:
+            finished = _same_collection(root, plan.spec, plan.tasks, plan.num_episodes, plan.base_seed, plan.max_attempts,
+                                        options.video)
             if finished is not None:  # a rerun of the same command (e.g. a resumed pipeline): nothing to do
                 log.info("%s: already collected with these settings", root)
                 return finished
@@ -307,49 +327,59 @@ def collect_demos(
         elif root.exists() and not is_dataset(root):  # --overwrite replaces a dataset, never other files
             kind = "a folder of other files" if root.is_dir() else "a file"
             raise DatasetExists(f"{root} is {kind}, not a demo dataset; choose another root (--overwrite replaces only a dataset)")
-        episodes_dir = partial / "episodes"
-        spec_path = partial / SPEC_FILE
-        spec_json = json.dumps(spec.as_dict(), sort_keys=True)
-        if spec_path.is_file() and spec_path.read_text() != spec_json:
-            log.warning("%s was collected with other settings; discarding its episodes", partial)
-            shutil.rmtree(partial)
-        episodes_dir.mkdir(parents=True, exist_ok=True)
-        _atomic_text(spec_path, spec_json)
-        handler = logging.FileHandler(partial / "collect.log")
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
-        log.addHandler(handler)
-        try:
-            finished = {task: _finished(episodes_dir, task) for task in tasks}
-            resumed = sum(len(v) for v in finished.values())
-            if resumed:
-                log.info("resuming: %d finished episodes in %s", resumed, episodes_dir)
-            scheduler = _Scheduler(tasks, num_episodes, base_seed, max_attempts, keep_failed, finished)
-            start = time.perf_counter()
-            bar = progress_bar(total=num_episodes * len(tasks), desc=f"demos {suite_name}", progress=progress, unit="ep")
-            bar.update(sum(scheduler.selected_count(t) for t in tasks))
-            def report(info: dict[str, Any]) -> None:
-                before = scheduler.selected_count(info["task"])
-                scheduler.done(info)
-                bar.update(scheduler.selected_count(info["task"]) - before)
-                log.info("%s seed %d: success=%s first_success=%s length=%d %.1fs", info["task"], info["seed"],
-                         info["success"], info["first_success"], info["length"], info["seconds"])
+        return _collect_into(root, plan, options)
 
-            try:
-                run_episodes(spec, scheduler.next_job, report, workers, episodes_dir, keep_failed)
-            finally:
-                bar.close()
-            collect_seconds = time.perf_counter() - start
-            target = partial / "dataset"
-            summary = _write_dataset(suite_name, tasks, scheduler, episodes_dir, partial, target, root.name, spec, video)
-            summary.update(root=str(root), collect_seconds=collect_seconds, workers=workers, resumed_episodes=resumed)
-            log.info("wrote %s: %s", root, json.dumps(summary["tasks"]))
-            _atomic_text(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
-            shutil.copy(partial / "collect.log", target / "meta" / "collect.log")
-            _move_into_place(target, root, overwrite)
+
+def _collect_into(root: Path, plan: CollectionPlan, options: DemoOptions) -> dict[str, Any]:
+    """Roll out into `{root}.partial` (resuming its finished episodes), write the dataset, move it into place."""
+    from stp.progress import bar as progress_bar
+
+    partial = root.with_name(root.name + ".partial")
+    episodes_dir, spec_path = partial / "episodes", partial / SPEC_FILE
+    spec_json = json.dumps(plan.spec.as_dict(), sort_keys=True)
+    if spec_path.is_file() and spec_path.read_text() != spec_json:
+        log.warning("%s was collected with other settings; discarding its episodes", partial)
+        shutil.rmtree(partial)
+    episodes_dir.mkdir(parents=True, exist_ok=True)
+    _atomic_text(spec_path, spec_json)
+    handler = logging.FileHandler(partial / "collect.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    log.addHandler(handler)
+    try:
+        finished = {task: _finished(episodes_dir, task) for task in plan.tasks}
+        resumed = sum(len(v) for v in finished.values())
+        if resumed:
+            log.info("resuming: %d finished episodes in %s", resumed, episodes_dir)
+        scheduler = _Scheduler(plan.tasks, plan.num_episodes, plan.base_seed, plan.max_attempts, options.keep_failed, finished)
+        start = time.perf_counter()
+        bar = progress_bar(total=plan.num_episodes * len(plan.tasks), desc=f"demos {plan.suite}", progress=options.progress,
+                           unit="ep")
+        bar.update(sum(scheduler.selected_count(t) for t in plan.tasks))
+
+        def report(info: dict[str, Any]) -> None:
+            before = scheduler.selected_count(info["task"])
+            scheduler.done(info)
+            bar.update(scheduler.selected_count(info["task"]) - before)
+            log.info("%s seed %d: success=%s first_success=%s length=%d %.1fs", info["task"], info["seed"],
+                     info["success"], info["first_success"], info["length"], info["seconds"])
+
+        try:
+            run_episodes(plan.spec, scheduler.next_job, report, options.workers, episodes_dir, options.keep_failed)
         finally:
-            log.removeHandler(handler)
-            handler.close()
-        shutil.rmtree(partial, ignore_errors=True)
+            bar.close()
+        collect_seconds = time.perf_counter() - start
+        target = partial / "dataset"
+        summary = _write_dataset(plan.suite, plan.tasks, scheduler, episodes_dir, partial, target, root.name, plan.spec,
+                                 options.video)
+        summary.update(root=str(root), collect_seconds=collect_seconds, workers=options.workers, resumed_episodes=resumed)
+        log.info("wrote %s: %s", root, json.dumps(summary["tasks"]))
+        _atomic_text(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
+        shutil.copy(partial / "collect.log", target / "meta" / "collect.log")
+        _move_into_place(target, root, options.overwrite)
+    finally:
+        log.removeHandler(handler)
+        handler.close()
+    shutil.rmtree(partial, ignore_errors=True)
     return summary
 
 

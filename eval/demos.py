@@ -12,6 +12,7 @@ import logging
 from dataclasses import dataclass
 from typing import ClassVar
 from pathlib import Path
+from typing import Any
 
 from eval.collect import collect_demos
 from eval.corpus import build_corpus
@@ -49,6 +50,7 @@ class DemosConfig:
     progress: bool = True  # a progress bar (never when the output is not a terminal)
     corpus: bool = False  # build the default pre-training video corpus instead
     protocol_overrides: tuple[str, ...] = ()  # SuiteProtocol key=value of the profile, e.g. demo_min_fraction=0.9
+    replay_from: str = ""  # a DMControl demo dataset to write again at root by replaying its actions (rerender_dataset)
 
     def validate(self) -> None:
         if self.workers < 1:
@@ -72,7 +74,12 @@ SHORTCUTS = (
     Shortcut("--corpus", "corpus", "build the default pre-training video corpus instead", "true"),
     Shortcut("--no-progress", "progress", "no progress bar (also off when the output is not a terminal)", "false"),
     Shortcut("--set", "protocol_overrides", "protocol override KEY=VALUE (as stp bc's), e.g. --set expert_returns.reacher-hard=200", "append"),
+    Shortcut("--replay-from", "replay_from", "re-render this dmcontrol demo dataset at --root by replaying its actions "
+             "(its settings, changed by --image-size / --camera / shadows / reflections)"),
 )
+
+
+STP_COMMANDS = {"demos": "register"}  # the `stp` subcommands of this module (stp/registry.py)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -91,6 +98,13 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
         summary = build_corpus(root, workers=cfg.workers, overwrite=cfg.overwrite, progress=cfg.progress)
         print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"],
                           "seconds": round(summary["collect_seconds"], 1)}))
+        return [summary]
+    if cfg.replay_from:
+        render = None if cfg.shadows is None and cfg.reflections is None else \
+            RenderConfig(shadows=bool(cfg.shadows), reflections=bool(cfg.reflections))
+        summary = rerender_dataset(cfg.replay_from, cfg.root, cfg.image_size, cfg.cameras or None, render, cfg.workers,
+                                   cfg.overwrite)
+        print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"]}))
         return [summary]
     suite = get_suite(cfg.suite)
     protocol = None
@@ -120,6 +134,46 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
         print(f"{summary['root']}: {summary['episodes']} episodes, {summary['frames']} frames; expert success {rates}")
         summaries.append(summary)
     return summaries
+
+
+def rerender_dataset(
+    source: str | Path,
+    root: str | Path,
+    image_size: int | None = None,
+    cameras: tuple[str, ...] | None = None,
+    render: RenderConfig | None = None,
+    workers: int = 1,
+    overwrite: bool = False,
+) -> dict[str, Any]:
+    """Write the demos of dataset `source` again at `root` with another image size / camera / render
+    settings, by replaying its recorded actions from its episode seeds through eval/collect.py."""
+    from eval.suites.dmcontrol import recorded_actions
+
+    source = Path(source).expanduser().resolve()
+    meta = source / "meta" / "stp_demos.json"
+    if not meta.is_file():
+        raise FileNotFoundError(f"{source}: {meta} is missing (not a dataset written by `stp demos`)")
+    summary = json.loads(meta.read_text())
+    if summary["suite"] != "dmcontrol":
+        raise ValueError(f"{source}: a {summary['suite']!r} dataset, expected a dmcontrol one")
+    spec = summary["spec"]
+    tasks = list(summary["tasks"])
+    episodes = recorded_actions(source)
+    seeds = [seed for _, seed in episodes]
+    num_episodes = max(info["kept"] for info in summary["tasks"].values())
+    base_seed = min(seeds)
+    keep_failed = any(info["kept"] > round(info["expert_success_rate"] * info["attempted"]) for info in summary["tasks"].values())
+    return collect_demos(
+        "dmcontrol", tasks, root, num_episodes=num_episodes, base_seed=base_seed,
+        cameras=tuple(spec["cameras"]) if cameras is None else tuple(cameras),
+        image_size=int(spec["image_size"]) if image_size is None else int(image_size),
+        render=(RenderConfig(**spec["render"]) if "render" in spec else RenderConfig(spec["shadows"], spec["reflections"]))
+        if render is None else render,
+        action_noise=float(spec["action_noise"]), horizon=int(spec["horizon"]),
+        stop_after_success=spec["stop_after_success"], workers=workers, keep_failed=keep_failed,
+        max_attempts=max(seeds) - base_seed + 1, overwrite=overwrite,
+        expert_options={"replay_from": str(Path(source).resolve())},
+    )
 
 
 def _main(args: argparse.Namespace) -> int:

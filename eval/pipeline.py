@@ -18,6 +18,7 @@ import logging
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import Any, Sequence
 
 log = logging.getLogger("stp.pipeline")
 
@@ -44,21 +45,24 @@ EXPECTED = "pipeline/demo_expected.json"  # the documented tables per precision 
 _TABLE_SETTINGS = tuple(f.name for f in fields(PipelineConfig) if f.name != "out")
 
 
-def demo_means(records: list[dict], task: str) -> dict[str, dict[str, float]]:
+def demo_means(records: Sequence[Any], task: str) -> dict[str, dict[str, float]]:
     """{encoder name: {"best", "last"}}: success at the last step, mean over the runs (seeds) of the max over a
-    run's evaluations and of its final one (every run has the same episodes, so this is the mean over episodes)."""
-    runs: dict[tuple[str, int], dict[int, dict]] = {}
-    for record in records:
-        if record.get("task") == task:
-            runs.setdefault((record["encoder"]["name"], record["seed"]), {})[record["epoch"]] = record  # a rerun's wins
+    run's evaluations and of its final one (every run has the same episodes, so this is the mean over episodes).
+    `records`: BCRecords (eval/records.py) or their JSON objects."""
+    from eval.records import as_record
+
+    runs: dict[tuple[str, int], dict[int, Any]] = {}
+    for record in map(as_record, records):
+        if record.task == task:
+            runs.setdefault((record.encoder["name"], record.seed), {})[record.epoch] = record  # a rerun's wins
     values: dict[str, dict[str, list[float]]] = {}
     for (name, _), evaluations in sorted(runs.items()):
         final = evaluations[max(evaluations)]
-        if not final.get("final"):
+        if not final.final:
             continue
         cell = values.setdefault(name, {"best": [], "last": []})
-        cell["best"].append(max(r["value"] for r in evaluations.values()))
-        cell["last"].append(final["value"])
+        cell["best"].append(max(r.value for r in evaluations.values()))
+        cell["last"].append(final.value)
     return {name: {key: sum(v) / len(v) for key, v in cell.items()} for name, cell in values.items()}
 
 
@@ -86,20 +90,46 @@ def _stage(number: int, text: str) -> None:
 
 
 def run_pipeline(cfg: PipelineConfig) -> str:
-    from eval.bc import BCConfig, load_protocol, run_bc
-    from eval.collect import collect_demos
-    from eval.corpus import ensure_corpus
+    """The five stages (each resumes what a previous run finished); the report's Markdown."""
+    from eval.bc import run_bc
     from eval.report import write_report
-    from stp.config import load_config
-    from stp.data import SourceConfig
-    from stp.data.lerobot import is_dataset
-    from stp.io import read_jsonl
-    from stp.pretrain import run_training, source_from_argument
+    from eval.records import load_records
     from stp.io import writable_folder
-    from stp.train import TrainConfig, latest_checkpoint
 
     out = writable_folder(cfg.out, "out")
     start = time.time()
+    checkpoint = pretrain_stage(cfg, out)
+    results, demos = out / "bc", out / "demos" / cfg.task
+    _stage(3, f"expert demonstrations for {cfg.suite} {cfg.task}")
+    demos_stage(cfg, demos)
+    for stage, (encoder, name) in enumerate([(str(checkpoint), "stp-tiny"), (f"random:{cfg.random_arch}", "random-init")], start=4):
+        _stage(stage, f"behaviour cloning on the frozen {name} encoder, seeded evaluation")
+        run_bc(bc_config(cfg, demos, results, encoder, name))
+
+    table = write_report([results / "results.jsonl"], out / "report", baseline="random-init")  # paired: same episode seeds
+    print("\n" + table)
+    print(f"\nreport: {out / 'report'}  (Markdown tables and PNG bar charts)")
+    print(precision_line(cfg, load_records(results / "results.jsonl")))
+    print(f"total time: {(time.time() - start) / 60:.1f} min")
+    return table
+
+
+def bc_config(cfg: PipelineConfig, demos: Path, results: Path, encoder: str, name: str) -> Any:
+    """The BCConfig of one encoder's `stp bc` on the pipeline's task."""
+    from eval.bc import BCConfig
+
+    return BCConfig(encoder=encoder, demos=str(demos), out=str(results), suite=cfg.suite, profile=cfg.profile,
+                    protocol_overrides=tuple(cfg.protocol_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
+                    workers=cfg.workers, progress=cfg.progress)
+
+
+def pretrain_stage(cfg: PipelineConfig, out: Path) -> Path:
+    """Stages 1-2: the pre-training data (the default corpus unless given) and the tiny STP encoder's checkpoint."""
+    from eval.corpus import ensure_corpus
+    from stp.config import load_config
+    from stp.data import SourceConfig
+    from stp.pretrain import run_training, source_from_argument
+    from stp.train import TrainConfig, latest_checkpoint
 
     if cfg.pretrain_data:
         _stage(1, f"pre-training data given: {cfg.pretrain_data} (the default corpus is not needed)")
@@ -122,16 +152,16 @@ def run_pipeline(cfg: PipelineConfig) -> str:
     else:
         checkpoint = run_training(train_cfg, resume=True)
     print(f"encoder checkpoint: {checkpoint} (previews in {out / 'pretrain' / 'previews'})")
+    return checkpoint
 
-    results = out / "bc"
-    def bc_config(encoder: str, name: str) -> BCConfig:
-        return BCConfig(encoder=encoder, demos=str(demos), out=str(results), suite=cfg.suite, profile=cfg.profile,
-                        protocol_overrides=tuple(cfg.protocol_overrides), tasks=(cfg.task,), seeds=tuple(cfg.seeds), name=name,
-                        workers=cfg.workers, progress=cfg.progress)
 
-    _stage(3, f"expert demonstrations for {cfg.suite} {cfg.task}")
-    demos = out / "demos" / cfg.task
-    protocol = load_protocol(bc_config("", ""))
+def demos_stage(cfg: PipelineConfig, demos: Path) -> None:
+    """Stage 3: the task's expert demos under the BC protocol's settings (kept when already collected)."""
+    from eval.bc import load_protocol
+    from eval.collect import collect_demos
+    from stp.data.lerobot import is_dataset
+
+    protocol = load_protocol(bc_config(cfg, demos, demos, "", ""))
     if not is_dataset(demos):
         base_seed = protocol.demo_base_seed if cfg.demo_base_seed is None else cfg.demo_base_seed
         summary = collect_demos(cfg.suite, cfg.task, demos, num_episodes=protocol.num_demos, base_seed=base_seed,
@@ -140,25 +170,14 @@ def run_pipeline(cfg: PipelineConfig) -> str:
         print(f"demos: {summary}")
     print(f"demos: {demos}")
 
-    for stage, (encoder, name) in enumerate([(str(checkpoint), "stp-tiny"), (f"random:{cfg.random_arch}", "random-init")], start=4):
-        _stage(stage, f"behaviour cloning on the frozen {name} encoder, seeded evaluation")
-        run_bc(bc_config(encoder, name))
 
-    table = write_report([results / "results.jsonl"], out / "report", baseline="random-init")  # paired: same episode seeds
-    print("\n" + table)
-    print(f"\nreport: {out / 'report'}  (Markdown tables and PNG bar charts)")
-    print(precision_line(cfg, read_jsonl(results / "results.jsonl")))
-    print(f"total time: {(time.time() - start) / 60:.1f} min")
-    return table
-
-
-def precision_line(cfg: PipelineConfig, records: list[dict]) -> str:
+def precision_line(cfg: PipelineConfig, records: Sequence[Any]) -> str:
     """The precision the demo's frozen encoders ran at (pre-training resolves `amp: auto` alike) and whether
     its table matches the documented one for that precision."""
     from stp.config import CONFIG_ROOT
     from stp.precision import describe_device
 
-    precisions = sorted({r["encoder"].get("precision", "fp32") for r in records if r.get("task") == cfg.task})
+    precisions = sorted({r.encoder.get("precision", "fp32") for r in records if r.task == cfg.task})
     precision = precisions[0] if len(precisions) == 1 else "mixed"
     line = f"precision: {', '.join(precisions)} (amp auto on {describe_device('cpu')})"
     if any(getattr(cfg, name) != getattr(PipelineConfig(), name) for name in _TABLE_SETTINGS):
@@ -173,6 +192,9 @@ def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     run_pipeline(config_from_args(PipelineConfig, args))
     return 0
+
+
+STP_COMMANDS = {"demo": "register"}  # the `stp` subcommands of this module (stp/registry.py)
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from eval.features import DemoData
+from eval.policy import action_error
 from eval.suites.base import SuiteProtocol
 
 log = logging.getLogger("stp.probe")
@@ -109,7 +110,7 @@ def heldout_action_error(train: DemoData, heldout: DemoData, cameras: Sequence[s
     inputs = train.inputs(cameras, protocol.history_window, protocol.use_proprio)
     policy = make_policy(protocol.bc_policy, inputs.shape[1], train.actions.shape[1], protocol.bc_small_init)
     train_bc(inputs.__getitem__, train.actions, policy, [{"params": policy.parameters(), "lr": protocol.bc_lr}],
-             protocol.bc_epochs, protocol.bc_batch_size, seed, [], lambda *_: None, progress=False)
+             protocol.bc_epochs, protocol.bc_batch_size, seed, [], lambda *_: None, desc=None)
     held = heldout.inputs(cameras, protocol.history_window, protocol.use_proprio)
     return action_error(policy, held, heldout.actions)
 
@@ -171,6 +172,9 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
         lines.append(f"| {r['task']} | {r['encoder']} | {r['heldout_action_error']:.3f} | {r['probe_r2']:.3f} | "
                      f"{r['episodes']} ({r['heldout_episodes']}) |")
     return "\n".join(lines)
+
+
+STP_COMMANDS = {"probe": "register"}  # the `stp` subcommands of this module (stp/registry.py)
 
 
 def register(parser: argparse.ArgumentParser) -> None:

@@ -231,6 +231,9 @@ SHORTCUTS = (  # stp bc's flags for the keys a sweep shares with it, plus its ow
 )
 
 
+STP_COMMANDS = {"sweep": "register"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Run stp bc for every (encoder, task, seed) through submitit (local or SLURM), then stp report."""
     add_config_arguments(parser, "sweep/default", SHORTCUTS, "executor=slurm slurm.partition=gpu --demos demos/metaworld", cls=SweepConfig)

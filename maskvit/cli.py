@@ -60,6 +60,9 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
+STP_COMMANDS = {"maskvit": "register"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="step", metavar="step", required=True)
     texts = {

@@ -47,25 +47,24 @@ def correlated_noise(std: torch.Tensor, samples: int, beta: float, generator: to
 
 def cem_optimize(
     cost_fn: Callable[[torch.Tensor], torch.Tensor],
-    horizon: int,
-    action_dim: int,
+    shape: tuple[int, int],
     samples: int,
     iterations: int,
     elite_fraction: float,
     beta: float,
     init_std: float = 1.0,
-    low: float = -1.0,
-    high: float = 1.0,
+    bounds: tuple[float, float] = (-1.0, 1.0),
     mean: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, list[float]]:
-    """Minimise cost_fn((M, H, A) actions) -> (M,) costs.
+    """Minimise cost_fn((M, H, A) actions) -> (M,) costs over action sequences of `shape` (H, A) within `bounds`.
 
     Returns the best-scoring sequence of the last iteration (H, A), which the paper executes (A.2),
     the last elites' mean (H, A), and the best cost of each iteration.
     """
-    mu = torch.zeros(horizon, action_dim) if mean is None else mean.clone()
-    sigma = torch.full((horizon, action_dim), float(init_std))
+    low, high = bounds
+    mu = torch.zeros(shape) if mean is None else mean.clone()
+    sigma = torch.full(shape, float(init_std))
     n_elite = max(1, int(round(elite_fraction * samples)))
     best = []
     for _ in range(iterations):
@@ -215,7 +214,7 @@ def run_episode(env, policy: str, seed: int, goal: np.ndarray, plan_cfg, video_c
                 start = None  # the initial distribution (mean 0, std init_std), as the paper
                 if plan_cfg.warm_start and plan is not None:
                     start = torch.cat([plan[plan_cfg.replan_every :], torch.zeros(plan_cfg.replan_every, A)])[: plan_cfg.horizon]
-                best, mean, _ = cem_optimize(cost, plan_cfg.horizon, A, plan_cfg.samples, plan_cfg.iterations, plan_cfg.elite_fraction,
+                best, mean, _ = cem_optimize(cost, (plan_cfg.horizon, A), plan_cfg.samples, plan_cfg.iterations, plan_cfg.elite_fraction,
                                              plan_cfg.beta, plan_cfg.init_std, mean=start, generator=generator)
                 plan = best if plan_cfg.execute == "best" else mean
             action = plan[k].numpy().astype(np.float32)

@@ -1,12 +1,13 @@
-"""MaskViT's entries in stp's registries (declared as entry points in pyproject.toml):
-the `maskvit` encoder checkpoint format and the `maskvit` objective."""
+"""MaskViT's entries in stp's registries: the `maskvit` encoder checkpoint format and the `maskvit`
+objective. stp's registries import this module on their first lookup of an unknown name (a built-in
+package's registration.py, stp/registry.py); nothing else imports it."""
 
 from __future__ import annotations
 
 from maskvit.model import MaskViT, ReadoutConfig, encoder_from_checkpoint, is_maskvit_checkpoint
 from stp.config import from_dict
-from stp.formats import EncoderFormat
-from stp.models import Objective
+from stp.formats import EncoderFormat, register_format
+from stp.models import Objective, register_objective
 
 
 def load(path, readout: ReadoutConfig | dict | None = None, **_vit_options):
@@ -26,3 +27,6 @@ ENCODER_FORMAT = EncoderFormat(
 )
 
 OBJECTIVE = Objective("maskvit", MaskViT, vit_named=False)
+
+register_format(ENCODER_FORMAT)
+register_objective(OBJECTIVE)

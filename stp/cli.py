@@ -1,9 +1,10 @@
 """The `stp` command. Each subcommand lives in the module that does its job.
 
-Subcommands are the `stp.commands` entry points (pyproject.toml): `name = "module:register"`, where
-`register(parser)` adds the command's arguments and sets `func` (called with the parsed namespace);
-the first line of its docstring is the command's help. Only the chosen command's module is imported,
-so `stp CMD` starts fast, and stp/ names no package above it.
+A subcommand is a module of this repository that declares `STP_COMMANDS = {"name": "register"}`
+(found in the sources by stp.registry.declared_commands, no reinstall needed), or another package's
+`stp.commands` entry point; `register(parser)` adds the command's arguments and sets `func` (called
+with the parsed namespace); the first line of its docstring is the command's help. Only the chosen
+command's module is imported, so `stp CMD` starts fast, and stp/ names no package above it.
 
 A user's mistake (stp.errors.UserError: ConfigError, CheckpointError, DataError, ...) prints
 `error: <message>` and exits with status 2; `--debug` (anywhere on the line) or STP_DEBUG=1 shows
@@ -19,8 +20,9 @@ import inspect
 import os
 import sys
 
+from stp.env import setup_environment
 from stp.errors import UserError
-from stp.registry import entry_point_names, load_entry_point
+from stp.registry import commands, load_command
 
 GROUP = "stp.commands"
 
@@ -46,7 +48,7 @@ def version() -> str:
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
-    names = sorted(entry_point_names(GROUP))
+    names = list(commands(GROUP))
     parser = argparse.ArgumentParser(
         prog="stp",
         description="Visual pre-training for robot control: pre-train, post-pre-train, evaluate by behaviour cloning.",
@@ -57,7 +59,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="command")
     chosen = [argv[0]] if argv and argv[0] in names else names if not argv or argv[0] in ("-h", "--help") else []
     for name in chosen:
-        register = load_entry_point(GROUP, name)
+        register = load_command(name, GROUP)
         text = command_help(register)
         sub = subparsers.add_parser(name, help=text, description=text, formatter_class=argparse.RawDescriptionHelpFormatter)
         if name == (argv[0] if argv else None):
@@ -66,6 +68,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    setup_environment()
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv or os.environ.get("STP_DEBUG", "") not in ("", "0")
     argv = [a for a in argv if a != "--debug"]

@@ -201,6 +201,9 @@ def _post_pretrain(args: argparse.Namespace) -> int:
     return train_or_launch(cfg, args.resume, requested_objective(args, cfg), args.overwrite)
 
 
+STP_COMMANDS = {"pretrain": "register_pretrain", "post-pretrain": "register_post_pretrain"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register_pretrain(parser: argparse.ArgumentParser) -> None:
     """Pre-train an encoder (MAE or STP) on videos, frames or LeRobot datasets."""
     _common_arguments(parser, "pretrain/cpu_stp")

@@ -1,12 +1,15 @@
 """The one training loop of every objective (MAE, STP, MaskViT); the commands are in stp/pretrain.py.
 
-A model is an `nn.Module` whose `forward(batch)` returns a dict with a scalar "loss" (and other
-scalar metrics). The loop gives it `batch["frames"]` (B, T, 3, H, W) from a `ClipDataset` and, for
-models with a `num_patches` attribute, `batch["mask_noise"]` (B, T, L): uniform noise drawn from
-(seed, step, micro-step) for the whole global batch and sliced per rank, so that masks do not depend
-on the number of processes or on where a run was resumed. A model with a `set_step(step)` method
-is told the optimizer step (0-based, the one the batch contributes to) before every forward, e.g.
-to switch a loss term on at a given step; resumed runs tell it the resumed step.
+The model contract is `TrainableModel` and its optional parts below (typing.Protocol, checked with
+isinstance): `forward(batch)` returns a dict with a scalar "loss" (and other scalar metrics); the loop
+gives it `batch["frames"]` (B, T, 3, H, W) from a `ClipDataset` and, for a `Masked` model (a
+`num_patches` attribute), `batch["mask_noise"]` (B, T, L): uniform noise drawn from (seed, step,
+micro-step) for the whole global batch and sliced per rank, so that masks do not depend on the number
+of processes or on where a run was resumed. A `StepAware` model is told the optimizer step (0-based,
+the one the batch contributes to) before every forward, e.g. to switch a loss term on at a given step;
+resumed runs tell it the resumed step. A `PostStep` model's `after_optimizer_step(step)` runs after
+every optimizer step (an EMA target network, BYOL / DINO style). A `Previewing` model draws the
+reconstruction previews.
 
 Recipe (MAE / STP): AdamW betas (0.9, 0.95), weight decay 0.05 except biases, norms, position
 embeddings and tokens; lr = base_lr x effective_batch / 256; per-iteration linear warm-up then
@@ -36,7 +39,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator, Protocol, runtime_checkable
 
 import numpy as np
 import torch
@@ -56,7 +59,46 @@ from stp.train_config import ModelConfig, OptimConfig, TrainConfig
 
 log = logging.getLogger("stp.train")
 
-__all__ = ["ModelConfig", "OptimConfig", "TrainConfig", "train", "train_one_epoch", "latest_checkpoint"]
+__all__ = ["Loop", "Masked", "ModelConfig", "OptimConfig", "PostStep", "Previewing", "StepAware", "TrainConfig",
+           "TrainableModel", "latest_checkpoint", "train", "train_one_epoch"]
+
+
+# --------------------------------------------------------------------------------------------
+# The model contract
+# --------------------------------------------------------------------------------------------
+@runtime_checkable
+class TrainableModel(Protocol):
+    """What every model gives the loop: the loss (and scalar metrics) of a batch."""
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]: ...
+
+
+@runtime_checkable
+class Masked(Protocol):
+    """A model that masks patches: the loop adds `batch["mask_noise"]` (B, T, num_patches)."""
+
+    num_patches: int
+
+
+@runtime_checkable
+class StepAware(Protocol):
+    """A model told the optimizer step before every forward (e.g. a loss term switched on at a step)."""
+
+    def set_step(self, step: int) -> None: ...
+
+
+@runtime_checkable
+class PostStep(Protocol):
+    """A model updated after every optimizer step, `step` the steps done (e.g. an EMA target network)."""
+
+    def after_optimizer_step(self, step: int) -> None: ...
+
+
+@runtime_checkable
+class Previewing(Protocol):
+    """A model that draws reconstruction previews of a few samples (stp.preview.save_preview)."""
+
+    def preview(self, batch: dict[str, torch.Tensor]) -> list[dict[str, torch.Tensor]]: ...
 
 
 # --------------------------------------------------------------------------------------------
@@ -362,65 +404,85 @@ def start_wandb(cfg: TrainConfig, run_dir: Path) -> Any:
                       mode=cfg.wandb, config=to_dict(cfg))
 
 
-def train_one_epoch(
-    model: nn.Module,
-    ddp_model: nn.Module,
-    loader: torch.utils.data.DataLoader,
-    optimizer: torch.optim.Optimizer,
-    scaler: torch.amp.GradScaler,
-    schedule: Schedule,
-    progress: Progress,
-    cfg: TrainConfig,
-    dist_info: Distributed,
-    device: torch.device,
-    metrics: MetricLogger,
-    end_of_step,
-    precision: str = "fp32",
-) -> None:
-    """One pass over the loader from `progress` (an epoch, or what is left of it), stopping at the last step.
+@dataclass
+class Loop:
+    """The training loop's state and parts, built once by `train`."""
+
+    model: nn.Module
+    ddp_model: nn.Module  # the model, or its DistributedDataParallel wrapper
+    loader: torch.utils.data.DataLoader
+    optimizer: torch.optim.Optimizer
+    scaler: torch.amp.GradScaler
+    schedule: Schedule
+    progress: Progress
+    cfg: TrainConfig
+    dist_info: Distributed
+    device: torch.device
+    metrics: MetricLogger
+    precision: str = "fp32"
+
+
+def train_one_epoch(loop: Loop, end_of_step: Callable[[dict[str, torch.Tensor], float], None]) -> None:
+    """One pass over the loader from `loop.progress` (an epoch, or what is left of it), stopping at the last step.
 
     Per micro-batch: masking noise, lr, forward under autocast, loss / accum backward; every `accum`
-    micro-batches an optimizer step, then `end_of_step(batch, lr)` (logging, previews, checkpoints).
+    micro-batches an optimizer step (`optimizer_step`), then `end_of_step(batch, lr)` (logging, previews, checkpoints).
     """
+    progress, schedule = loop.progress, loop.schedule
     micro = 0
-    for batch in loader:
-        batch = {k: v.to(device, non_blocking=True) for k, v in batch.items() if isinstance(v, torch.Tensor)}
-        if hasattr(model, "num_patches"):
-            shape = (cfg.batch_size * dist_info.world_size, batch["frames"].shape[1], model.num_patches)
-            batch["mask_noise"] = mask_noise(cfg.seed, progress.step, micro, shape, dist_info.rank, cfg.batch_size).to(device)
-        if hasattr(model, "set_step"):
-            model.set_step(progress.step)
-        lr = schedule.lr(progress.step)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
+    for batch in loop.loader:
+        batch = {k: v.to(loop.device, non_blocking=True) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+        lr = forward_backward(loop, batch, micro)
         micro += 1
-        sync = ddp_model.no_sync() if dist_info.world_size > 1 and micro < schedule.accum else contextlib.nullcontext()
-        with sync:
-            with autocast(precision, device):
-                out = ddp_model(batch)
-            loss = out["loss"]
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"loss is {loss.item()} at step {progress.step}; stopping (lower the lr?)")
-            scaler.scale(loss / schedule.accum).backward()
-        metrics.update(out, batch, schedule.accum)
         progress.batch_in_epoch += 1
         if micro < schedule.accum:
             continue
         micro = 0
-        if cfg.optim.clip_grad is not None:
-            scaler.unscale_(optimizer)
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.clip_grad)
-        scaler.step(optimizer)
-        scaler.update()
-        optimizer.zero_grad(set_to_none=True)
-        progress.step += 1
-        metrics.steps += 1
-        metrics.bar.update(1)
-        if progress.batch_in_epoch == loader.sampler.batches_per_epoch:
+        optimizer_step(loop)
+        if progress.batch_in_epoch == loop.loader.sampler.batches_per_epoch:
             progress.epoch, progress.batch_in_epoch = progress.epoch + 1, 0  # the loader's iterator ends here too
         end_of_step(batch, lr)
         if progress.step >= schedule.total_steps:
             return
+
+
+def forward_backward(loop: Loop, batch: dict[str, torch.Tensor], micro: int) -> float:
+    """One micro-batch: masking noise, the step's lr, forward under autocast, backward of loss / accum; its lr."""
+    model, cfg, dist_info, progress = loop.model, loop.cfg, loop.dist_info, loop.progress
+    if isinstance(model, Masked):
+        shape = (cfg.batch_size * dist_info.world_size, batch["frames"].shape[1], model.num_patches)
+        batch["mask_noise"] = mask_noise(cfg.seed, progress.step, micro, shape, dist_info.rank, cfg.batch_size).to(loop.device)
+    if isinstance(model, StepAware):
+        model.set_step(progress.step)
+    lr = loop.schedule.lr(progress.step)
+    for group in loop.optimizer.param_groups:
+        group["lr"] = lr
+    last = micro + 1 == loop.schedule.accum
+    sync = loop.ddp_model.no_sync() if dist_info.world_size > 1 and not last else contextlib.nullcontext()
+    with sync:
+        with autocast(loop.precision, loop.device):
+            out = loop.ddp_model(batch)
+        loss = out["loss"]
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss is {loss.item()} at step {progress.step}; stopping (lower the lr?)")
+        loop.scaler.scale(loss / loop.schedule.accum).backward()
+    loop.metrics.update(out, batch, loop.schedule.accum)
+    return lr
+
+
+def optimizer_step(loop: Loop) -> None:
+    """Clip, step, zero the gradients, count the step; then the model's post-step hook (PostStep)."""
+    if loop.cfg.optim.clip_grad is not None:
+        loop.scaler.unscale_(loop.optimizer)
+        nn.utils.clip_grad_norm_(loop.model.parameters(), loop.cfg.optim.clip_grad)
+    loop.scaler.step(loop.optimizer)
+    loop.scaler.update()
+    loop.optimizer.zero_grad(set_to_none=True)
+    loop.progress.step += 1
+    loop.metrics.steps += 1
+    loop.metrics.bar.update(1)
+    if isinstance(loop.model, PostStep):
+        loop.model.after_optimizer_step(loop.progress.step)
 
 
 def train(
@@ -435,6 +497,61 @@ def train(
 
     A run folder that has checkpoints is continued only with `resume`, replaced only with `overwrite`
     (check_run_folder). The checkpoints record the model's registered objective (stp.models.objective_of)."""
+    loop, run_dir = build_loop(model, dataset, cfg, resume, overwrite)
+    progress, schedule, dist_info = loop.progress, loop.schedule, loop.dist_info
+    objective = objective_of(model)
+    norm = (tuple(cfg.data.mean), tuple(cfg.data.std))
+    last_checkpoint: Path | None = None
+
+    def write_checkpoint() -> Path:
+        extra = {**(checkpoint_extra or {}), "precision": loop.precision}
+        return save_training_checkpoint(run_dir, model, loop.optimizer, loop.scaler, progress, cfg, dist_info, objective, norm, extra)
+
+    def end_of_step(batch: dict[str, torch.Tensor], lr: float) -> None:
+        nonlocal last_checkpoint
+        step, last = progress.step, progress.step == schedule.total_steps
+        if step % cfg.log_every == 0 or last:
+            loop.metrics.log(step, progress.epoch, lr)
+        if dist_info.is_main and isinstance(model, Previewing) and (step % cfg.preview_every == 0 or last):
+            model.eval()
+            image = save_preview(model.preview({k: v[:4] for k, v in batch.items()}), *norm, run_dir / "previews" / f"step_{step:08d}.png")
+            loop.metrics.image("previews/reconstruction", image, step)
+            model.train()
+        if step % cfg.checkpoint_every == 0 or last:
+            last_checkpoint = write_checkpoint()
+
+    model.train()
+    while progress.step < schedule.total_steps:
+        loop.loader.sampler.set_position(progress.epoch, progress.batch_in_epoch)
+        if hasattr(dataset, "set_epoch"):
+            dataset.set_epoch(progress.epoch)
+        train_one_epoch(loop, end_of_step)
+    loop.metrics.close()
+    if last_checkpoint is None:
+        last_checkpoint = write_checkpoint()
+    if dist_info.is_main:
+        log.info("finished at step %d; checkpoint %s", progress.step, last_checkpoint)
+    return last_checkpoint
+
+
+def log_plan(schedule: Schedule, cfg: TrainConfig, dist_info: Distributed, objective: str, precision: str,
+             device: torch.device) -> None:
+    """The run's plan in the log; a warning when the warm-up was clipped to the run."""
+    if schedule.requested_warmup > schedule.total_steps:
+        log.warning("the warm-up (%d steps) is longer than the run (%d steps): clipped, so the lr ramps up to its peak "
+                    "%.3g over the whole run and never decays (set optim.warmup_steps below max_steps)",
+                    schedule.requested_warmup, schedule.total_steps, schedule.peak_lr)
+    log.info(
+        "training %s: %d steps (%d per epoch), effective batch %d (%d x %d processes x %d accumulation), "
+        "peak lr %.3g, warm-up %d steps, amp %s, device %s",
+        objective, schedule.total_steps, schedule.steps_per_epoch, schedule.effective_batch, cfg.batch_size,
+        dist_info.world_size, schedule.accum, schedule.peak_lr, schedule.warmup, precision, device,
+    )
+
+
+def build_loop(model: nn.Module, dataset: torch.utils.data.Dataset, cfg: TrainConfig, resume: bool,
+               overwrite: bool = False) -> tuple[Loop, Path]:
+    """Processes, run folder, seeds, schedule, sampler, optimizer, precision, the resumed position, loader, logger."""
     dist_info, device = init_distributed()
     run_dir = Path(cfg.run_dir)
     if dist_info.is_main:
@@ -455,7 +572,6 @@ def train(
     precision = resolve_precision(cfg.amp, device)  # recorded in metrics.jsonl and the checkpoints
     scaler = torch.amp.GradScaler(device.type, enabled=DTYPES[precision] == torch.float16)
     objective = objective_of(model)
-    norm = (tuple(cfg.data.mean), tuple(cfg.data.std))
     progress = Progress()
     if resume:
         progress = resume_from(run_dir, model, optimizer, scaler, dist_info) or progress
@@ -465,50 +581,10 @@ def train(
         ddp_model = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     loader = make_loader(dataset, cfg.batch_size, sampler=sampler, num_workers=cfg.data.num_workers)
     loader.generator = torch.Generator().manual_seed(cfg.seed)  # keep the global RNG out of the loader
-    if dist_info.is_main and schedule.requested_warmup > schedule.total_steps:
-        log.warning("the warm-up (%d steps) is longer than the run (%d steps): clipped, so the lr ramps up to its peak "
-                    "%.3g over the whole run and never decays (set optim.warmup_steps below max_steps)",
-                    schedule.requested_warmup, schedule.total_steps, schedule.peak_lr)
     if dist_info.is_main:
-        log.info(
-            "training %s: %d steps (%d per epoch), effective batch %d (%d x %d processes x %d accumulation), "
-            "peak lr %.3g, warm-up %d steps, amp %s, device %s",
-            objective, schedule.total_steps, schedule.steps_per_epoch, schedule.effective_batch, cfg.batch_size,
-            dist_info.world_size, schedule.accum, schedule.peak_lr, schedule.warmup, precision, device,
-        )
+        log_plan(schedule, cfg, dist_info, objective, precision, device)
     metrics = MetricLogger(run_dir, dist_info, schedule.total_steps, progress.step, objective, precision, cfg.progress, cfg)
-    last_checkpoint: Path | None = None
-
-    def write_checkpoint() -> Path:
-        extra = {**(checkpoint_extra or {}), "precision": precision}
-        return save_training_checkpoint(run_dir, model, optimizer, scaler, progress, cfg, dist_info, objective, norm, extra)
-
-    def end_of_step(batch: dict[str, torch.Tensor], lr: float) -> None:
-        nonlocal last_checkpoint
-        step, last = progress.step, progress.step == schedule.total_steps
-        if step % cfg.log_every == 0 or last:
-            metrics.log(step, progress.epoch, lr)
-        if dist_info.is_main and hasattr(model, "preview") and (step % cfg.preview_every == 0 or last):
-            model.eval()
-            image = save_preview(model.preview({k: v[:4] for k, v in batch.items()}), *norm, run_dir / "previews" / f"step_{step:08d}.png")
-            metrics.image("previews/reconstruction", image, step)
-            model.train()
-        if step % cfg.checkpoint_every == 0 or last:
-            last_checkpoint = write_checkpoint()
-
-    model.train()
-    while progress.step < schedule.total_steps:
-        sampler.set_position(progress.epoch, progress.batch_in_epoch)
-        if hasattr(dataset, "set_epoch"):
-            dataset.set_epoch(progress.epoch)
-        train_one_epoch(model, ddp_model, loader, optimizer, scaler, schedule, progress, cfg, dist_info, device, metrics, end_of_step,
-                        precision)
-    metrics.close()
-    if last_checkpoint is None:
-        last_checkpoint = write_checkpoint()
-    if dist_info.is_main:
-        log.info("finished at step %d; checkpoint %s", progress.step, last_checkpoint)
-    return last_checkpoint
+    return Loop(model, ddp_model, loader, optimizer, scaler, schedule, progress, cfg, dist_info, device, metrics, precision), run_dir
 
 
 # --------------------------------------------------------------------------------------------

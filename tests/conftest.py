@@ -5,10 +5,9 @@ on 2 cores, where more OpenMP threads spin for the cores and make small calls ma
 
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-os.environ.setdefault("HF_HUB_OFFLINE", "1")
-os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+from stp.env import setup_environment
+
+setup_environment()  # what the `stp` command does first (before mujoco or lerobot load)
 
 import subprocess  # noqa: E402
 import sys  # noqa: E402

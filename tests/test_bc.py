@@ -41,7 +41,7 @@ def test_bc_loss_falls_on_real_demos(demos, tmp_path):
     seen = []
     losses = train_bc(inputs.__getitem__, data.actions, policy, [{"params": policy.parameters(), "lr": 1e-3}],
                       epochs=40, batch_size=16, seed=100, eval_epochs=[20, 40],
-                      on_evaluate=lambda epoch, loss: seen.append((epoch, loss)), progress=False)
+                      on_evaluate=lambda epoch, loss: seen.append((epoch, loss)), desc=None)
     assert len(losses) == 40 and [e for e, _ in seen] == [20, 40]
     assert losses[-1] < 0.3 * losses[0], losses
     policy.eval()
@@ -62,7 +62,7 @@ def test_finetuning_trains_the_encoder_through_the_window(demos, tmp_path):
     policy = make_policy("mlp3_relu", x.shape[1], 4)
     params = [{"params": policy.parameters(), "lr": 1e-3}, {"params": encoder.parameters(), "lr": 1e-4}]
     train_bc(features, data.actions, policy, params, epochs=1, batch_size=20, seed=0, eval_epochs=[], on_evaluate=None,
-             progress=False)
+             desc=None)
     assert not torch.equal(before, encoder.backbone.blocks[0].attn.qkv.weight)
 
 

@@ -1,4 +1,4 @@
-"""The `stp` command itself: subcommands from entry points, one config convention, and a user's
+"""The `stp` command itself: subcommands declared by their modules, one config convention, and a user's
 mistake as one `error:` line (a traceback only with --debug / STP_DEBUG=1)."""
 
 import tomllib
@@ -7,16 +7,20 @@ import pytest
 import torch
 
 from conftest import ROOT, assert_one_line_error, stp
-from stp.cli import main
+from stp.cli import command_help, main
 from stp.config import load_config
-from stp.registry import entry_point_names
+from stp.registry import declared_commands, load_command
 
 
-def test_commands_come_from_entry_points():
-    names = set(entry_point_names("stp.commands"))
-    assert {"pretrain", "post-pretrain", "demos", "bc", "report", "attention", "experts", "maskvit", "demo"} <= names
+def test_commands_come_from_their_modules_declarations():
+    declared = declared_commands()
+    assert {"pretrain", "post-pretrain", "demos", "bc", "report", "attention", "experts", "maskvit", "demo", "benchmark",
+            "sweep"} <= set(declared)
+    for name in declared:  # the contract: a register(parser) whose docstring (or module's) gives the help line
+        register = load_command(name)
+        assert callable(register) and command_help(register), name
     result = stp("--help")
-    assert result.returncode == 0 and all(name in result.stdout for name in names)
+    assert result.returncode == 0 and all(name in result.stdout for name in declared)
 
 
 def test_unknown_config_key(tmp_path):

@@ -268,11 +268,11 @@ def test_root_that_is_not_a_dataset_is_refused(tmp_path):
 @pytest.mark.slow
 def test_experts_run_in_the_collection_pool():
     """`stp experts` rolls its episodes out in the demo collection's pool: 2 workers measure what 1 does."""
-    from eval.experts.evaluate import evaluate_experts
+    from eval.experts.evaluate import ExpertsConfig, evaluate_experts
 
     def measured(workers):
-        (record,) = evaluate_experts("metaworld", ["reach"], episodes=3, base_seed=100, horizon=30, workers=workers,
-                                     progress=False)
+        (record,) = evaluate_experts(ExpertsConfig("metaworld", ("reach",), episodes=3, base_seed=100, horizon=30,
+                                                   workers=workers, progress=False))
         return {k: v for k, v in record.items() if k != "seconds_per_episode"}
 
     one = measured(1)

@@ -9,8 +9,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from eval.experts.dmcontrol_costs import TaskReward
-from eval.experts.planner import (
+from eval.suites.experts.dmcontrol_costs import TaskReward
+from eval.suites.experts.planner import (
     PlannerConfig,
     PlanningExpert,
     SamplingPlanner,
@@ -18,6 +18,7 @@ from eval.experts.planner import (
     load_experts_config,
 )
 from stp.errors import DataError
+from eval.demos import rerender_dataset
 from eval.suites import RenderConfig, get_suite
 from eval.suites.dmcontrol import (
     TASKS,
@@ -25,7 +26,6 @@ from eval.suites.dmcontrol import (
     ReplayExpert,
     load_env,
     replay_episode,
-    rerender_dataset,
 )
 from stp.config import ConfigError
 from stp.config import load_config

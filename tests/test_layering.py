@@ -1,5 +1,5 @@
 """The floors of docs/ARCHITECTURE.md, read from the source: stp/ imports nothing above it, and no
-module or package forms an import circle.
+module, sub-package (eval.suites, eval.experts, ...) or package forms an import circle.
 
 Every import counts: module level, inside functions, `importlib.import_module("...")` and
 "module:attr" strings in the code (the old suite table and CLI table were such strings). The
@@ -28,9 +28,9 @@ def modules() -> dict[str, Path]:
     return {module_name(p): p for package in PACKAGES for p in sorted((ROOT / package).rglob("*.py"))}
 
 
-def imported_names(path: Path, name: str) -> set[str]:
-    """Every module `path` imports or names in an import string (absolute names)."""
-    tree = ast.parse(path.read_text(), str(path))
+def imported_names(path: Path, name: str, source: str | None = None) -> set[str]:
+    """Every module `path` (or `source`, read as that module) imports or names in an import string (absolute names)."""
+    tree = ast.parse(path.read_text() if source is None else source, str(path))
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found: set[str] = set()
     for node in ast.walk(tree):
@@ -96,18 +96,24 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return result
 
 
+def sub_packages() -> set[str]:
+    """Every package below a top-level one (stp.models, eval.suites, ...)."""
+    return {module_name(p) for package in PACKAGES for p in (ROOT / package).rglob("__init__.py")} - set(PACKAGES)
+
+
+def unit_of(module: str, units: set[str]) -> str:
+    """The deepest sub-package holding `module`, else the module itself (a module of a top-level package)."""
+    holders = [u for u in units if module == u or module.startswith(u + ".")]
+    return max(holders, key=len) if holders else module
+
+
 def test_the_graph_sees_function_local_and_string_imports():
     graph = import_graph()
     assert "eval.corpus" in graph["eval.demos"]  # module level
     assert "eval.suites.metaworld" in graph["eval.corpus"]  # inside a function
-    assert "eval.experts.planner" in graph["eval.suites.dmcontrol"]  # inside a method
-    fake = ROOT / "stp" / "_layering_probe.py"
-    fake.write_text('import importlib\n\ndef f():\n    return importlib.import_module("eval.bc"), "maskvit.cli:register"\n')
-    try:
-        probe = import_graph()["stp._layering_probe"]
-    finally:
-        fake.unlink()
-    assert {"eval.bc", "maskvit.cli"} <= probe
+    assert "eval.collect" in graph["eval.demos"]
+    source = 'import importlib\n\ndef f():\n    return importlib.import_module("eval.bc"), "maskvit.cli:register"\n'
+    assert {"eval.bc", "maskvit.cli"} <= imported_names(ROOT / "stp" / "probe.py", "stp.probe", source)  # nothing written
 
 
 def test_stp_imports_nothing_above_it():
@@ -116,10 +122,18 @@ def test_stp_imports_nothing_above_it():
     assert {name: targets for name, targets in upward.items() if targets} == {}
 
 
-@pytest.mark.parametrize("level", ["module", "package"])
+@pytest.mark.parametrize("level", ["module", "sub-package", "package"])
 def test_no_import_circles(level):
     graph = import_graph()
-    if level == "package":  # stp <- eval <- maskvit: a package graph without circles
+    if level == "sub-package":  # each sub-package one node (eval.suites <- eval.collect <- eval.experts ...), other modules their own
+        units = sub_packages()
+        collapsed: dict[str, set[str]] = {}
+        for name, targets in graph.items():
+            unit = unit_of(name, units)
+            collapsed.setdefault(unit, set()).update(
+                t for t in (unit_of(target, units) for target in targets) if t != unit and not unit.startswith(t + "."))
+        graph = collapsed
+    elif level == "package":  # stp <- eval <- maskvit: a package graph without circles
         packages: dict[str, set[str]] = {}
         for name, targets in graph.items():
             top = name.split(".")[0]

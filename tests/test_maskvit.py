@@ -562,7 +562,7 @@ def test_cem_finds_the_minimum_of_a_quadratic():
 
     target = torch.tensor([[0.5, -0.3], [0.1, 0.8], [-0.6, 0.2]])
     cost = lambda a: ((a - target) ** 2).sum(dim=(1, 2))  # noqa: E731
-    plan, mean, best = cem_optimize(cost, 3, 2, samples=256, iterations=6, elite_fraction=0.05, beta=0.3,
+    plan, mean, best = cem_optimize(cost, (3, 2), samples=256, iterations=6, elite_fraction=0.05, beta=0.3,
                                     generator=torch.Generator().manual_seed(0))
     assert best[-1] < best[0]
     assert (plan - target).abs().max() < 0.15 and (mean - target).abs().max() < 0.15
@@ -620,7 +620,7 @@ def test_oracle_cem_moves_the_arm_towards_a_goal_frame():
         env.restore(start)
         cost = SimulatorCost(env, action_repeat=4, last_step_weight=10.0)
         cost.set_state([frame_of(obs)], [], frame_of(goal_obs))
-        plan, _, best = cem_optimize(cost, horizon=3, action_dim=4, samples=24, iterations=3, elite_fraction=0.15, beta=0.3,
+        plan, _, best = cem_optimize(cost, (3, 4), samples=24, iterations=3, elite_fraction=0.15, beta=0.3,
                                   generator=torch.Generator().manual_seed(0))
         assert best[-1] <= best[0] and best[-1] < cost(torch.zeros(1, 3, 4))[0]
         for a in plan.numpy():

@@ -1,4 +1,4 @@
-# Predictive-sampling MPC experts for DMControl (eval/experts/planner.py, PlannerConfig per task).
+# Predictive-sampling MPC experts for DMControl (eval/suites/experts/planner.py, PlannerConfig per task).
 # Starting points: the settings seen to work in shared/reference/bc-protocols.md.
 # One block per task (the task name with '_'), e.g. override walker_walk.horizon=25.
 # nthread: rollout threads (0 = one per CPU core, 1 = the calling thread).

@@ -46,6 +46,9 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
+STP_COMMANDS = {"benchmark": "register"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """The CPU benchmark: corpus -> MAE / STP -> post-pre-training -> BC on 15 tasks -> report (resumable)."""
     parser.add_argument("--config", default="benchmark/cpu", help="benchmark config (default configs/benchmark/cpu.yaml)")

@@ -60,81 +60,101 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
     return rows
 
 
+CLOCK = time.process_time  # this process' CPU seconds: what a quiet core would take, whatever the machine's load
+
+
 def measure_costs(cfg: BenchmarkConfig, steps: int = 10) -> dict[str, float]:
     """Unit costs for `estimate`, in CPU seconds of one process (run it with OMP_NUM_THREADS=1): env steps with
     renders, experts, corpus motions, the frozen encoder per image and a pre-training step of each objective.
     CPU time, not wall time, so that a shared machine's load does not inflate them (renderer threads count)."""
     import torch
 
-    from eval.bc import BCConfig
-    from eval.suites.base import get_suite
     from eval.suites.motions import split_task
-    from stp.config import load_config
-    from stp.formats import load_encoder
-    from stp.precision import autocast, resolve_precision
-    from stp.pretrain import build_model
-    from stp.train_config import TrainConfig
 
     torch.set_num_threads(1)
-    clock = time.process_time  # this process' CPU seconds: what a quiet core would take, whatever the machine's load
-    costs: dict[str, float] = {}
+    costs = {"encode_image": encoder_cost(cfg)}
+    for run in cfg.suites:
+        protocol = suite_protocol(cfg, run)
+        task = (run.tasks or protocol.tasks)[0]
+        env_step = step_cost(cfg, run.suite, task, "random", steps=steps)
+        costs[f"{run.suite}_eval_step"] = env_step / max(1, cfg.workers) + len(protocol.cameras) * costs["encode_image"]
+        costs[f"{run.suite}_demo_step"] = step_cost(cfg, run.suite, task, "expert", steps=steps)
+    for part in cfg.corpus:
+        by_motion = {}
+        for task in part.tasks:
+            by_motion.setdefault(split_task(task)[1], task)
+        measured = {m: step_cost(cfg, f"{part.suite}-corpus", t, m, part.action_noise, steps) for m, t in by_motion.items()}
+        costs[f"{part.suite}_frame"] = float(np.mean([measured[split_task(t)[1]] for t in part.tasks]))
+    for objective in ("mae", "stp"):
+        costs[f"pretrain_step_{objective}"] = pretrain_step_cost(cfg, objective)
+    return costs
+
+
+def encoder_cost(cfg: BenchmarkConfig) -> float:
+    """CPU seconds per image of the random-init encoder at `stp bc`'s default precision."""
+    import torch
+
+    from eval.bc import BCConfig
+    from stp.formats import load_encoder
+    from stp.precision import resolve_precision
+
     encoder = load_encoder(f"random:{cfg.random_arch}:{cfg.image_size}")
     encoder.set_precision(resolve_precision(BCConfig.amp, "cpu"))  # what `stp bc` runs at by default
     images = torch.rand(8, 3, cfg.image_size, cfg.image_size)
     with torch.no_grad():
         encoder(images)
-        start = clock()
+        start = CLOCK()
         encoder(images)
-    costs["encode_image"] = (clock() - start) / len(images)
+    return (CLOCK() - start) / len(images)
 
-    def timed(suite_name: str, task: str, act: str, noise: float = 0.0) -> float:
-        suite = get_suite(suite_name)
-        protocol = suite.protocol(cfg.profile)
-        with suite.make_env(task, cameras=tuple(protocol.cameras) if "corpus" not in suite_name else None,
-                            image_size=cfg.image_size, render=protocol.render) as env:
-            expert = suite.make_expert(env, action_noise=noise) if act == "expert" or "corpus" in suite_name else None
-            observation = env.reset(cfg.corpus[0].base_seed)
-            if expert is not None:
-                expert.reset(cfg.corpus[0].base_seed)
-            rng = np.random.default_rng(0)
-            start = clock()
-            for _ in range(steps):
-                action = expert.act(observation) if expert is not None else rng.uniform(env.action_low, env.action_high)
-                observation, _, done, _ = env.step(action)
-                if done:
-                    observation = env.reset(cfg.corpus[0].base_seed)
-            return (clock() - start) / steps
 
-    for run in cfg.suites:
-        protocol = suite_protocol(cfg, run)
-        task = (run.tasks or protocol.tasks)[0]
-        env_step = timed(run.suite, task, "random")
-        costs[f"{run.suite}_eval_step"] = env_step / max(1, cfg.workers) + len(protocol.cameras) * costs["encode_image"]
-        costs[f"{run.suite}_demo_step"] = timed(run.suite, task, "expert")
-    for part in cfg.corpus:
-        by_motion = {}
-        for task in part.tasks:
-            by_motion.setdefault(split_task(task)[1], task)
-        measured = {m: timed(f"{part.suite}-corpus", t, m, part.action_noise) for m, t in by_motion.items()}
-        costs[f"{part.suite}_frame"] = float(np.mean([measured[split_task(t)[1]] for t in part.tasks]))
-    for objective in ("mae", "stp"):
-        train = load_config(TrainConfig, cfg.pretrain[objective], cfg.pretrain_overrides)
-        model = build_model(train)
-        optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
-        batch_size = same_images(cfg, objective)
-        frames = torch.rand(batch_size, train.data.num_frames, 3, cfg.image_size, cfg.image_size)
-        batch = {"frames": frames, "mask_noise": torch.rand(batch_size, train.data.num_frames, model.num_patches)}
-        times = []
-        for k in range(4):
-            start = clock()
-            with autocast(resolve_precision(train.amp, "cpu"), "cpu"):
-                loss = model(batch)["loss"]
-            loss.backward()
-            optimizer.step()
-            optimizer.zero_grad(set_to_none=True)
-            times.append(clock() - start)
-        costs[f"pretrain_step_{objective}"] = float(np.mean(times[1:]))
-    return costs
+def step_cost(cfg: BenchmarkConfig, suite_name: str, task: str, act: str, noise: float = 0.0, steps: int = 10) -> float:
+    """CPU seconds per env step with renders: random actions, or the expert's (`act="expert"`, and corpus suites)."""
+    from eval.suites.base import get_suite
+
+    suite = get_suite(suite_name)
+    protocol = suite.protocol(cfg.profile)
+    with suite.make_env(task, cameras=tuple(protocol.cameras) if "corpus" not in suite_name else None,
+                        image_size=cfg.image_size, render=protocol.render) as env:
+        expert = suite.make_expert(env, action_noise=noise) if act == "expert" or "corpus" in suite_name else None
+        observation = env.reset(cfg.corpus[0].base_seed)
+        if expert is not None:
+            expert.reset(cfg.corpus[0].base_seed)
+        rng = np.random.default_rng(0)
+        start = CLOCK()
+        for _ in range(steps):
+            action = expert.act(observation) if expert is not None else rng.uniform(env.action_low, env.action_high)
+            observation, _, done, _ = env.step(action)
+            if done:
+                observation = env.reset(cfg.corpus[0].base_seed)
+        return (CLOCK() - start) / steps
+
+
+def pretrain_step_cost(cfg: BenchmarkConfig, objective: str) -> float:
+    """CPU seconds of one pre-training step of `objective` at the benchmark's batch (mean of steps 2-4)."""
+    import torch
+
+    from stp.config import load_config
+    from stp.precision import autocast, resolve_precision
+    from stp.pretrain import build_model
+    from stp.train_config import TrainConfig
+
+    train = load_config(TrainConfig, cfg.pretrain[objective], cfg.pretrain_overrides)
+    model = build_model(train)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    batch_size = same_images(cfg, objective)
+    frames = torch.rand(batch_size, train.data.num_frames, 3, cfg.image_size, cfg.image_size)
+    batch = {"frames": frames, "mask_noise": torch.rand(batch_size, train.data.num_frames, model.num_patches)}
+    times = []
+    for _ in range(4):
+        start = CLOCK()
+        with autocast(resolve_precision(train.amp, "cpu"), "cpu"):
+            loss = model(batch)["loss"]
+        loss.backward()
+        optimizer.step()
+        optimizer.zero_grad(set_to_none=True)
+        times.append(CLOCK() - start)
+    return float(np.mean(times[1:]))
 
 
 def estimate_section(configs: Sequence[tuple[str, BenchmarkConfig]], costs_name: str = "benchmark/costs") -> list[str]:

@@ -65,15 +65,12 @@ def _pretrain_rows(out: Path, rel: Callable[[Path], str]) -> list[str]:
     return rows
 
 
-def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
-    """docs/results-cpu.md from the run folder: how to run, machine, stages, corpus, sizing, the report."""
-    out = Path(cfg.out)
-    stages = read_jsonl(out / STAGE_LOG)
-
-    assets = page.with_suffix("")  # docs/results-cpu/: the run's plots and records, so the page's links work in git
+def publisher(out: Path, page: Path) -> Callable[[Path], str]:
+    """`rel(path)`: copy a file of the run folder into the page's asset folder (docs/results-cpu/, so the page's
+    links work in git); its link from the page."""
+    assets = page.with_suffix("")
 
     def rel(path: Path) -> str:
-        """Copy a file of the run folder into the page's asset folder; its link from the page."""
         path = Path(path)
         if path.is_file() and path.resolve().is_relative_to(out.resolve()):
             target = assets / path.resolve().relative_to(out.resolve())
@@ -81,7 +78,14 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
             shutil.copy2(path, target)
             path = target
         return os.path.relpath(path, page.parent)
+    return rel
 
+
+def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
+    """docs/results-cpu.md from the run folder: how to run, machine, stages, corpus, sizing, the report."""
+    out = Path(cfg.out)
+    stages = read_jsonl(out / STAGE_LOG)
+    rel = publisher(out, page)
     lines = [
         *section("head", command=cfg.command, out=cfg.out, date=time.strftime("%Y-%m-%d")),
         *section("how-to-run"),
@@ -92,38 +96,65 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     for s in stages:
         commands = "<br>".join(f"`{c}`" for c in s["commands"]) or "(python: eval/benchmark/)"
         lines.append(f"| {s['stage']} | {s['seconds']:.1f} | {s['finished']} | {commands} |")
-    comp_path = out / "corpus" / "composition.json"
-    if comp_path.is_file():
-        comp = json.loads(comp_path.read_text())
-        lines += ["", "## Pre-training corpus", "",
-                  f"{comp['episodes']} episodes, {comp['frames']} frames; episode seeds avoid every evaluation seed "
-                  f"({comp['evaluation_seeds_avoided'][0]}-{comp['evaluation_seeds_avoided'][1]}). Composition: "
-                  f"`{rel(comp_path)}`.", "",
-                  "| simulator | task:motion | recorded fps | action noise | episodes | frames | seeds |",
-                  "|---|---|---|---|---|---|---|"]
-        for part in comp["parts"]:
-            for task, info in part["tasks"].items():
-                seeds = info["seeds"]
-                span = f"{seeds[0]}-{seeds[-1]}" if seeds else "-"
-                lines.append(f"| {part['suite']} | {task} | {info['fps']} | {part['action_noise']} | {info['episodes']} | "
-                             f"{info['frames']} | {span} |")
+    lines += corpus_lines(out, rel)
     lines += ["", "## Pre-training and post-pre-training", "",
               "Same budget = the same images seen and the same steps (STP: pairs, MAE: single frames); compute is "
               "the samples/s and the stage wall times.", "", *_pretrain_rows(out, rel)]
+    lines += sizing_lines(out)
+    lines += report_lines(cfg, out, rel)
+    try:
+        lines += ["", *estimate_section([(f"this run's config (`{cfg.out}/config.yaml`)", cfg)])]
+    except (KeyError, ConfigError, FileNotFoundError) as error:  # no unit costs for this config's suites
+        lines += ["", f"(no time estimate: {error})"]
+    page.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(page) as tmp:
+        tmp.write_text("\n".join(lines) + "\n")
+
+
+def corpus_lines(out: Path, rel: Callable[[Path], str]) -> list[str]:
+    """The corpus composition table (from corpus/composition.json), or nothing before it exists."""
+    comp_path = out / "corpus" / "composition.json"
+    if not comp_path.is_file():
+        return []
+    comp = json.loads(comp_path.read_text())
+    lines = ["", "## Pre-training corpus", "",
+             f"{comp['episodes']} episodes, {comp['frames']} frames; episode seeds avoid every evaluation seed "
+             f"({comp['evaluation_seeds_avoided'][0]}-{comp['evaluation_seeds_avoided'][1]}). Composition: "
+             f"`{rel(comp_path)}`.", "",
+             "| simulator | task:motion | recorded fps | action noise | episodes | frames | seeds |",
+             "|---|---|---|---|---|---|---|"]
+    for part in comp["parts"]:
+        for task, info in part["tasks"].items():
+            seeds = info["seeds"]
+            span = f"{seeds[0]}-{seeds[-1]}" if seeds else "-"
+            lines.append(f"| {part['suite']} | {task} | {info['fps']} | {part['action_noise']} | {info['episodes']} | "
+                         f"{info['frames']} | {span} |")
+    return lines
+
+
+def sizing_lines(out: Path) -> list[str]:
+    """The sizing table (sizing.json) and this scale against the paper's, or nothing without sizing."""
     sizing_path = out / "sizing.json"
-    if sizing_path.is_file():
-        lines += ["", "## Sizing (episodes per evaluation from measured variance)", "",
-                  "The random-init floor is evaluated on each suite's tasks; its per-episode std (0-100, pooled within tasks) gives "
-                  "the episodes per evaluation at which the suite average's paired difference to random init has a 95% "
-                  "half-width at most the target (variance of a paired episode difference <= 2 std^2; "
-                  "`eval.benchmark.episodes_for`), clipped to the configured range.", "",
-                  "| suite | measured tasks, episodes | floor mean | std (pooled within tasks) | rule | needed | chosen | tasks x seeds | half-width | target |",
-                  "|---|---|---|---|---|---|---|---|---|---|"]
-        for suite, s in json.loads(sizing_path.read_text()).items():
-            lines.append(f"| {suite} | {s['measured_tasks']}, {s['measured_episodes']} | {s['floor_mean']:.1f} | "
-                         f"{s['std']:.1f} | {s['rule']} | {s['needed']} | {s['episodes']} | "
-                         f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
-        lines += ["", *scale_lines(json.loads(sizing_path.read_text()))]
+    if not sizing_path.is_file():
+        return []
+    lines = ["", "## Sizing (episodes per evaluation from measured variance)", "",
+             "The random-init floor is evaluated on each suite's tasks; its per-episode std (0-100, pooled within tasks) gives "
+             "the episodes per evaluation at which the suite average's paired difference to random init has a 95% "
+             "half-width at most the target (variance of a paired episode difference <= 2 std^2; "
+             "`eval.benchmark.episodes_for`), clipped to the configured range.", "",
+             "| suite | measured tasks, episodes | floor mean | std (pooled within tasks) | rule | needed | chosen | tasks x seeds | half-width | target |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    sizing = json.loads(sizing_path.read_text())
+    for suite, s in sizing.items():
+        lines.append(f"| {suite} | {s['measured_tasks']}, {s['measured_episodes']} | {s['floor_mean']:.1f} | "
+                     f"{s['std']:.1f} | {s['rule']} | {s['needed']} | {s['episodes']} | "
+                     f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
+    return lines + ["", *scale_lines(sizing)]
+
+
+def report_lines(cfg: BenchmarkConfig, out: Path, rel: Callable[[Path], str]) -> list[str]:
+    """The verdict, the records, every `stp report` of the run with its plots, and the attention maps."""
+    lines = []
     results = sorted(out.glob("bc/*/*/results.jsonl"))
     if results:
         lines += ["", *verdict_lines(cfg, results)]
@@ -143,13 +174,7 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     if attention:
         lines += ["", "## Attention maps ([CLS], last layer; rows: encoders)", ""]
         lines += [f"{a.parent.name}: ![{a.parent.name}]({rel(a)})" for a in attention]
-    try:
-        lines += ["", *estimate_section([(f"this run's config (`{cfg.out}/config.yaml`)", cfg)])]
-    except (KeyError, ConfigError, FileNotFoundError) as error:  # no unit costs for this config's suites
-        lines += ["", f"(no time estimate: {error})"]
-    page.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(page) as tmp:
-        tmp.write_text("\n".join(lines) + "\n")
+    return lines
 
 
 PAPER_GAPS = (4.1, 3.9)  # STP paper Table 1: STP - MAE on the weighted average, frozen (59.6 -> 63.7) and post-PT (72.5 -> 76.4)

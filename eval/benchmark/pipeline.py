@@ -60,129 +60,174 @@ def latest(run_dir: Path) -> Path:
 
 
 def run_benchmark(cfg: BenchmarkConfig) -> Path:
+    """Every stage in order (each skipped when {out}/stages.jsonl records it); the results page's path."""
     cfg.validate()
     check_corpus(cfg)
-    runner = Runner(cfg)
-    out = runner.out
     total = time.perf_counter()
-
-    corpus_roots = []
-    for part in cfg.corpus:
-        for task in part.tasks:  # one dataset per task: DMControl domains differ in action and state sizes
-            root = corpus_root(cfg, part, task)
-            corpus_roots.append(root)
-            runner.stage(f"corpus-{part.suite}-{task}", lambda part=part, task=task, root=root: runner.stp(
-                "demos", "--suite", f"{part.suite}-corpus", "--task", task, "--root", root, "--episodes", part.episodes,
-                "--base-seed", part.base_seed, "--horizon", part.horizon, "--image-size", cfg.image_size, "--keep-failed",
-                "--workers", cfg.workers, "--profile", cfg.profile, "one_dataset=true", f"action_noise={part.action_noise}",
-                f"stop_after_success={'null' if part.stop_after_success is None else part.stop_after_success}"))
-
-    def write_composition() -> None:
-        with atomic_write(out / "corpus" / "composition.json") as tmp:
-            tmp.write_text(json.dumps(composition(cfg), indent=2))
-    runner.stage("corpus-composition", write_composition)
-
-    demos = {}
-    for run in cfg.suites:
-        protocol = suite_protocol(cfg, run)
-        demos[run.suite] = out / "demos" / run.suite
-        runner.stage(f"demos-{run.suite}", lambda run=run, protocol=protocol: runner.stp(
-            "demos", "--suite", run.suite, *[a for t in (run.tasks or protocol.tasks) for a in ("--task", t)],
-            "--root", demos[run.suite], "--base-seed", run.demo_base_seed, "--episodes", protocol.num_demos,
-            "--image-size", protocol.image_size, "--horizon", protocol.horizon, "--workers", cfg.workers,
-            "--profile", cfg.profile, *run.demo_overrides))
-
-    def bc(run: SuiteRun, name: str, encoder: str, folder: Path, overrides: Sequence[str], tasks: Sequence[str],
-           seeds: Sequence[int]) -> None:
-        runner.stp("bc", "--encoder", encoder, "--name", name, "--demos", demos[run.suite], "--suite", run.suite,
-                   "--profile", cfg.profile, "--out", folder, "--workers", cfg.workers, "--no-progress",
-                   *_set([*protocol_overrides(cfg, run), *overrides]),
-                   *[a for t in tasks for a in ("--task", t)], *[a for s in seeds for a in ("--seed", s)])
-
-    random_init = f"random:{cfg.random_arch}:{cfg.image_size}"
-    sizing_path = out / "sizing.json"
-    if cfg.sizing.enabled:
-        def sizing() -> None:
-            results = {}
-            for run in cfg.suites:
-                protocol = suite_protocol(cfg, run)
-                folder = out / "sizing" / run.suite
-                bc(run, cfg.baseline, random_init, folder, [f"episodes={cfg.sizing.episodes}"],
-                   list(run.tasks or protocol.tasks)[: cfg.sizing.tasks], list(run.seeds or protocol.seeds)[:1])
-                results[run.suite] = folder / "results.jsonl"
-            with atomic_write(sizing_path) as tmp:
-                tmp.write_text(json.dumps(size_episodes(cfg, results), indent=2))
-        runner.stage("sizing", sizing)
-    sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
-
-    corpus_data = [a for root in corpus_roots for a in ("--data", root)]
-    budget = {objective: [f"batch_size={same_images(cfg, objective)}", f"data.image_size={cfg.image_size}"]  # the pixels BC sees
-              for objective in ("mae", "stp")}
-    checkpoints: dict[str, Path] = {}
-    for objective in ("mae", "stp"):
-        run_dir = out / "pretrain" / objective
-        runner.stage(f"pretrain-{objective}", lambda objective=objective, run_dir=run_dir: runner.stp(
-            "pretrain", "--config", cfg.pretrain[objective], "--run-dir", run_dir, "--resume", *corpus_data,
-            *cfg.pretrain_overrides, *budget[objective]))
-        checkpoints[objective] = latest(run_dir)
-
-    post: dict[tuple[str, str], Path] = {}
-    for run in cfg.suites:
-        for objective in ("mae", "stp"):
-            run_dir = out / "post_pretrain" / run.suite / objective
-            data = [a for task in run.tasks or suite_protocol(cfg, run).tasks for a in ("--data", demo_root(demos[run.suite], task))]
-            runner.stage(f"post-pretrain-{run.suite}-{objective}", lambda objective=objective, run_dir=run_dir, data=data, run=run:
-                         runner.stp("post-pretrain", "--init", checkpoints[objective], "--config", cfg.post_pretrain[objective],
-                                    "--run-dir", run_dir, "--resume", *data, *cfg.pretrain_overrides,
-                                    *cfg.post_pretrain_overrides, *run.post_pretrain_overrides, *budget[objective]))
-            post[run.suite, objective] = latest(run_dir)
-
-    maskvit = None
-    if cfg.maskvit:
-        maskvit_dir = out / MASKVIT
-        command = cfg.maskvit_config.split("/")[0]  # `stp maskvit` (configs/maskvit/), reached by command name only
-        def maskvit_stages() -> None:
-            for step in ("videos", "tokenizer", "train"):
-                runner.stp(command, step, "--config", cfg.maskvit_config, f"run_dir={maskvit_dir}", *cfg.maskvit_overrides)
-        runner.stage(MASKVIT, maskvit_stages)
-        maskvit = next(maskvit_dir.glob("*.safetensors"))  # the trained model + tokenizer (`stp maskvit train`)
-
-    results = []
-    for run in cfg.suites:
-        protocol = suite_protocol(cfg, run)
-        episodes = [f"episodes={sized[run.suite]['episodes']}"] if run.suite in sized else []
-        encoders = [(cfg.baseline, random_init), ("mae", checkpoints["mae"]), ("stp", checkpoints["stp"]),
-                    ("mae-post", post[run.suite, "mae"]), ("stp-post", post[run.suite, "stp"])]
-        if maskvit is not None:
-            encoders.append((MASKVIT, maskvit))
-        for name, encoder in encoders:
-            folder = out / "bc" / run.suite / name
-            results.append(folder / "results.jsonl")
-            runner.stage(f"bc-{run.suite}-{name}", lambda run=run, name=name, encoder=encoder, folder=folder, protocol=protocol:
-                         bc(run, name, str(encoder), folder, episodes, run.tasks or protocol.tasks, run.seeds or protocol.seeds))
-
-    def report() -> None:
-        runner.stp("report", *results, "--out", out / "report", "--baseline", cfg.baseline)
-        # STP - MAE on the same episodes: the frozen pair over all suites; the post-pre-trained pair per suite (each
-        # suite has its own post-pre-trained checkpoints, which the report keys by identity, not by name).
-        pair = [r for r in results if r.parent.name in ("mae", "stp")]
-        runner.stp("report", *pair, "--out", out / "report_stp_vs_mae", "--baseline", "mae")
-        for run in cfg.suites:
-            pair = [r for r in results if r.parent.name in ("mae-post", "stp-post") and r.parent.parent.name == run.suite]
-            runner.stp("report", *pair, "--out", out / "report_stp-post_vs_mae-post" / run.suite, "--baseline", "mae-post")
-    runner.stage("report", report)
-
-    for run in cfg.suites:
-        protocol = suite_protocol(cfg, run)
-        task = (run.tasks or protocol.tasks)[0]
-        labels = [cfg.baseline, "mae", "stp", "mae-post", "stp-post"]
-        specs = [random_init, checkpoints["mae"], checkpoints["stp"], post[run.suite, "mae"], post[run.suite, "stp"]]
-        runner.stage(f"attention-{run.suite}", lambda run=run, task=task, labels=labels, specs=specs, protocol=protocol: runner.stp(
-            "attention", *[a for s in specs for a in ("--encoder", s)], "--labels", *labels,
-            "--dataset", demo_root(demos[run.suite], task), "--camera", f"observation.images.{protocol.cameras[0]}", "--frames", *run.attention_frames,
-            "--encoder-image-size", cfg.image_size, "--out", out / "attention" / run.suite))
-
-    page = Path(cfg.results_page) if cfg.results_page else out / "results.md"
-    runner.stage("results-page", lambda: write_page(cfg, page, time.perf_counter() - total))
+    chain = Chain(cfg, Runner(cfg))
+    chain.corpus()
+    chain.demos()
+    chain.sizing()
+    chain.pretrain()
+    chain.post_pretrain()
+    chain.maskvit_trunk()
+    chain.bc()
+    chain.report()
+    chain.attention()
+    page = Path(cfg.results_page) if cfg.results_page else chain.out / "results.md"
+    chain.runner.stage("results-page", lambda: write_page(cfg, page, time.perf_counter() - total))
     print(f"\nresults page: {page}")
     return page
+
+
+class Chain:
+    """The benchmark's stages; each method runs one group of them and keeps what later ones need."""
+
+    def __init__(self, cfg: BenchmarkConfig, runner: Runner):
+        self.cfg, self.runner, self.out = cfg, runner, runner.out
+        self.random_init = f"random:{cfg.random_arch}:{cfg.image_size}"
+        self.corpus_roots: list[Path] = []
+        self.demo_roots: dict[str, Path] = {}
+        self.sized: dict[str, Any] = {}
+        self.checkpoints: dict[str, Path] = {}
+        self.post: dict[tuple[str, str], Path] = {}
+        self.maskvit: Path | None = None
+        self.results: list[Path] = []
+
+    def corpus(self) -> None:
+        cfg, runner = self.cfg, self.runner
+        for part in cfg.corpus:
+            for task in part.tasks:  # one dataset per task: DMControl domains differ in action and state sizes
+                root = corpus_root(cfg, part, task)
+                self.corpus_roots.append(root)
+                runner.stage(f"corpus-{part.suite}-{task}", lambda part=part, task=task, root=root: runner.stp(
+                    "demos", "--suite", f"{part.suite}-corpus", "--task", task, "--root", root, "--episodes", part.episodes,
+                    "--base-seed", part.base_seed, "--horizon", part.horizon, "--image-size", cfg.image_size, "--keep-failed",
+                    "--workers", cfg.workers, "--profile", cfg.profile, "one_dataset=true", f"action_noise={part.action_noise}",
+                    f"stop_after_success={'null' if part.stop_after_success is None else part.stop_after_success}"))
+
+        def write_composition() -> None:
+            with atomic_write(self.out / "corpus" / "composition.json") as tmp:
+                tmp.write_text(json.dumps(composition(cfg), indent=2))
+        runner.stage("corpus-composition", write_composition)
+
+    def demos(self) -> None:
+        cfg, runner = self.cfg, self.runner
+        for run in cfg.suites:
+            protocol = suite_protocol(cfg, run)
+            root = self.demo_roots[run.suite] = self.out / "demos" / run.suite
+            runner.stage(f"demos-{run.suite}", lambda run=run, protocol=protocol, root=root: runner.stp(
+                "demos", "--suite", run.suite, *[a for t in (run.tasks or protocol.tasks) for a in ("--task", t)],
+                "--root", root, "--base-seed", run.demo_base_seed, "--episodes", protocol.num_demos,
+                "--image-size", protocol.image_size, "--horizon", protocol.horizon, "--workers", cfg.workers,
+                "--profile", cfg.profile, *run.demo_overrides))
+
+    def run_bc(self, run: SuiteRun, name: str, encoder: str, folder: Path, overrides: Sequence[str], tasks: Sequence[str],
+               seeds: Sequence[int]) -> None:
+        """`stp bc` of one encoder on a suite's demos at the benchmark's image size."""
+        cfg = self.cfg
+        self.runner.stp("bc", "--encoder", encoder, "--name", name, "--demos", self.demo_roots[run.suite], "--suite", run.suite,
+                        "--profile", cfg.profile, "--out", folder, "--workers", cfg.workers, "--no-progress",
+                        *_set([*protocol_overrides(cfg, run), *overrides]),
+                        *[a for t in tasks for a in ("--task", t)], *[a for s in seeds for a in ("--seed", s)])
+
+    def sizing(self) -> None:
+        cfg, sizing_path = self.cfg, self.out / "sizing.json"
+        if cfg.sizing.enabled:
+            def sizing() -> None:
+                results = {}
+                for run in cfg.suites:
+                    protocol = suite_protocol(cfg, run)
+                    folder = self.out / "sizing" / run.suite
+                    self.run_bc(run, cfg.baseline, self.random_init, folder, [f"episodes={cfg.sizing.episodes}"],
+                                list(run.tasks or protocol.tasks)[: cfg.sizing.tasks], list(run.seeds or protocol.seeds)[:1])
+                    results[run.suite] = folder / "results.jsonl"
+                with atomic_write(sizing_path) as tmp:
+                    tmp.write_text(json.dumps(size_episodes(cfg, results), indent=2))
+            self.runner.stage("sizing", sizing)
+        self.sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
+
+    def budget(self, objective: str) -> list[str]:
+        """The same images per step for both objectives, at the pixels BC sees."""
+        return [f"batch_size={same_images(self.cfg, objective)}", f"data.image_size={self.cfg.image_size}"]
+
+    def pretrain(self) -> None:
+        cfg, runner = self.cfg, self.runner
+        corpus_data = [a for root in self.corpus_roots for a in ("--data", root)]
+        for objective in ("mae", "stp"):
+            run_dir = self.out / "pretrain" / objective
+            runner.stage(f"pretrain-{objective}", lambda objective=objective, run_dir=run_dir: runner.stp(
+                "pretrain", "--config", cfg.pretrain[objective], "--run-dir", run_dir, "--resume", *corpus_data,
+                *cfg.pretrain_overrides, *self.budget(objective)))
+            self.checkpoints[objective] = latest(run_dir)
+
+    def post_pretrain(self) -> None:
+        cfg, runner = self.cfg, self.runner
+        for run in cfg.suites:
+            for objective in ("mae", "stp"):
+                run_dir = self.out / "post_pretrain" / run.suite / objective
+                data = [a for task in run.tasks or suite_protocol(cfg, run).tasks
+                        for a in ("--data", demo_root(self.demo_roots[run.suite], task))]
+                runner.stage(f"post-pretrain-{run.suite}-{objective}", lambda objective=objective, run_dir=run_dir, data=data, run=run:
+                             runner.stp("post-pretrain", "--init", self.checkpoints[objective], "--config", cfg.post_pretrain[objective],
+                                        "--run-dir", run_dir, "--resume", *data, *cfg.pretrain_overrides,
+                                        *cfg.post_pretrain_overrides, *run.post_pretrain_overrides, *self.budget(objective)))
+                self.post[run.suite, objective] = latest(run_dir)
+
+    def maskvit_trunk(self) -> None:
+        cfg = self.cfg
+        if not cfg.maskvit:
+            return
+        maskvit_dir = self.out / MASKVIT
+        command = cfg.maskvit_config.split("/")[0]  # `stp maskvit` (configs/maskvit/), reached by command name only
+
+        def maskvit_stages() -> None:
+            for step in ("videos", "tokenizer", "train"):
+                self.runner.stp(command, step, "--config", cfg.maskvit_config, f"run_dir={maskvit_dir}", *cfg.maskvit_overrides)
+        self.runner.stage(MASKVIT, maskvit_stages)
+        self.maskvit = next(maskvit_dir.glob("*.safetensors"))  # the trained model + tokenizer (`stp maskvit train`)
+
+    def encoders(self, suite: str) -> list[tuple[str, Any]]:
+        """(name, encoder spec) of every encoder BC evaluates on a suite, the baseline first."""
+        encoders = [(self.cfg.baseline, self.random_init), ("mae", self.checkpoints["mae"]), ("stp", self.checkpoints["stp"]),
+                    ("mae-post", self.post[suite, "mae"]), ("stp-post", self.post[suite, "stp"])]
+        return encoders + ([(MASKVIT, self.maskvit)] if self.maskvit is not None else [])
+
+    def bc(self) -> None:
+        cfg = self.cfg
+        for run in cfg.suites:
+            protocol = suite_protocol(cfg, run)
+            episodes = [f"episodes={self.sized[run.suite]['episodes']}"] if run.suite in self.sized else []
+            for name, encoder in self.encoders(run.suite):
+                folder = self.out / "bc" / run.suite / name
+                self.results.append(folder / "results.jsonl")
+                self.runner.stage(f"bc-{run.suite}-{name}", lambda run=run, name=name, encoder=encoder, folder=folder, protocol=protocol:
+                                  self.run_bc(run, name, str(encoder), folder, episodes, run.tasks or protocol.tasks,
+                                              run.seeds or protocol.seeds))
+
+    def report(self) -> None:
+        cfg, runner, results, out = self.cfg, self.runner, self.results, self.out
+
+        def report() -> None:
+            runner.stp("report", *results, "--out", out / "report", "--baseline", cfg.baseline)
+            # STP - MAE on the same episodes: the frozen pair over all suites; the post-pre-trained pair per suite (each
+            # suite has its own post-pre-trained checkpoints, which the report keys by identity, not by name).
+            pair = [r for r in results if r.parent.name in ("mae", "stp")]
+            runner.stp("report", *pair, "--out", out / "report_stp_vs_mae", "--baseline", "mae")
+            for run in cfg.suites:
+                pair = [r for r in results if r.parent.name in ("mae-post", "stp-post") and r.parent.parent.name == run.suite]
+                runner.stp("report", *pair, "--out", out / "report_stp-post_vs_mae-post" / run.suite, "--baseline", "mae-post")
+        runner.stage("report", report)
+
+    def attention(self) -> None:
+        cfg = self.cfg
+        for run in cfg.suites:
+            protocol = suite_protocol(cfg, run)
+            task = (run.tasks or protocol.tasks)[0]
+            labels = [name for name, _ in self.encoders(run.suite) if name != MASKVIT]
+            specs = [spec for name, spec in self.encoders(run.suite) if name != MASKVIT]
+            self.runner.stage(f"attention-{run.suite}", lambda run=run, task=task, labels=labels, specs=specs, protocol=protocol:
+                              self.runner.stp(
+                "attention", *[a for s in specs for a in ("--encoder", s)], "--labels", *labels,
+                "--dataset", demo_root(self.demo_roots[run.suite], task), "--camera", f"observation.images.{protocol.cameras[0]}",
+                "--frames", *run.attention_frames, "--encoder-image-size", cfg.image_size, "--out", self.out / "attention" / run.suite))

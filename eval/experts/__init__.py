@@ -1,1 +1,2 @@
-"""Scripted and planning experts that produce demonstrations."""
+"""Tools that measure and build the suites' experts (`stp experts`, the DMControl distillation); the experts
+themselves live below their suites, in eval/suites/experts/."""

@@ -12,102 +12,16 @@ import argparse
 import json
 import logging
 from dataclasses import dataclass
-from typing import Any, ClassVar, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
-import eval  # noqa: F401  (headless rendering)
 from eval.collect import CollectionSpec, run_episodes
 from eval.suites.base import RenderConfig, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args
 from stp.io import atomic_write
 
 log = logging.getLogger("stp.experts")
-
-
-def evaluate_experts(
-    suite_name: str,
-    tasks: Sequence[str] | None = None,
-    episodes: int = 50,
-    base_seed: int = 0,
-    horizon: int | None = None,
-    profile: str = "cpu",
-    cameras: Sequence[str] = (),
-    image_size: int = 112,
-    render: RenderConfig = RenderConfig(),
-    action_noise: float = 0.0,
-    workers: int = 1,
-    progress: bool = True,
-) -> list[dict[str, Any]]:
-    """One record per task: seeds base_seed .. base_seed + episodes - 1, the protocol's horizon and metric.
-
-    Episodes run in the demo collection's worker pool (eval.collect.run_episodes, the one episode loop)."""
-    from stp.progress import bar as progress_bar
-
-    suite = get_suite(suite_name)
-    suite.check_tasks(tasks or ())
-    protocol = suite.protocol(profile)
-    tasks = list(suite.evaluation_tasks if tasks is None else tasks)
-    horizon = protocol.horizon if horizon is None else int(horizon)
-    spec = CollectionSpec(suite_name, tuple(cameras), int(image_size), render.resolve(suite_name), render.version(suite_name),
-                          float(action_noise), horizon, None)
-    jobs = iter([(task, seed) for task in tasks for seed in range(base_seed, base_seed + episodes)])
-    results: dict[tuple[str, int], dict[str, Any]] = {}
-    bar = progress_bar(total=len(tasks) * episodes, desc=f"experts {suite_name}", progress=progress, leave=False)
-
-    def report(info: dict[str, Any]) -> None:
-        results[info["task"], info["seed"]] = info
-        bar.update(1)
-
-    run_episodes(spec, lambda: next(jobs, None), report, workers)
-    bar.close()
-    records = []
-    for task in tasks:
-        infos = [results[task, seed] for seed in range(base_seed, base_seed + episodes)]
-        seconds = [i["seconds"] for i in infos]
-        returns = np.array([i["return"] for i in infos])
-        firsts = [i["first_success"] for i in infos if i["first_success"] is not None]
-        record = {
-            "suite": suite_name,
-            "task": task,
-            "metric": protocol.metric,
-            "episodes": episodes,
-            "seeds": [base_seed, base_seed + episodes - 1],
-            "horizon": horizon,
-            "action_noise": action_noise,
-            "cameras": list(cameras),
-            "success_rate": float(np.mean([i["success"] for i in infos])),  # at the last step
-            "ever_success_rate": float(np.mean([i["ever_success"] for i in infos])),
-            "first_success_mean": float(np.mean(firsts)) if firsts else None,
-            "first_success_max": int(max(firsts)) if firsts else None,
-            "return_mean": float(returns.mean()),
-            "return_std": float(returns.std()),
-            "score_mean": protocol.normalised_score(task, float(returns.mean())),  # the protocol's score (return / 10)
-            "seconds_per_episode": float(np.mean(seconds)),
-        }
-        log.info("%s", json.dumps(record))
-        records.append(record)
-    return records
-
-
-def markdown_table(records: list[dict[str, Any]]) -> str:
-    """Success suites: success at the last step and first-success step; score suites: return mean/std."""
-    if not records:
-        return ""
-    if records[0]["metric"] == "success":
-        lines = ["| task | success (last step) | ever succeeded | first success: mean / max step | s / episode |",
-                 "|---|---|---|---|---|"]
-        for r in records:
-            first = "-" if r["first_success_mean"] is None else f"{r['first_success_mean']:.0f} / {r['first_success_max']}"
-            lines.append(f"| {r['task']} | {r['success_rate']:.2f} | {r['ever_success_rate']:.2f} | {first} | {r['seconds_per_episode']:.3f} |")
-    else:
-        lines = ["| task | return mean | return std | score (the suite's, of the mean return) | s / episode |", "|---|---|---|---|---|"]
-        for r in records:
-            lines.append(f"| {r['task']} | {r['return_mean']:.1f} | {r['return_std']:.1f} | {r['score_mean']:.1f} | {r['seconds_per_episode']:.3f} |")
-    r = records[0]
-    lines.append(f"\n{r['suite']}: {r['episodes']} episodes per task (seeds {r['seeds'][0]}-{r['seeds'][1]}), "
-                 f"horizon {r['horizon']}, action noise {r['action_noise']}, cameras {r['cameras'] or 'none'}")
-    return "\n".join(lines)
 
 
 @dataclass
@@ -136,6 +50,81 @@ class ExpertsConfig:
                 raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
 
 
+def evaluate_experts(cfg: ExpertsConfig) -> list[dict[str, Any]]:
+    """One record per task: seeds base_seed .. base_seed + episodes - 1, the protocol's horizon and metric.
+
+    Episodes run in the demo collection's worker pool (eval.collect.run_episodes, the one episode loop)."""
+    from stp.progress import bar as progress_bar
+
+    suite = get_suite(cfg.suite)
+    suite.check_tasks(cfg.tasks)
+    protocol = suite.protocol(cfg.profile)
+    tasks = list(cfg.tasks or suite.evaluation_tasks)
+    horizon = protocol.horizon if cfg.horizon is None else int(cfg.horizon)
+    render = RenderConfig(shadows=cfg.shadows)
+    spec = CollectionSpec(cfg.suite, tuple(cfg.cameras), int(cfg.image_size), render.resolve(cfg.suite),
+                          render.version(cfg.suite), float(cfg.action_noise), horizon, None)
+    seeds = range(cfg.base_seed, cfg.base_seed + cfg.episodes)
+    jobs = iter([(task, seed) for task in tasks for seed in seeds])
+    results: dict[tuple[str, int], dict[str, Any]] = {}
+    bar = progress_bar(total=len(tasks) * cfg.episodes, desc=f"experts {cfg.suite}", progress=cfg.progress, leave=False)
+
+    def report(info: dict[str, Any]) -> None:
+        results[info["task"], info["seed"]] = info
+        bar.update(1)
+
+    run_episodes(spec, lambda: next(jobs, None), report, cfg.workers)
+    bar.close()
+    records = [task_record(cfg, protocol, task, horizon, [results[task, seed] for seed in seeds]) for task in tasks]
+    for record in records:
+        log.info("%s", json.dumps(record))
+    return records
+
+
+def task_record(cfg: ExpertsConfig, protocol: Any, task: str, horizon: int, infos: list[dict[str, Any]]) -> dict[str, Any]:
+    """One task's record from its episodes' infos (eval.episode.rollout_expert), in seed order."""
+    returns = np.array([i["return"] for i in infos])
+    firsts = [i["first_success"] for i in infos if i["first_success"] is not None]
+    return {
+        "suite": cfg.suite,
+        "task": task,
+        "metric": protocol.metric,
+        "episodes": cfg.episodes,
+        "seeds": [cfg.base_seed, cfg.base_seed + cfg.episodes - 1],
+        "horizon": horizon,
+        "action_noise": cfg.action_noise,
+        "cameras": list(cfg.cameras),
+        "success_rate": float(np.mean([i["success"] for i in infos])),  # at the last step
+        "ever_success_rate": float(np.mean([i["ever_success"] for i in infos])),
+        "first_success_mean": float(np.mean(firsts)) if firsts else None,
+        "first_success_max": int(max(firsts)) if firsts else None,
+        "return_mean": float(returns.mean()),
+        "return_std": float(returns.std()),
+        "score_mean": protocol.normalised_score(task, float(returns.mean())),  # the protocol's score (return / 10)
+        "seconds_per_episode": float(np.mean([i["seconds"] for i in infos])),
+    }
+
+
+def markdown_table(records: list[dict[str, Any]]) -> str:
+    """Success suites: success at the last step and first-success step; score suites: return mean/std."""
+    if not records:
+        return ""
+    if records[0]["metric"] == "success":
+        lines = ["| task | success (last step) | ever succeeded | first success: mean / max step | s / episode |",
+                 "|---|---|---|---|---|"]
+        for r in records:
+            first = "-" if r["first_success_mean"] is None else f"{r['first_success_mean']:.0f} / {r['first_success_max']}"
+            lines.append(f"| {r['task']} | {r['success_rate']:.2f} | {r['ever_success_rate']:.2f} | {first} | {r['seconds_per_episode']:.3f} |")
+    else:
+        lines = ["| task | return mean | return std | score (the suite's, of the mean return) | s / episode |", "|---|---|---|---|---|"]
+        for r in records:
+            lines.append(f"| {r['task']} | {r['return_mean']:.1f} | {r['return_std']:.1f} | {r['score_mean']:.1f} | {r['seconds_per_episode']:.3f} |")
+    r = records[0]
+    lines.append(f"\n{r['suite']}: {r['episodes']} episodes per task (seeds {r['seeds'][0]}-{r['seeds'][1]}), "
+                 f"horizon {r['horizon']}, action noise {r['action_noise']}, cameras {r['cameras'] or 'none'}")
+    return "\n".join(lines)
+
+
 SHORTCUTS = (
     Shortcut("--suite", "suite", "suite name"),
     Shortcut("--task", "tasks", "task (default: the suite's evaluation tasks)", "append"),
@@ -150,6 +139,9 @@ SHORTCUTS = (
 )
 
 
+STP_COMMANDS = {"experts": "register"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     """Measure the experts of a suite (success / return, time)."""
     add_config_arguments(parser, "experts/evaluate", SHORTCUTS, "horizon=500 action_noise=0.1 shadows=true", cls=ExpertsConfig)
@@ -159,11 +151,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 def _main(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     cfg = config_from_args(ExpertsConfig, args)
-    records = evaluate_experts(
-        cfg.suite, list(cfg.tasks) or None, episodes=cfg.episodes, base_seed=cfg.base_seed, horizon=cfg.horizon,
-        profile=cfg.profile, cameras=cfg.cameras, image_size=cfg.image_size, render=RenderConfig(shadows=cfg.shadows),
-        action_noise=cfg.action_noise, workers=cfg.workers, progress=cfg.progress,
-    )
+    records = evaluate_experts(cfg)
     print(markdown_table(records))
     if cfg.json:
         with atomic_write(cfg.json) as tmp:

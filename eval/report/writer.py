@@ -106,6 +106,9 @@ def videos_markdown(paths: Sequence[str | Path], out: str | Path | None = None) 
     return "\n## Rollout videos\n\n" + "\n".join(lines) + "\n" if lines else ""
 
 
+STP_COMMANDS = {"report": "register"}  # the `stp` subcommands of this module (stp/registry.py)
+
+
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("results", nargs="+", help="results JSONL files (or run folders holding results.jsonl)")
     parser.add_argument("--out", default=None, help="folder for report.md and the plots (best.png, last.png, profile.png, paired_*.png)")

@@ -374,7 +374,7 @@ def _suite_modules() -> list[str]:
 
     import eval.suites
 
-    return [f"eval.suites.{m.name}" for m in pkgutil.iter_modules(eval.suites.__path__) if m.name != "base"]
+    return [f"eval.suites.{m.name}" for m in pkgutil.iter_modules(eval.suites.__path__) if m.name != "base" and not m.ispkg]
 
 
 # name -> Suite class. A suite is one file in eval/suites/ whose class carries `@register_suite(name)`,
@@ -384,5 +384,9 @@ register_suite = SUITES.register
 
 
 def get_suite(name: str) -> Suite:
-    """An instance of the suite called `name` (its simulator is imported lazily)."""
+    """An instance of the suite called `name` (its simulator is imported lazily, after `setup_environment`:
+    MUJOCO_GL must be set before mujoco loads)."""
+    from stp.env import setup_environment
+
+    setup_environment()
     return SUITES.get(name)()

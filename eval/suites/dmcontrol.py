@@ -17,7 +17,7 @@ camera 0, no proprio, history 3, metric = episode return / 10 (max 100).
   experts the reference demos came from), so success at the last step, which the generic demo
   collection keeps, drops expert episodes below that return (and counts them).
 - Replay: `replay_episode` re-simulates an episode from its seed and actions;
-  `python -m eval.suites.dmcontrol --replay-from DATASET --root NEW --image-size 224` re-renders a
+  `stp demos --replay-from DATASET --root NEW --image-size 224` (eval/demos.py: rerender_dataset) re-renders a
   whole demo dataset through eval/collect.py (same episodes, no re-planning).
 - Rendering: `mujoco.Renderer` on the physics' own model/data, camera 0 (or a named camera) at the
   requested square size, with RenderConfig's shadow/reflection flags applied; closed explicitly.
@@ -47,7 +47,7 @@ def _domain_task(task: str) -> tuple[str, str]:
     """The suite's tasks, or any other dm_control `domain-task` (e.g. `ball_in_cup-catch`, the corpus' domains)."""
     from dm_control import suite
 
-    from eval.experts.dmcontrol_costs import DOMAIN_TASKS
+    from eval.suites.experts.dmcontrol_costs import DOMAIN_TASKS
 
     if task in DOMAIN_TASKS:
         return DOMAIN_TASKS[task]
@@ -213,16 +213,16 @@ class DMControlSuite(Suite):
                     expert: str = "planner") -> Expert:
         """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml
         (`expert="planner"`), or the planner distilled into a deterministic state MLP (`expert="mlp"`,
-        eval/experts/distill.py, weights in eval/experts/distilled/{task}); with `replay_from` (a demo
+        eval/experts/distill.py, weights in eval/suites/experts/distilled/{task}); with `replay_from` (a demo
         dataset, `rerender_dataset`), one that plays that dataset's actions."""
-        from eval.experts.planner import PlanningExpert
+        from eval.suites.experts.planner import PlanningExpert
 
         if not isinstance(env, DMControlEnv):
             raise TypeError(f"the dmcontrol expert needs a DMControlEnv, got {type(env).__name__}")
         if expert not in ("planner", "mlp"):
             raise ValueError(f"dmcontrol expert must be 'planner' or 'mlp', got {expert!r}")
         if expert == "mlp" and not replay_from:
-            from eval.experts.distill import MLPExpert, distilled_folder, load_mlp
+            from eval.suites.experts.mlp import MLPExpert, distilled_folder, load_mlp
 
             return MLPExpert(load_mlp(distilled_folder(env.task)), action_noise=action_noise)
         planner = PlanningExpert(env, action_noise=action_noise)
@@ -279,72 +279,3 @@ class ReplayExpert(Expert):
             raise IndexError(f"{self.env.task}: the recorded episode has {len(self.actions)} actions; the replay asked for more")
         self.t += 1
         return self.actions[self.t - 1]
-
-
-def rerender_dataset(
-    source: str | Path,
-    root: str | Path,
-    image_size: int | None = None,
-    cameras: tuple[str, ...] | None = None,
-    render: RenderConfig | None = None,
-    workers: int = 1,
-    overwrite: bool = False,
-) -> dict[str, Any]:
-    """Write the demos of dataset `source` again at `root` with another image size / camera / render
-    settings, by replaying its recorded actions from its episode seeds through eval/collect.py."""
-    import json
-    import os
-
-    from eval.collect import collect_demos
-
-    source = Path(source).expanduser().resolve()
-    meta = source / "meta" / "stp_demos.json"
-    if not meta.is_file():
-        raise FileNotFoundError(f"{source}: {meta} is missing (not a dataset written by `stp demos`)")
-    summary = json.loads(meta.read_text())
-    if summary["suite"] != "dmcontrol":
-        raise ValueError(f"{source}: a {summary['suite']!r} dataset, expected a dmcontrol one")
-    spec = summary["spec"]
-    tasks = list(summary["tasks"])
-    episodes = recorded_actions(source)
-    seeds = [seed for _, seed in episodes]
-    num_episodes = max(info["kept"] for info in summary["tasks"].values())
-    base_seed = min(seeds)
-    keep_failed = any(info["kept"] > round(info["expert_success_rate"] * info["attempted"]) for info in summary["tasks"].values())
-    return collect_demos(
-        "dmcontrol", tasks, root, num_episodes=num_episodes, base_seed=base_seed,
-        cameras=tuple(spec["cameras"]) if cameras is None else tuple(cameras),
-        image_size=int(spec["image_size"]) if image_size is None else int(image_size),
-        render=(RenderConfig(**spec["render"]) if "render" in spec else RenderConfig(spec["shadows"], spec["reflections"]))
-        if render is None else render,
-        action_noise=float(spec["action_noise"]), horizon=int(spec["horizon"]),
-        stop_after_success=spec["stop_after_success"], workers=workers, keep_failed=keep_failed,
-        max_attempts=max(seeds) - base_seed + 1, overwrite=overwrite,
-        expert_options={"replay_from": str(Path(source).resolve())},
-    )
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import json
-    import logging
-
-    parser = argparse.ArgumentParser(description="Re-render a dmcontrol demo dataset by replaying its recorded actions.")
-    parser.add_argument("--replay-from", type=Path, required=True, help="a dataset written by `stp demos --suite dmcontrol`")
-    parser.add_argument("--root", type=Path, required=True, help="the new dataset's folder")
-    parser.add_argument("--image-size", type=int, default=None, help="default: the source's")
-    parser.add_argument("--camera", action="append", default=None, help="camera (repeatable; default: the source's)")
-    parser.add_argument("--shadows", action="store_true")
-    parser.add_argument("--reflections", action="store_true")
-    parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--overwrite", action="store_true")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    render = RenderConfig(args.shadows, args.reflections) if args.shadows or args.reflections else None
-    summary = rerender_dataset(args.replay_from, args.root, args.image_size, args.camera, render, args.workers, args.overwrite)
-    print(json.dumps({"root": summary["root"], "episodes": summary["episodes"], "frames": summary["frames"]}))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -241,7 +241,7 @@ class KitchenSuite(Suite):
         return KitchenTaskEnv(task, CAMERAS if cameras is None else tuple(cameras), image_size, render)
 
     def make_expert(self, env: TaskEnv, action_noise: float = 0.0) -> Expert:
-        from eval.experts.kitchen import KitchenExpert
+        from eval.suites.experts.kitchen import KitchenExpert
 
         if not isinstance(env, KitchenTaskEnv):
             raise TypeError(f"the kitchen expert needs a KitchenTaskEnv, got {type(env).__name__}")

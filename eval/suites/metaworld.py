@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 
-import eval  # noqa: F401  (sets MUJOCO_GL before mujoco is imported)
 from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer, register_suite
 from stp.errors import ConfigError
 

@@ -4,8 +4,8 @@
 are `{task}:{motion}`:
 
 - `expert`: the suite's expert with the collection's Gaussian action noise (MetaWorld's scripted
-  policies, the DMControl sampling planner of eval/experts/planner.py where a vectorised reward
-  exists (eval/experts/dmcontrol_costs.py), the kitchen IK waypoint experts);
+  policies, the DMControl sampling planner of eval/suites/experts/planner.py where a vectorised reward
+  exists (eval/suites/experts/dmcontrol_costs.py), the kitchen IK waypoint experts);
 - `random`: smooth random actions, an AR(1) process in the action box seeded by the episode seed
   (every task, including DMControl domains the suite does not evaluate: cartpole, pendulum, ...).
 
@@ -159,7 +159,7 @@ class DMControlCorpus(CorpusSuite):
         return self.base_suite().available_tasks() + DMCONTROL_DOMAIN_TASKS
 
     def has_expert(self, task: str) -> bool:
-        from eval.experts.dmcontrol_costs import DOMAIN_TASKS
+        from eval.suites.experts.dmcontrol_costs import DOMAIN_TASKS
 
         return task in DOMAIN_TASKS
 

@@ -60,6 +60,25 @@ def released_pair(n: int, interval: int, alpha: float, rng: np.random.Generator)
     return sorted((start, end))
 
 
+def _checked(sources: Sequence[FrameSource], num_frames: int, sampling: str, frame_interval: int,
+             interval_range: tuple[int, int] | None) -> tuple[int, int] | None:
+    """ClipDataset's arguments checked (a DataError naming the bad one); the interval range as ints, or None."""
+    if not sources:
+        raise DataError("ClipDataset: no sources given")
+    if num_frames < 1:
+        raise DataError(f"ClipDataset: num_frames must be >= 1, got {num_frames}")
+    if sampling not in ("released", "fixed"):
+        raise DataError(f"ClipDataset: sampling must be 'released' or 'fixed', got {sampling!r}")
+    if interval_range is not None:
+        low, high = int(interval_range[0]), int(interval_range[1])
+        if not 1 <= low <= high:
+            raise DataError(f"ClipDataset: interval_range must be (low, high) with 1 <= low <= high, got {interval_range}")
+        return (low, high)
+    if frame_interval < 1:
+        raise DataError(f"ClipDataset: frame_interval must be >= 1, got {frame_interval}")
+    return None
+
+
 class ClipDataset(torch.utils.data.Dataset):
     def __init__(
         self,
@@ -84,21 +103,7 @@ class ClipDataset(torch.utils.data.Dataset):
         max_unreadable_fraction: float = 0.1,
         max_retries: int = 10,
     ):
-        if not sources:
-            raise DataError("ClipDataset: no sources given")
-        if num_frames < 1:
-            raise DataError(f"ClipDataset: num_frames must be >= 1, got {num_frames}")
-        if sampling not in ("released", "fixed"):
-            raise DataError(f"ClipDataset: sampling must be 'released' or 'fixed', got {sampling!r}")
-        if interval_range is not None:
-            low, high = int(interval_range[0]), int(interval_range[1])
-            if not 1 <= low <= high:
-                raise DataError(f"ClipDataset: interval_range must be (low, high) with 1 <= low <= high, got {interval_range}")
-            self.interval_range: tuple[int, int] | None = (low, high)
-        else:
-            if frame_interval < 1:
-                raise DataError(f"ClipDataset: frame_interval must be >= 1, got {frame_interval}")
-            self.interval_range = None
+        self.interval_range = _checked(sources, num_frames, sampling, frame_interval, interval_range)
         self.sources = list(sources)
         self.num_frames = num_frames
         self.frame_interval = frame_interval
@@ -122,7 +127,12 @@ class ClipDataset(torch.utils.data.Dataset):
             if lacking:
                 raise DataError(f"ClipDataset: with_states=True but these sources have no privileged state: {lacking}")
 
-        # Which clips are long enough; then the unreadable-fraction check, per source.
+        self._index_clips(max_unreadable_fraction)
+
+    def _index_clips(self, max_unreadable_fraction: float) -> None:
+        """The clips long enough for this sampling rule (the unreadable-fraction check per source) and the samples
+        each gives (`frames_per_sample`), as numpy columns (cheap to fork into loader workers)."""
+        frames_per_sample = self.frames_per_sample
         min_length = self.min_clip_length
         self.too_short = 0  # clips skipped for this dataset's sampling rule (the sources' own skips are in source.skipped)
         item_source, item_clip, item_length = [], [], []  # the usable clips, as numpy columns (cheap to fork)

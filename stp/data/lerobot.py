@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import shutil
 from pathlib import Path
 from typing import Any, Iterable
 
+from stp.env import setup_environment
 from stp.errors import DataError
 
 # LeRobot warns at import that torchcodec cannot load without system FFmpeg; we decode with pyav.
@@ -26,7 +26,7 @@ def is_dataset(root: str | Path) -> bool:
 
 def open_dataset(root: str | Path, repo_id: str | None = None):
     """The LeRobot dataset at `root`, read offline; a DataError when `root` is not a finished dataset."""
-    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    setup_environment()
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = Path(root).expanduser()

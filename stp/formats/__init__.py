@@ -5,8 +5,8 @@ A format is one registered `EncoderFormat` (name, `detect(path) -> bool`, `load(
 STP .pth), `mae-pth` (MAE .pth), `timm` (bare timm-layout state dicts) and `random` (a seeded
 random init, `random:ARCH[:IMAGE_SIZE]`), and the foreign encoders of docs/encoders.md: `timm-model`
 (any timm architecture + a weights file), `r3m`, `vc1`, `mvp` and `python` (your own nn.Module,
-stp/formats/module.py); other packages add theirs on the `stp.encoder_formats`
-entry point (maskvit/registration.py: `maskvit`). A spec is a path (the format is detected) or
+stp/formats/module.py); a new built-in format is one file here (found by pkgutil), maskvit registers
+`maskvit` in maskvit/registration.py and other packages add theirs on the `stp.encoder_formats` entry point. A spec is a path (the format is detected) or
 `FORMAT:PATH` (the format is named).
 """
 
@@ -30,11 +30,16 @@ class EncoderFormat:
     catch_all: bool = False  # detected only when no other format claims the file (timm: any state dict)
 
 
-ENCODER_FORMATS = Registry(
-    "encoder format", group="stp.encoder_formats",
-    modules=("stp.formats.project", "stp.formats.stp_pth", "stp.formats.mae_pth", "stp.formats.timm", "stp.formats.random_init",
-             "stp.formats.timm_model", "stp.formats.r3m", "stp.formats.mae_vit", "stp.formats.module"),
-)
+def _format_modules() -> list[str]:
+    """Every public module of this package: each registers its format(s) when imported (one file per format)."""
+    import pkgutil
+
+    import stp.formats
+
+    return [f"stp.formats.{m.name}" for m in pkgutil.iter_modules(stp.formats.__path__) if not m.name.startswith("_")]
+
+
+ENCODER_FORMATS = Registry("encoder format", group="stp.encoder_formats", modules=_format_modules)
 
 
 def register_format(fmt: EncoderFormat) -> EncoderFormat:

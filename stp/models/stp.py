@@ -65,6 +65,16 @@ class SelfCrossBlock(nn.Module):
         return x + self.mlp(self.norm2(x))
 
 
+def _check_decoders(temporal_decoder: str, current_mask_ratio: float, future_mask_ratio: float, spatial_prediction: bool) -> None:
+    """STPViT's decoder settings: a known temporal decoder, mask ratios in range, something to reconstruct."""
+    if temporal_decoder not in ("self_cross", "joint_self"):
+        raise ValueError(f"temporal_decoder must be 'self_cross' or 'joint_self', got {temporal_decoder!r}")
+    if not 0.0 <= current_mask_ratio < 1.0 or not 0.0 < future_mask_ratio < 1.0:
+        raise ValueError(f"mask ratios out of range: current {current_mask_ratio}, future {future_mask_ratio}")
+    if spatial_prediction and current_mask_ratio == 0.0:
+        raise ValueError("spatial_prediction needs current_mask_ratio > 0 (nothing to reconstruct otherwise)")
+
+
 class STPViT(VisionTransformer):
     """ViT encoder + spatial decoder + temporal decoder. `forward(batch)` takes
     `{"frames": (B, 2, 3, H, W)}` (current frame, future frame `interval` later)."""
@@ -93,12 +103,7 @@ class STPViT(VisionTransformer):
         norm_pix_loss: bool = True,
     ):
         super().__init__(img_size, patch_size, in_chans, embed_dim, depth, num_heads, mlp_ratio)
-        if temporal_decoder not in ("self_cross", "joint_self"):
-            raise ValueError(f"temporal_decoder must be 'self_cross' or 'joint_self', got {temporal_decoder!r}")
-        if not 0.0 <= current_mask_ratio < 1.0 or not 0.0 < future_mask_ratio < 1.0:
-            raise ValueError(f"mask ratios out of range: current {current_mask_ratio}, future {future_mask_ratio}")
-        if spatial_prediction and current_mask_ratio == 0.0:
-            raise ValueError("spatial_prediction needs current_mask_ratio > 0 (nothing to reconstruct otherwise)")
+        _check_decoders(temporal_decoder, current_mask_ratio, future_mask_ratio, spatial_prediction)
         self.temporal_decoder = temporal_decoder
         self.current_mask_ratio = current_mask_ratio
         self.future_mask_ratio = future_mask_ratio

@@ -1,5 +1,5 @@
 # DMControl, the STP paper's protocol (Tables 5-7) on the CortexBench `mujoco_vc` set-up:
-# 100 expert demos per task (here from the planning experts of eval/experts/planner.py), camera 0
+# 100 expert demos per task (here from the planning experts of eval/suites/experts/planner.py), camera 0
 # rendered at 256 px (every encoder resizes the whole frame to 224, antialiased bilinear, no crop), RGB only (no proprio),
 # history 3, seeds 100/200/300 x 25 episodes, 1000 steps (no action repeat: one step = one
 # dm_control control step), metric = episode return / 10 (max 100).

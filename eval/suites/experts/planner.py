@@ -6,7 +6,7 @@ evenly over `horizon` control steps and linearly interpolated between them. At e
 K-1 noisy copies of the nominal (Gaussian noise on the knots, clipped to the action bounds) and
 the nominal itself are simulated from the env's current physics state with `mujoco.rollout`
 (C threads, one MjData per thread); each candidate's objective is the sum over the horizon of the
-task's dm_control reward, computed vectorised over all rollout states (eval/experts/dmcontrol_costs.py),
+task's dm_control reward, computed vectorised over all rollout states (eval/suites/experts/dmcontrol_costs.py),
 plus a planning bonus where the reward is sparse, minus optional control and smoothness costs.
 "ps" keeps the best candidate, "mppi" takes the exp-weighted average. The first control of the
 plan is applied to the real env, then the plan is shifted by one step (warm start).
@@ -27,7 +27,7 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from eval.experts.dmcontrol_costs import TaskReward
+from eval.suites.experts.dmcontrol_costs import TaskReward
 from eval.suites.base import Expert, Observation
 
 log = logging.getLogger(__name__)
