@@ -44,6 +44,9 @@ def toy_videos(folder: Path, count: int = 6) -> None:
 
 
 def main() -> None:
+    from stp.env import setup_environment
+
+    setup_environment()  # headless rendering, offline hubs (what the `stp` command does first)
     torch.set_num_threads(1)
     tmp = Path(tempfile.mkdtemp())
     os.environ["STP_CACHE"] = str(tmp / "cache")

@@ -40,7 +40,7 @@ from eval.features import DemoData, history_indices, load_demos, load_frames, po
 from eval.policy import action_error, make_policy
 from eval.records import BCRecord, Episode, load_records, write_record
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
-from eval.suites.base import SUITES, SuiteProtocol, get_suite
+from eval.suites.base import SuiteProtocol, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
 from stp.data.lerobot import open_dataset
 from stp.errors import ConfigError, DataError
@@ -76,9 +76,7 @@ class BCConfig:
 
 
 def load_protocol(config: BCConfig) -> SuiteProtocol:
-    if not config.protocol_file:
-        SUITES.get(config.suite)  # an unknown suite: the error lists the known ones (and the closest name)
-    source = config.protocol_file or f"suites/{config.suite}/{config.profile}"
+    source = config.protocol_file or get_suite(config.suite).protocol_source(config.profile)
     protocol = load_config(SuiteProtocol, source, list(config.protocol_overrides))
     if protocol.suite != config.suite:
         raise ConfigError(f"protocol {source} is for suite {protocol.suite!r}, not {config.suite!r}")

@@ -28,15 +28,55 @@ def test_registry_register_get_names_and_errors():
         registry.register("a", 3)
 
 
-def test_maskvit_registers_itself_through_entry_points():
+def test_every_builtin_module_registers_and_maskvit_registers_itself():
+    """Each module of stp/formats/ registers a format; maskvit/registration.py adds its format and objective."""
     from maskvit.model import MaskViT
+    from stp.formats import _format_modules
+    from stp.registry import builtin_packages, registration_modules
 
-    assert set(ENCODER_FORMATS.names()) == {"project", "stp-pth", "mae-pth", "timm", "random", "maskvit",
-                                            "timm-model", "r3m", "vc1", "mvp", "python"}
+    import importlib
+
+    from stp.formats import EncoderFormat
+
+    registered = [fmt for _, fmt in ENCODER_FORMATS.items()]
+    for module in _format_modules():  # one file per format: it registers what it defines
+        defined = [v for v in vars(importlib.import_module(module)).values() if isinstance(v, EncoderFormat)]
+        assert defined and all(any(fmt is d for fmt in registered) for d in defined), module
+    assert "maskvit" in ENCODER_FORMATS and set(builtin_packages()) >= {"stp", "eval", "maskvit"}
+    assert "maskvit.registration" in registration_modules()
     assert OBJECTIVES.get("maskvit").constructor is MaskViT and not OBJECTIVES.get("maskvit").vit_named
-    assert objective_of(create_model("mae_vit_tiny_patch16", img_size=32, depth=1, decoder_depth=1)) == "mae"
-    with pytest.raises(ValueError, match=r"expected \[mae_\|stp_\|state_\]vit_"):
+    with pytest.raises(ValueError, match=r"expected \[.*\]vit_"):
         create_model("maskvit_vit_tiny_patch16")  # MaskViT has its own config, not a ViT name
+
+
+@pytest.mark.parametrize("name", OBJECTIVES.names())
+def test_objective_contract(name):
+    """Every registered objective: a ViT-named one builds at a ViT size, its checkpoints record its name, and a
+    model with a decoder returns a finite scalar loss (and scalar metrics) for a batch of the loop's shape."""
+    objective = OBJECTIVES.get(name)
+    assert objective.name == name and callable(objective.constructor)
+    if not objective.vit_named:  # its own config (MaskViT: tests/test_maskvit.py)
+        return
+    model = create_model(f"{name}_vit_tiny_patch16", img_size=32, depth=1)
+    assert objective_of(model) == name
+    if name == "vit":  # the bare encoder: images -> [CLS]
+        assert model(torch.rand(2, 3, 32, 32)).shape == (2, model.embed_dim)
+        return
+    frames = torch.rand(2, 2, 3, 32, 32)
+    out = model({"frames": frames, "mask_noise": torch.rand(2, 2, model.num_patches)})
+    assert out["loss"].ndim == 0 and torch.isfinite(out["loss"]) and all(v.ndim == 0 for v in out.values())
+
+
+@pytest.mark.parametrize("name", ENCODER_FORMATS.names())
+def test_encoder_format_contract(name, tmp_path):
+    """Every registered format: named as registered, and `detect` declines (without raising) what is not its own."""
+    fmt = ENCODER_FORMATS.get(name)
+    assert fmt.name == name and callable(fmt.detect) and callable(fmt.load)
+    text = tmp_path / "notes.txt"
+    text.write_text("not a checkpoint")
+    empty = tmp_path / "folder"
+    empty.mkdir()
+    assert not fmt.detect(text) and not fmt.detect(empty)
 
 
 @pytest.fixture(scope="module")
@@ -84,10 +124,46 @@ def test_explicit_format_spec(files):
 def test_suite_registry_and_its_error():
     from eval.suites import SUITES, get_suite
 
-    assert set(SUITES.names()) == {"metaworld", "dmcontrol", "kitchen", "metaworld-corpus", "dmcontrol-corpus", "kitchen-corpus"}
+    assert {"metaworld", "dmcontrol", "kitchen"} <= set(SUITES.names())
     assert get_suite("metaworld").name == "metaworld"
     with pytest.raises(RegistryError, match="unknown suite 'robosuite'; known: .*metaworld"):
         get_suite("robosuite")
+
+
+def _suite_names() -> list[str]:
+    from eval.suites import SUITES
+
+    return SUITES.names()
+
+
+@pytest.mark.parametrize("name", _suite_names())
+def test_suite_contract(name):
+    """Every registered suite: its evaluation tasks are available, its cpu protocol loads, and its env is seeded
+    (the same seed gives the same first frame) and renders each camera at the asked size."""
+    import numpy as np
+
+    from eval.suites import get_suite
+
+    suite = get_suite(name)
+    assert suite.name == name and set(suite.evaluation_tasks) <= set(suite.available_tasks())
+    task = (suite.evaluation_tasks or suite.available_tasks())[0]
+    if not name.endswith("-corpus"):
+        protocol = suite.protocol("cpu")
+        assert protocol.suite == name and set(protocol.tasks) <= set(suite.available_tasks())
+    with suite.make_env(task, image_size=32) as env:
+        first = env.reset(7)
+        images = {camera: image.copy() for camera, image in first.images.items()}
+        assert set(images) == set(env.cameras) and all(i.shape == (32, 32, 3) and i.dtype == np.uint8 for i in images.values())
+        if name.endswith("-corpus"):  # a corpus task is an expert's motion: its env steps under that expert
+            expert = suite.make_expert(env)
+            expert.reset(7)
+            action = expert.act(first)
+        else:
+            action = np.zeros(env.action_dim, np.float32)
+        observation, reward, done, _ = env.step(action)
+        assert np.isfinite(reward) and isinstance(done, (bool, np.bool_)) and set(observation.images) == set(env.cameras)
+        again = env.reset(7)
+        assert all(np.array_equal(images[c], again.images[c]) for c in env.cameras)
 
 
 def test_post_pretrain_suites_come_from_the_configs():

@@ -361,11 +361,16 @@ class Suite(abc.ABC):
         """The task's expert, bound to `env` (raises NotImplementedError where none exists); `options` are
         suite-specific (`collect_demos(expert_options=...)` passes them, e.g. DMControl's `replay_from`)."""
 
+    def protocol_source(self, profile: str = "cpu") -> str:
+        """Where the protocol of a profile is: configs/suites/{name}/{profile}.yaml; a suite of another package
+        returns the path of its own YAML."""
+        return f"suites/{self.name}/{profile}"
+
     def protocol(self, profile: str = "cpu") -> SuiteProtocol:
-        """The suite's evaluation protocol for a profile ('cpu' or 'gpu') from configs/suites/."""
+        """The suite's evaluation protocol for a profile ('cpu' or 'gpu'), from `protocol_source(profile)`."""
         from stp.config import load_config
 
-        return load_config(SuiteProtocol, f"suites/{self.name}/{profile}")
+        return load_config(SuiteProtocol, self.protocol_source(profile))
 
 
 def _suite_modules() -> list[str]:
