@@ -36,7 +36,7 @@ class PretrainJob:
     def __call__(self) -> str:
         import submitit
 
-        from stp.pretrain import run_training
+        from stp.pretraining import run_training
 
         env = submitit.JobEnvironment()
         job_id = "".join(c for c in str(env.job_id) if c.isdigit()) or "0"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from test_train import write_toy_video  # tests/ is on sys.path (pytest rootdir-relative imports)
+from conftest import write_toy_video
 
 ROOT = Path(__file__).resolve().parents[1]
 
