@@ -190,6 +190,7 @@ def test_another_packages_command_appears(toyext):
     assert stp(toyext, "toy-hello").stdout.strip() == "hello from toyext"
 
 
+@pytest.mark.slow
 def test_a_toy_objective_pretrains_and_its_post_step_hook_runs(toyext, tmp_path):
     videos = tmp_path / "videos"
     videos.mkdir()
@@ -206,6 +207,7 @@ def test_a_toy_objective_pretrains_and_its_post_step_hook_runs(toyext, tmp_path)
     assert int(state["steps_seen"]) == 3  # after_optimizer_step ran after each of the 3 optimiser steps
 
 
+@pytest.mark.slow
 def test_a_toy_suite_and_format_run_demos_bc_and_the_report(toyext, tmp_path):
     stp(toyext, "demos", "--suite", "toy", "--root", tmp_path / "demos", "--episodes", 2, "--keep-failed")
     (tmp_path / "weights.toy").write_bytes(b"toy")
