@@ -4,7 +4,8 @@ import json
 
 import numpy as np
 
-from eval.experts.distill import DistillConfig, MLPExpert, distill, load_mlp
+from eval.experts.distill import DistillConfig, distill
+from eval.suites.experts.mlp import MLPExpert, load_mlp
 from eval.suites import get_suite
 
 

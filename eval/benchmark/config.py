@@ -74,6 +74,7 @@ class BenchmarkConfig:
     maskvit_config: str = "maskvit/cpu"
     maskvit_overrides: list[str] = field(default_factory=list)
     workers: int = 2
+    bc_workers: int | None = None  # env worker processes of every `stp bc` (None: workers; 0: envs in the BC process)
     results_page: str = "docs/results-cpu.md"  # where the generated page goes ("" : {out}/results.md)
     command: str = "make benchmark-cpu"  # how this config is run (shown on the page)
 

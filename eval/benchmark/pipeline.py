@@ -127,7 +127,8 @@ class Chain:
         """`stp bc` of one encoder on a suite's demos at the benchmark's image size."""
         cfg = self.cfg
         self.runner.stp("bc", "--encoder", encoder, "--name", name, "--demos", self.demo_roots[run.suite], "--suite", run.suite,
-                        "--profile", cfg.profile, "--out", folder, "--workers", cfg.workers, "--no-progress",
+                        "--profile", cfg.profile, "--out", folder, "--workers", cfg.workers if cfg.bc_workers is None else cfg.bc_workers,
+                        "--no-progress",
                         *_set([*protocol_overrides(cfg, run), *overrides]),
                         *[a for t in tasks for a in ("--task", t)], *[a for s in seeds for a in ("--seed", s)])
 
