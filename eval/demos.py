@@ -112,7 +112,7 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
         from eval.suites.base import SuiteProtocol
         from stp.config import load_config
 
-        protocol = load_config(SuiteProtocol, f"suites/{cfg.suite}/{cfg.profile}", list(cfg.protocol_overrides))
+        protocol = load_config(SuiteProtocol, suite.protocol_source(cfg.profile), list(cfg.protocol_overrides))
     tasks = list(cfg.tasks) or list(suite.evaluation_tasks)
     base = Path(cfg.root) if cfg.root else Path("demos") / cfg.suite
     suite.check_tasks(tasks)
