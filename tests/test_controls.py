@@ -59,7 +59,7 @@ def test_state_and_blind_through_stp_bc(demos, tmp_path):
         records = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
         assert [r["epoch"] for r in records] == [1, 2]
         assert records[-1]["encoder"]["control"] == kind and records[-1]["encoder"]["name"] == f"{kind} (control)"
-        assert [e[0] for e in records[-1]["episode_results"]] == [100, 101]
+        assert [e["seed"] for e in records[-1]["episode_results"]] == [100, 101]
         # The second demo episode is held out: the policy's action error on it is recorded at every evaluation.
         assert all(r["heldout_episodes"] == 1 and r["heldout_action_error"] > 0 for r in records)
         assert records[-1]["demos"]["episodes"] == 1
