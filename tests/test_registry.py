@@ -52,7 +52,7 @@ def test_every_builtin_module_registers_and_maskvit_registers_itself():
 @pytest.mark.parametrize("name", OBJECTIVES.names())
 def test_objective_contract(name):
     """Every registered objective: a ViT-named one builds at a ViT size, its checkpoints record its name, and a
-    model with a decoder returns a finite scalar loss (and scalar metrics) for a batch of the loop's shape."""
+    pre-training model returns a finite scalar loss (and scalar metrics) for a batch of the loop's shape."""
     objective = OBJECTIVES.get(name)
     assert objective.name == name and callable(objective.constructor)
     if not objective.vit_named:  # its own config (MaskViT: tests/test_maskvit.py)
@@ -62,8 +62,10 @@ def test_objective_contract(name):
     if name == "vit":  # the bare encoder: images -> [CLS]
         assert model(torch.rand(2, 3, 32, 32)).shape == (2, model.embed_dim)
         return
-    frames = torch.rand(2, 2, 3, 32, 32)
-    out = model({"frames": frames, "mask_noise": torch.rand(2, 2, model.num_patches)})
+    # A batch as the data pipeline gives it (frames; with data.with_states / with_actions also states, actions).
+    batch = {"frames": torch.rand(2, 2, 3, 32, 32), "mask_noise": torch.rand(2, 2, model.num_patches),
+             "states": torch.rand(2, 2, getattr(model, "state_dim", 8)), "actions": torch.rand(2, 2, 4)}
+    out = model(batch)
     assert out["loss"].ndim == 0 and torch.isfinite(out["loss"]) and all(v.ndim == 0 for v in out.values())
 
 
