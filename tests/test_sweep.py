@@ -46,8 +46,10 @@ def test_sweep_config_runs_and_slurm_parameters(tmp_path):
 
 
 def test_sweep_is_a_registered_command():
+    from stp.registry import declared_commands
+
     pyproject = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())
-    assert pyproject["project"]["entry-points"]["stp.commands"]["sweep"] == "eval.sweep:register"
+    assert declared_commands()["sweep"] == "eval.sweep:register"
     assert any(dep.startswith("submitit") for dep in pyproject["project"]["dependencies"])
 
 
