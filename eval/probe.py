@@ -27,7 +27,6 @@ import numpy as np
 import torch
 
 from eval.features import DemoData
-from eval.policy import action_error
 from eval.suites.base import SuiteProtocol
 
 log = logging.getLogger("stp.probe")
