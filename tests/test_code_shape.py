@@ -5,6 +5,7 @@ changes nothing in the process environment."""
 from __future__ import annotations
 
 import ast
+import json
 import os
 import subprocess
 import sys
@@ -55,14 +56,12 @@ def test_the_rules_see_what_they_count():
 
 
 def test_importing_the_packages_changes_no_environment():
-    """Set-up is one explicit call (stp.setup_environment): importing the packages sets nothing."""
+    """Set-up is one explicit call (stp.setup_environment): importing the packages sets nothing; the call does."""
     code = ("import os, json, torch; before = dict(os.environ); import stp, eval, maskvit, eval.bc, eval.report, eval.suites, "
-            "stp.cli; print(json.dumps(sorted(set(os.environ.items()) ^ set(before.items()))))")
+            "stp.cli; changed = sorted(set(os.environ.items()) ^ set(before.items())); stp.setup_environment(); "
+            "print(json.dumps([changed, os.environ['MUJOCO_GL'], os.environ['HF_HUB_OFFLINE']]))")
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "HF_HUB_OFFLINE",
                                                              "HF_DATASETS_OFFLINE", "HF_DATASETS_DISABLE_PROGRESS_BARS")}
     result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "[]"
-    code = "import os; from stp.env import setup_environment; setup_environment(); print(os.environ['MUJOCO_GL'], os.environ['HF_HUB_OFFLINE'])"
-    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-    assert result.stdout.split() == ["egl", "1"], result.stderr
+    assert json.loads(result.stdout.strip().splitlines()[-1]) == [[], "egl", "1"]
