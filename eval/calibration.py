@@ -3,7 +3,7 @@
     stp calibrate RESULTS.jsonl ... [--out page.md] [--json gate.json]
 
 A task is admitted when, with 95% intervals (stratified bootstrap over episodes, rliable, as
-eval/report.py computes its cells):
+eval/report/ computes its cells):
 - the privileged-state row (`stp bc --encoder state`) reaches >= STATE_SHARE (60%) of the expert's
   score: the interval's lower end, and
 - state beats the blind row (`--encoder blind`) by >= MIN_GAP (30) normalised points: the lower end
