@@ -51,8 +51,8 @@ experts)
 dmcontrol-mlp)
   # The same with the distilled deterministic expert (eval/experts/distill.py; its return on its 8 evaluation seeds).
   for task in reacher-hard; do
-    [ -f eval/experts/distilled/$task/mlp.safetensors ] || $STP_DISTILL --task $task
-    ret=$($PY -c "import json; print(json.load(open('eval/experts/distilled/$task/summary.json'))['mlp_return'])")
+    [ -f eval/suites/experts/distilled/$task/mlp.safetensors ] || $STP_DISTILL --task $task
+    ret=$($PY -c "import json; print(json.load(open('eval/suites/experts/distilled/$task/summary.json'))['mlp_return'])")
     sets=(--set horizon=250 --set score=expert --set "expert_returns.$task=$ret" --set demo_min_fraction=0.9
           --set demo_expert=mlp)
     $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol-mlp/$task --episodes 30 --image-size 16 \
