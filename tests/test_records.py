@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import json
 
@@ -38,8 +39,9 @@ def test_layout1_rows_read_as_named_episodes_with_the_scale_they_were_written_wi
     assert record.episode_results == [Episode(1, False, False, 12.0, 1.2), Episode(2, True, True, 28.0, 2.8)]
     success = BCRecord.from_json({**rows, "metric": "success"})
     assert success.outcomes == {1: 0.0, 2: 100.0}
-    # The scale of layout 1 is the protocol's default score of today (DMControl: return / 10).
-    assert get_suite("dmcontrol").protocol("cpu").normalised_score("reacher-hard", 28.0) == record.episode_results[1].value
+    # The scale of layout 1 is the protocol's score "return/10" (the default; DMControl's cpu profile now scores by the expert).
+    paper = dataclasses.replace(get_suite("dmcontrol").protocol("cpu"), score="return/10")
+    assert paper.normalised_score("reacher-hard", 28.0) == record.episode_results[1].value
     expert = BCRecord.from_json({**rows, "score_kind": "expert", "expert_return": 40.0})
     assert expert.outcomes == {1: 30.0, 2: 70.0}  # 100 x return / the expert's return
 
