@@ -183,9 +183,3 @@ def _main(args: argparse.Namespace) -> int:
             with atomic_write(Path(path)) as tmp:
                 Path(tmp).write_text(content)
     return 0
-
-
-if __name__ == "__main__":
-    from stp.cli import run_command
-
-    raise SystemExit(run_command(register, "python -m eval.calibration"))

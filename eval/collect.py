@@ -42,7 +42,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from eval.episode import rollout_expert
-from eval.suites.base import RenderConfig, Suite, get_suite
+from eval.suites.base import RenderConfig, Suite, get_suite, max_demo_attempts
 from stp.data.lerobot import is_dataset, write_dataset
 from stp.errors import ConfigError, DataError
 from stp.io import atomic_write, file_lock
@@ -231,7 +231,7 @@ class DemoOptions:
     stop_after_success: int | None = None  # end an episode this many steps after its first success
     workers: int = 1
     keep_failed: bool = False
-    max_attempts: int | None = None  # episode seeds tried per task (default 3 * num_episodes + 10)
+    max_attempts: int | None = None  # episode seeds tried per task (default eval.suites.base.max_demo_attempts)
     profile: str = "cpu"
     overwrite: bool = False
     progress: bool = True
@@ -296,7 +296,7 @@ def plan_collection(suite_name: str, tasks: str | Sequence[str], options: DemoOp
         if getattr(spec, key) < 1:
             raise ConfigError(f"{key} must be >= 1, got {getattr(spec, key)}")
     base_seed = protocol.demo_base_seed if options.base_seed is None else int(options.base_seed)
-    max_attempts = 3 * num_episodes + 10 if options.max_attempts is None else int(options.max_attempts)
+    max_attempts = max_demo_attempts(num_episodes) if options.max_attempts is None else int(options.max_attempts)
     return CollectionPlan(suite_name, tasks, spec, num_episodes, base_seed, max_attempts)
 
 

@@ -202,9 +202,3 @@ def _main(args: argparse.Namespace) -> int:
         with atomic_write(Path(args.json)) as tmp:
             Path(tmp).write_text(json.dumps(rows, indent=1))
     return 0
-
-
-if __name__ == "__main__":
-    from stp.cli import run_command
-
-    raise SystemExit(run_command(register, "python -m eval.probe"))

@@ -96,18 +96,5 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def run_command(register, prog: str, argv: list[str] | None = None) -> int:
-    """One command's `register(parser)` run as a program (`python -m MODULE`), with the same one-line errors:
-    for a command whose entry point an installed copy does not declare yet."""
-    parser = argparse.ArgumentParser(prog=prog, description=command_help(register))
-    register(parser)
-    try:
-        args = parser.parse_args(argv)
-        return int(args.func(args) or 0)
-    except UserError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-
-
 if __name__ == "__main__":
     sys.exit(main())

@@ -44,16 +44,12 @@ def test_probe_rows_on_tiny_demos(demos, tmp_path, capsys):
         assert np.isfinite(row["heldout_action_error"]) and row["heldout_action_error"] > 0
     assert "| drawer-open | pixels (control) |" in markdown(rows)
 
-    # The command line (python -m eval.probe == stp probe) prints the same table.
-    from eval import probe
+    # The command line (`stp probe`) prints the same table.
+    from stp.cli import main
 
     out = tmp_path / "rows.json"
     argv = ["probe", "--encoder", "state", "--demos", str(demos), "--suite", "metaworld", "--task", "drawer-open",
             "--heldout-fraction", "0.5", "--json", str(out)] + [a for o in overrides for a in ("--set", o)]
-    import argparse
-
-    parser = argparse.ArgumentParser()
-    probe.register(parser)
-    assert probe._main(parser.parse_args(argv[1:])) == 0
+    assert main(argv) == 0
     assert "| drawer-open | state (control) |" in capsys.readouterr().out
     assert [r["encoder"] for r in json.loads(out.read_text())] == ["state (control)", "pixels (control)"]

@@ -8,7 +8,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD MUJOCO_GL=egl PYOPENGL_PLATFORM=egl HF_HUB_OFFLINE=1 OMP_NUM_THREADS=1
-PY=${PY:-/work/main/.venv/bin/python}
+PY=${PY:-.venv/bin/python}
 STP="nice -n 10 $PY -m stp.cli"
 RUNS=runs/calibration
 # The distilled experts: 24 planner-driven episodes, 3 DAgger rounds of 8, labels = mean of 2 planners, 250 steps.
@@ -74,11 +74,11 @@ kitchen)
   done ;;
 esac
 done
-$PY -m eval.calibration $DOCS/bc_*.jsonl --out $DOCS/gate.md --json $DOCS/gate.json
+$PY -m stp.cli calibrate $DOCS/bc_*.jsonl --out $DOCS/gate.md --json $DOCS/gate.json
 # The proxies on the same demos (16 px frames: the image rows see little; a random-init ViT-tiny at 32 px).
 probe() {  # suite task "overrides..."
   local suite=$1 task=$2; shift 2
-  [ -f $DOCS/probe_${suite}_$task.json ] || nice -n 10 $PY -m eval.probe --encoder state --encoder blind \
+  [ -f $DOCS/probe_${suite}_$task.json ] || nice -n 10 $PY -m stp.cli probe --encoder state --encoder blind \
     --encoder random:vit_tiny_patch16:32 --demos $RUNS/demos/$suite --suite $suite --task $task \
     --set image_size=16 --set encoder_image_size=32 "$@" --json $DOCS/probe_${suite}_$task.json > $DOCS/probe_${suite}_$task.md
 }

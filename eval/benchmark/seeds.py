@@ -20,7 +20,7 @@ def evaluation_seeds(cfg: BenchmarkConfig) -> set[int]:
 def check_corpus(cfg: BenchmarkConfig) -> None:
     """No corpus task is an evaluation task (MetaWorld: nor shares its object), no corpus seed an evaluation seed."""
     from eval.corpus import held_out_tasks
-    from eval.suites.base import get_suite
+    from eval.suites.base import get_suite, max_demo_attempts
     from eval.suites.motions import split_task
 
     evaluation = evaluation_seeds(cfg)
@@ -30,13 +30,13 @@ def check_corpus(cfg: BenchmarkConfig) -> None:
         bad = sorted({split_task(t)[0] for t in part.tasks} & held)
         if bad:
             raise ConfigError(f"corpus part {part.suite}: tasks {bad} are (or share objects with) evaluation tasks")
-        seeds = set(range(part.base_seed, part.base_seed + 3 * part.episodes + 10))  # collect_demos' max attempts
+        seeds = set(range(part.base_seed, part.base_seed + max_demo_attempts(part.episodes)))
         if seeds & evaluation:
             raise ConfigError(f"corpus part {part.suite}: base_seed {part.base_seed} reaches evaluation seeds "
                               f"{sorted(seeds & evaluation)[:5]}")
     for run in cfg.suites:
         protocol = suite_protocol(cfg, run)
-        demo = set(range(run.demo_base_seed, run.demo_base_seed + 3 * protocol.num_demos + 10))
+        demo = set(protocol.demo_seed_range())
         if demo & evaluation:
             raise ConfigError(f"suites {run.suite}: demo_base_seed {run.demo_base_seed} reaches evaluation seeds "
                               f"{sorted(demo & evaluation)[:5]}")

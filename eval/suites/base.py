@@ -27,6 +27,12 @@ VIEW_MODES = ("per_view", "concat")
 SCORES = ("return/10", "expert")  # SuiteProtocol.score
 
 
+def max_demo_attempts(num_episodes: int) -> int:
+    """Episode seeds `stp demos` tries by default to keep `num_episodes` (failed expert episodes are skipped):
+    the one rule behind collect_demos' default and the benchmark's seed-disjointness check."""
+    return 3 * int(num_episodes) + 10
+
+
 @dataclass(frozen=True)
 class RenderConfig:
     """Renderer settings, shared by demos and rollouts (the same values must be used for both).
@@ -254,7 +260,7 @@ class SuiteProtocol:
 
     def demo_seed_range(self) -> range:
         """The seeds `stp demos` may try by default (collect_demos' default max_attempts)."""
-        return range(self.demo_base_seed, self.demo_base_seed + 3 * self.num_demos + 10)
+        return range(self.demo_base_seed, self.demo_base_seed + max_demo_attempts(self.num_demos))
 
 
 @dataclass
