@@ -49,7 +49,10 @@ def test_suite_interface_and_protocols():
         protocol = suite.protocol(profile)
         assert protocol.tasks == suite.evaluation_tasks
         assert protocol.cameras == ("0",) and not protocol.use_proprio and protocol.metric == "score"
-        assert protocol.history_window == 3 and protocol.horizon == 1000
+        assert protocol.history_window == 3
+    # GPU: the paper's 1000-step episodes scored return / 10; CPU: 250 steps scored against the expert's return
+    assert suite.protocol("gpu").horizon == 1000 and suite.protocol("gpu").score == "return/10"
+    assert suite.protocol("cpu").horizon == 250 and suite.protocol("cpu").score == "expert"
     gpu = suite.protocol("gpu")
     assert (gpu.num_demos, gpu.seeds, gpu.episodes) == (100, (100, 200, 300), 25)
     assert (gpu.bc_epochs, gpu.bc_batch_size, gpu.bc_lr) == (100, 256, 1e-3)

@@ -178,10 +178,11 @@ def test_missing_default_corpus_names_the_command(tmp_path, monkeypatch):
     """Without a registered builder, the data layer's error says how to build the corpus."""
     from stp.data import corpus
 
-    monkeypatch.setattr(corpus, "CORPUS_BUILDERS", Registry("corpus builder"))  # no `stp.corpus` entry point
+    registered = corpus.CORPUS_BUILDERS
+    monkeypatch.setattr(corpus, "CORPUS_BUILDERS", Registry("corpus builder"))  # no builder at all
     with pytest.raises(DataError, match="stp demos --corpus"):
         corpus.default_sources(tmp_path / "corpus")
-    assert corpus.CORPUS_NAME in Registry("corpus builder", group="stp.corpus").names()  # eval registers one
+    assert corpus.CORPUS_NAME in registered.names()  # eval registers one (eval/registration.py)
 
 
 def test_cache_root_is_one_setting(monkeypatch, tmp_path):

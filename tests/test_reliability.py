@@ -246,7 +246,7 @@ def test_demos_bad_settings(tmp_path, override, fragment):
     result = cli("demos", "--suite", "metaworld", "--task", "reach", "--root", root, "--episodes", "1", "--image-size", "16",
                  "--horizon", "4", *override.split())
     assert_one_line_error(result, fragment)
-    assert not root.exists()
+    assert not (root / "reach").exists()  # no dataset (a `.partial` work folder for a resume may stay beside it)
 
 
 def test_demos_overwrite_replaces_only_a_dataset(reach_demos, tmp_path):
@@ -258,14 +258,14 @@ def test_demos_overwrite_replaces_only_a_dataset(reach_demos, tmp_path):
     base = ("demos", "--suite", "metaworld", "--task", "reach", "--episodes", "1", "--image-size", "32", "--horizon", "6",
             "--camera", "top_cap2", "--keep-failed", "--overwrite")
     for root, kind in ((folder, "a folder of other files"), (plain, "a file")):
-        result = cli(*base, "--root", root, "video=true")
+        result = cli(*base, "--root", root, "video=true", "one_dataset=true")
         assert_one_line_error(result, str(root), kind, "--overwrite replaces only a dataset")
     assert (folder / "notes.txt").read_text() == "keep me" and plain.read_text() == "keep me too"
     root = tmp_path / "reach"
     shutil.copytree(reach_demos, root)
     (tmp_path / "reach.old").mkdir()
     (tmp_path / "reach.old" / "mine.txt").write_text("a user's folder")
-    assert cli(*base, "--root", root, "video=true", "action_noise=0.1").returncode == 0
+    assert cli(*base, "--root", root, "video=true", "one_dataset=true", "action_noise=0.1").returncode == 0
     assert (tmp_path / "reach.old" / "mine.txt").read_text() == "a user's folder"
     assert json.loads((root / "meta" / "stp_demos.json").read_text())["spec"]["action_noise"] == 0.1
 

@@ -143,10 +143,13 @@ def test_recorded_episodes_keep_the_results(pool):
 def test_summary_metrics_by_hand():
     results = [EpisodeResult(1, True, True, 100.0, 5), EpisodeResult(2, False, True, 300.0, 5),
                EpisodeResult(3, False, False, 200.0, 4), EpisodeResult(4, True, True, 400.0, 5)]
-    score = get_suite("dmcontrol").protocol("cpu").normalised_score
+    score = get_suite("dmcontrol").protocol("gpu").normalised_score  # return / 10
     summary = summarize(results, "success", lambda r: score("reacher-hard", r))
     assert summary["value"] == summary["success"] == 50.0 and summary["success_any"] == 75.0
     assert summary["return"] == 250.0 and summary["score"] == 25.0 and summary["episode_length"] == 4.75
+    cpu = get_suite("dmcontrol").protocol("cpu")  # 100 x return / the expert's return over the same horizon
+    expert = cpu.expert_returns["reacher-hard"]
+    assert summarize(results, "success", lambda r: cpu.normalised_score("reacher-hard", r))["score"] == pytest.approx(100 * 250.0 / expert)
     assert [e["value"] for e in summary["episodes_detail"]] == [100.0, 0.0, 0.0, 100.0]
     by_score = summarize(results, "score", lambda r: score("reacher-hard", r))
     assert by_score["value"] == 25.0 and [e["value"] for e in by_score["episodes_detail"]] == [10.0, 30.0, 20.0, 40.0]

@@ -136,8 +136,9 @@ class CorpusSuite(Suite):
         return _Bound(env.driver)
 
     def protocol(self, profile: str = "cpu") -> SuiteProtocol:
-        """The simulator's protocol (cameras, image size, render settings), with no evaluation tasks."""
-        return dataclasses.replace(self.base_suite().protocol(profile), suite=self.name, tasks=())
+        """The simulator's protocol (cameras, image size, render settings), with no evaluation tasks and no
+        expert choice (the corpus' motions are its experts)."""
+        return dataclasses.replace(self.base_suite().protocol(profile), suite=self.name, tasks=(), demo_expert="")
 
 
 @register_suite("metaworld-corpus")
