@@ -29,33 +29,50 @@ def _save(fig, path: str | Path) -> Path:
     return Path(path)
 
 
+WA_TEXT = "WA: the weighted average, the mean over all tasks (each suite weighted by its number of tasks)"
+
+
 def plot(table: Table, path: str | Path) -> Path:
     """Grouped bars per encoder with 95% intervals as error bars: one panel per suite (its tasks and
-    average) and, with several suites, a summary panel (suite averages and WA)."""
+    average) with the suite's own y-axis and unit and, with several suites, a summary panel (suite
+    averages and WA); panels wrap at two per row, the legend sits below them."""
     plt = _pyplot()
-    panels = []  # (title, group labels, encoder -> cells)
+    panels = []  # (title, group labels, encoder -> cells, y label)
     for suite, tasks in table.suites.items():
         panels.append((suite, [*tasks, "average"], {e: [*(table.task_cells.get((e, suite, t)) for t in tasks),
-                                                         table.suite_cells.get((e, suite))] for e in table.encoders}))
+                                                         table.suite_cells.get((e, suite))] for e in table.encoders},
+                       table.axis_labels.get(suite, "success rate (%)")))
     if len(table.suites) > 1:
+        units = {table.axis_labels.get(s, "success rate (%)") for s in table.suites}
         panels.append(("all suites", [*table.suites, "WA"], {e: [*(table.suite_cells.get((e, s)) for s in table.suites),
-                                                                 table.weighted.get(e)] for e in table.encoders}))
-    fig, axes = plt.subplots(1, len(panels), figsize=(max(4.0, 2.2 + 1.1 * sum(len(g) for _, g, _ in panels)), 3.6), squeeze=False)
-    width = 0.8 / max(1, len(table.encoders))
-    for ax, (title, groups, cells_of) in zip(axes[0], panels):
+                                                                 table.weighted.get(e)] for e in table.encoders},
+                       units.pop() if len(units) == 1 else "suite average (each in its suite's unit)"))
+    columns = min(2, len(panels))
+    rows = -(-len(panels) // columns)
+    width = float(np.clip(max(len(g) for _, g, _, _ in panels) * (0.3 + 0.12 * len(table.encoders)), 4.0, 7.5))
+    fig, axes = plt.subplots(rows, columns, figsize=(columns * width, 3.2 * rows + 0.9), squeeze=False)
+    bar = 0.8 / max(1, len(table.encoders))
+    for ax, (title, groups, cells_of, ylabel) in zip(axes.flat, panels):
+        top = 0.0
         for j, encoder in enumerate(table.encoders):
             cells = cells_of[encoder]
             means = [c.mean if c else np.nan for c in cells]
             errors = [[c.mean - c.low if c else 0 for c in cells], [c.high - c.mean if c else 0 for c in cells]]
-            x = np.arange(len(groups)) + (j - (len(table.encoders) - 1) / 2) * width
-            ax.bar(x, means, width, yerr=errors, capsize=2, label=encoder)
-        ax.set_xticks(np.arange(len(groups)), groups, rotation=30, ha="right", fontsize=8)
-        ax.set_title(title)
-        ax.set_ylabel("success / score (%)")
-        ax.set_ylim(0, 105)
-    axes[0][-1].legend(fontsize=7, loc="upper right")
-    fig.suptitle(f"{table.selection} evaluation, mean over episodes and seeds, 95% stratified bootstrap interval", fontsize=9)
-    fig.tight_layout()
+            top = max([top, *(c.high for c in cells if c)])
+            x = np.arange(len(groups)) + (j - (len(table.encoders) - 1) / 2) * bar
+            ax.bar(x, means, bar, yerr=errors, capsize=2, label=encoder, color=f"C{j}")
+        ax.set_xticks(np.arange(len(groups)), groups, rotation=30, ha="right", fontsize=9)
+        ax.set_title(title, fontsize=11)
+        ax.set_ylabel(ylabel, fontsize=9)
+        ax.set_ylim(0, (min(105.0, top * 1.1) if "%" in ylabel else top * 1.15) or 1.0)
+        ax.grid(axis="y", alpha=0.3)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=9, frameon=False)
+    fig.suptitle(f"{table.selection} evaluation: mean over episodes and seeds, 95% stratified bootstrap interval"
+                 + (f"\n{WA_TEXT}" if len(table.suites) > 1 else ""), fontsize=10)
+    fig.tight_layout(rect=(0, 0.06 + 0.02 * (len(labels) > 6), 1, 1))
     return _save(fig, path)
 
 
@@ -73,9 +90,11 @@ def plot_paired(comparison: Comparison, baseline: Row, results: list[Paired], se
     intervals = {k: np.array([[c.low if c else np.nan for c in v], [c.high if c else np.nan for c in v]]) for k, v in cells.items()}
     fig, axes = plot_utils.plot_interval_estimates(points, intervals, metric_names=metrics_, algorithms=list(cells),
                                                    row_height=0.6, xlabel_y_coordinate=-0.6 / (0.6 * len(cells)),
-                                                   xlabel=f"difference to {baseline_label} ({selection} evaluation), 95% interval")
+                                                   xlabel=f"difference to {baseline_label} ({selection} evaluation, points: "
+                                                          "success-rate % or score), 95% interval")
     for ax in np.atleast_1d(axes):
         ax.axvline(0.0, color="gray", linewidth=0.8, linestyle="--")
+    fig.suptitle(WA_TEXT, fontsize=9, y=1.08)
     return _save(fig, path)
 
 

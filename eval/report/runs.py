@@ -44,7 +44,8 @@ class Run:
 
     def __post_init__(self) -> None:
         first = self.evaluations[0]
-        self.row: Row = (first.encoder["hash"], first.mode)
+        self.checkpoint = str(first.encoder["hash"])  # this run's encoder weights
+        self.row: Row = (self.checkpoint, first.mode)  # a family's runs share one row (merge_families)
         self.name = str(first.encoder.get("name") or first.encoder["hash"])
         self.suite, self.task, self.seed = first.suite, first.task, int(first.seed)
         self.profile = first.profile
@@ -92,7 +93,31 @@ def collect_runs(records: Sequence[BCRecord | dict[str, Any]]) -> tuple[list[Run
         if len(hashes) > 1:
             raise DataError(f"run {rid} has records of several encoders {sorted(hashes)}: run ids must be unique per encoder")
         runs.append(Run(rid, evaluations))
-    return runs, incomplete
+    return merge_families(runs), incomplete
+
+
+def merge_families(runs: list[Run]) -> list[Run]:
+    """One row per encoder family: a name whose checkpoints differ per suite but are one per suite (`mae-post`,
+    post-pre-trained on each suite's demos, as in the paper's Table 1) becomes one row `family:NAME`; a name with
+    two checkpoints in one suite keeps a row per checkpoint."""
+    checkpoints: dict[tuple[str, str], dict[str, set[str]]] = defaultdict(lambda: defaultdict(set))
+    for run in runs:
+        checkpoints[(run.name, run.row[1])][run.suite].add(run.checkpoint)
+    for run in runs:
+        per_suite = checkpoints[(run.name, run.row[1])]
+        several = len({c for cs in per_suite.values() for c in cs}) > 1
+        if several and all(len(cs) == 1 for cs in per_suite.values()):
+            run.row = (f"family:{run.name}", run.row[1])
+    return runs
+
+
+def family_checkpoints(runs: Iterable[Run]) -> dict[str, dict[str, str]]:
+    """Family name -> suite -> its checkpoint's hash (the list printed under a report's tables)."""
+    result: dict[str, dict[str, str]] = defaultdict(dict)
+    for run in runs:
+        if run.row[0].startswith("family:"):
+            result[run.name][run.suite] = run.checkpoint
+    return dict(result)
 
 
 def row_labels(runs: Sequence[Run]) -> dict[Row, str]:

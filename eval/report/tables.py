@@ -47,6 +47,14 @@ class Table:
     suite_cells: dict[tuple[str, str], Cell]  # (encoder, suite)
     weighted: dict[str, Cell]  # encoder -> weighted average over suites
     iqm: dict[str, Cell] = field(default_factory=dict)  # encoder -> IQM of run scores (>= MIN_IQM_RUNS runs)
+    axis_labels: dict[str, str] = field(default_factory=dict)  # suite -> the unit of its cells (axis_label)
+
+
+def axis_label(protocol: dict) -> str:
+    """The unit of a suite's cells: success rate in %, DMControl's score as % of the expert's return or return / 10."""
+    if protocol.get("metric", "success") == "success":
+        return "success rate (%)"
+    return "% of the expert's return" if protocol.get("score") == "expert" else "score (return / 10)"
 
 
 def table_cells(columns: dict[tuple[str, str], np.ndarray], seeds: dict[tuple[str, str], int], reps: int
@@ -77,7 +85,8 @@ def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BO
         raise ValueError(f"selection must be one of {SELECTIONS}, got {selection!r}")
     comparison = single_comparison(runs)
     labels = comparison.labels
-    table = Table(selection, [labels[r] for r in comparison.rows], comparison.suites, {}, {}, {})
+    table = Table(selection, [labels[r] for r in comparison.rows], comparison.suites, {}, {}, {},
+                  axis_labels={suite: axis_label(protocol) for suite, (_, protocol) in comparison.protocols.items()})
     for row in comparison.rows:
         label = labels[row]
         columns, seeds_of, scores = {}, {}, []
@@ -121,6 +130,9 @@ def markdown(table: Table) -> str:
         row = [_cell_text(table.suite_cells.get((encoder, s)), len(table.suites[s])) for s in suites]
         row.append(_cell_text(table.weighted.get(encoder), total_tasks))
         lines.append(f"| {encoder} | " + " | ".join(row) + " |")
+    units = "; ".join(f"{suite}: {table.axis_labels[suite]}" for suite in suites if suite in table.axis_labels)
+    lines += ["", "WA: the weighted average, the mean of the task means over all suites (each suite weighted by its "
+              "number of tasks, as in the STP paper's Table 1)." + (f" Units: {units}." if units else "")]
     if table.iqm:
         lines += ["", "| encoder | IQM of run scores | runs |", "|---|---|---|"]
         lines += [f"| {e} | {table.iqm[e].text()} | {table.iqm[e].units} |" for e in table.encoders if e in table.iqm]

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from eval.records import read_records
 from eval.report.plots import plot, plot_paired, plot_profiles
-from eval.report.runs import SELECTIONS, Comparison, collect_runs, comparisons
+from eval.report.runs import SELECTIONS, Comparison, collect_runs, comparisons, family_checkpoints
 from eval.report.stats import BOOTSTRAP_REPS, POI_REPS
-from eval.report.tables import build_table, find_baseline, markdown, paired, paired_markdown
+from eval.report.tables import Table, build_table, find_baseline, markdown, paired, paired_markdown
 from stp.errors import DataError
 from stp.io import atomic_write, writable_folder
 
@@ -36,12 +37,30 @@ def protocols(comparison: Comparison) -> str:
         lines.append("- encoder input differs between encoders: " + "; ".join(f"{k}: {' | '.join(sorted(v))}" for k, v in sorted(inputs.items())))
     elif len(inputs) > 1 and all(v == {"not recorded"} for v in inputs.values()):
         lines.append("- encoder input (image_size, num_tokens) not recorded: not checked to be the same for every encoder")
+    for name, per_suite in sorted(family_checkpoints(comparison.runs()).items()):
+        lines.append(f"- {name}: one checkpoint per suite, " + ", ".join(f"{suite} [{digest[:8]}]" for suite, digest in per_suite.items()))
     return "\n".join(lines)
 
 
 STATISTICS = ("Cells: mean over the selected evaluation's episodes of all seeds [95% stratified bootstrap interval, "
               "resampling episodes within each task; seed means where episodes are not recorded]. "
               "\"best\" is the max over a run's evaluations and so biased upwards; \"last\" is not.")
+
+
+MIN_EPISODES = 10  # fewer resampled episodes per task than this make a 95% bootstrap interval mean little
+
+
+def few_episodes_warning(table: Table) -> str:
+    """A warning (on stderr and in the report) for the task cells resting on fewer than MIN_EPISODES
+    episodes: their intervals are too narrow to trust (one episode gives `0.0 [0.0, 0.0]`)."""
+    few = sorted((encoder, task, cell.units) for (encoder, _, task), cell in table.task_cells.items() if cell.units < MIN_EPISODES)
+    if not few:
+        return ""
+    shown = ", ".join(f"{encoder} / {task}: {units}" for encoder, task, units in few[:6]) + (" ..." if len(few) > 6 else "")
+    line = (f"Warning: too few episodes for an interval in {len(few)} cell(s) (episodes per task, fewer than {MIN_EPISODES}: "
+            f"{shown}); the 95% intervals there understate the uncertainty. Evaluate more episodes (protocol `episodes`, seeds).")
+    print(f"warning: {line[len('Warning: '):]}", file=sys.stderr)
+    return line + "\n\n"
 
 
 def write_report(paths: Sequence[str | Path], out: str | Path | None = None, baseline: str | None = None,
@@ -66,6 +85,7 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
             text += f"## {comparison.title}\n\n"
         text += f"Protocols:\n{protocols(comparison)}\n\n"
         tables = {selection: build_table(comparison, selection, reps) for selection in SELECTIONS}
+        text += few_episodes_warning(tables["last"])
         text += "\n".join(markdown(tables[s]) for s in SELECTIONS)
         for selection, table in tables.items():
             plots.append((f"{prefix}{selection}.png", lambda p, t=table: plot(t, p)))
