@@ -21,6 +21,7 @@ import torch
 from maskvit.config import MaskViTRunConfig
 from maskvit.pipeline import TOKENIZER_FILE, run_path, step_plan, step_predict, step_tokenizer, step_train, step_videos
 from stp.config import load_config, save_config
+from stp import progress
 from stp.io import writable_folder
 
 
@@ -28,8 +29,11 @@ from stp.io import writable_folder
 # Command line
 # --------------------------------------------------------------------------------------------
 def load_run_config(args: argparse.Namespace) -> MaskViTRunConfig:
-    cfg = load_config(MaskViTRunConfig, args.config, args.overrides)
+    cfg = load_config(MaskViTRunConfig, args.config, [*args.overrides, *(["progress=false"] if args.no_progress else [])])
     torch.set_num_threads(cfg.threads)
+    if not cfg.progress:
+        cfg.train.progress = cfg.tokenizer_train.progress = False
+        progress.disable()  # the video collection and planning bars
     writable_folder(cfg.run_dir, "run_dir")
     save_config(cfg, Path(cfg.run_dir) / f"config_{args.step}.yaml")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s",
@@ -76,6 +80,7 @@ def register(parser: argparse.ArgumentParser) -> None:
         p = sub.add_parser(name, help=text, description=text)
         p.add_argument("--config", default="maskvit/cpu", help="config under configs/ or a YAML path (default maskvit/cpu)")
         p.add_argument("overrides", nargs="*", help="dotted overrides, e.g. train.max_steps=100")
+        p.add_argument("--no-progress", action="store_true", help="no progress bars (progress=false; automatic off a terminal)")
         if name in ("tokenizer", "train"):
             p.add_argument("--force", action="store_true", help="redo the step even if its output exists")
         if name in ("predict", "plan"):

@@ -109,6 +109,7 @@ class MaskViTRunConfig:
     plan: PlanConfig = field(default_factory=PlanConfig)
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
     threads: int = 1  # intra-op threads (on a shared 2-core machine one thread is fastest)
+    progress: bool = True  # progress bars (never when the output is not a terminal); --no-progress
 
     def validate(self) -> None:
         if self.frames_from not in ("videos", "data"):

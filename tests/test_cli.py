@@ -160,6 +160,23 @@ def test_no_progress_everywhere(capsys):
         assert code == 0 and yaml.safe_load(out)["progress"] is False, (command, err)
 
 
+def test_maskvit_no_progress(tmp_path):
+    """`stp maskvit STEP --no-progress`: no bars in its training loops nor in video collection and planning."""
+    import argparse
+
+    from maskvit.cli import load_run_config, register
+    from stp import progress
+
+    parser = argparse.ArgumentParser()
+    register(parser)
+    cfg = load_run_config(parser.parse_args(["videos", "--no-progress", f"run_dir={tmp_path / 'mv'}"]))
+    try:
+        assert cfg.progress is False and cfg.train.progress is False and cfg.tokenizer_train.progress is False
+        assert progress.bar(range(3)).disable
+    finally:
+        progress._enabled = True
+
+
 def test_version(capsys):
     code, out, _ = run_main(capsys, "--version")
     assert code == 0 and out.strip() == f"stp {tomllib.loads((ROOT / 'pyproject.toml').read_text())['project']['version']}"
