@@ -127,7 +127,7 @@ def demo_root(demos: str | Path, task: str) -> Path:
         if (root / "meta" / "info.json").is_file():
             return root
     raise DataError(f"no demo dataset for task {task!r}: neither {demos} nor {demos / task} has meta/info.json "
-                            f"(collect them with `stp demos --task {task} --root {demos / task}`)")
+                            f"(collect them with `stp demos --task {task} --root {demos}`, which writes {demos / task})")
 
 
 def check_demos(root: Path, protocol: SuiteProtocol) -> None:

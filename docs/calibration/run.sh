@@ -4,7 +4,7 @@
 # runs/calibration/. State and blind need no frames of the rollouts (none are rendered) and read no demo
 # frames, so the demos are rendered at 16 px (`--set image_size=16`): what the controls see is the same.
 # Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [metaworld] [kitchen]   (each part resumes where it stopped;
-# DMC_TASKS="reacher-hard" limits the dmcontrol part)
+# DMC_TASKS, MW_TASKS and KITCHEN_TASKS choose the tasks of the dmcontrol, metaworld and kitchen parts)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD MUJOCO_GL=egl PYOPENGL_PLATFORM=egl HF_HUB_OFFLINE=1 OMP_NUM_THREADS=1
@@ -37,7 +37,7 @@ dmcontrol)
     ret=$($PY -c "import json; print(json.load(open('$json'))[0]['return_mean'])")
     sets=(--set horizon=250 --set score=expert --set "expert_returns.$task=$ret" --set demo_min_fraction=0.9
           --set demo_expert=planner)
-    $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol/$task --episodes 30 --image-size 16 \
+    $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol --episodes 30 --image-size 16 \
       --horizon 250 "${sets[@]}"
     bc_controls dmcontrol dmcontrol $task $RUNS/demos/dmcontrol "${sets[@]}" --set image_size=16 --set num_demos=25 --seed 100 --seed 200 --seed 300 \
       --set episodes=10 --set bc_eval_every=100
@@ -55,26 +55,27 @@ dmcontrol-mlp)
     ret=$($PY -c "import json; print(json.load(open('eval/suites/experts/distilled/$task/summary.json'))['mlp_return'])")
     sets=(--set horizon=250 --set score=expert --set "expert_returns.$task=$ret" --set demo_min_fraction=0.9
           --set demo_expert=mlp)
-    $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol-mlp/$task --episodes 30 --image-size 16 \
+    $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol-mlp --episodes 30 --image-size 16 \
       --horizon 250 "${sets[@]}"
     bc_controls dmcontrol-mlp dmcontrol $task $RUNS/demos/dmcontrol-mlp "${sets[@]}" --set image_size=16 \
       --set num_demos=25 --seed 100 --seed 200 --seed 300 --set episodes=10 --set bc_eval_every=100
   done ;;
 metaworld)
-  for task in button-press-topdown hammer assembly; do
-    $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld/$task --episodes 30 --image-size 16
+  for task in ${MW_TASKS:-button-press-topdown hammer assembly bin-picking drawer-open}; do
+    $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld --episodes 30 --image-size 16
     bc_controls metaworld metaworld $task $RUNS/demos/metaworld --set image_size=16 --set num_demos=25 --set episodes=10 \
       --set bc_eval_every=100
   done ;;
 kitchen)
-  for task in slide-cabinet microwave; do
-    $STP demos --suite kitchen --task $task --root $RUNS/demos/kitchen/$task --episodes 30 --image-size 16
+  for task in ${KITCHEN_TASKS:-slide-cabinet microwave}; do
+    $STP demos --suite kitchen --task $task --root $RUNS/demos/kitchen --episodes 30 --image-size 16
     bc_controls kitchen kitchen $task $RUNS/demos/kitchen --set image_size=16 --set num_demos=25 --set episodes=10 \
       --set bc_epochs=480 --set bc_eval_every=480 --set bc_batch_size=32
   done ;;
 esac
 done
 $PY -m stp.cli calibrate $DOCS/bc_*.jsonl --out $DOCS/gate.md --json $DOCS/gate.json
+[ -z "${NO_PROBE:-}" ] || exit 0   # NO_PROBE=1: the control rows and the gate only
 # The proxies on the same demos (16 px frames: the image rows see little; a random-init ViT-tiny at 32 px).
 probe() {  # suite task "overrides..."
   local suite=$1 task=$2; shift 2
