@@ -164,3 +164,35 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     # Resumable: a rerun skips every recorded stage and records nothing new.
     run_benchmark(cfg)
     assert [r["stage"] for r in read_jsonl(out / STAGE_LOG)] == expected
+
+
+def test_verdict_intervals_are_the_report_tables(tmp_path):
+    """The page's verdict and `stp report`'s paired table bootstrap the same resamples (all suites together)."""
+    from eval.benchmark import verdict_lines
+    from eval.report import write_report
+
+    rng = np.random.default_rng(3)
+    lines = []
+    for suite, tasks in (("metaworld", ("button-press-topdown", "hammer")), ("kitchen", ("microwave",))):
+        for task in tasks:
+            for seed in (100, 200, 300):
+                for name, p in (("random-init", 0.4), ("stp", 0.6)):
+                    # continuous values (a score), so that intervals from other resamples would differ
+                    episodes = [Episode(seed * 10 + i, 0.0, 0.0, 0.0, float(v)) for i, v in enumerate(rng.uniform(0, 100 * p, 10))]
+                    record = BCRecord(run_id=f"{name}-{suite}-{task}-{seed}", encoder={"name": name, "hash": name * 2},
+                                      suite=suite, task=task, seed=seed, epoch=100, final=True, profile="cpu",
+                                      value=float(np.mean([e.value for e in episodes])), protocol={"suite": suite},
+                                      demos={"root": f"/demos/{task}", "episodes": 25, "frames": 5000},
+                                      episode_seeds=[seed * 10, seed * 10 + 9], episode_results=episodes)
+                    lines.append(record)
+    path = tmp_path / "results.jsonl"
+    for record in lines:
+        write_record(path, record)
+    cfg = load_config(BenchmarkConfig, "benchmark/smoke", [f"out={tmp_path / 'bench'}"])
+    verdict = "\n".join(verdict_lines(cfg, [path]))
+    report = write_report([path], baseline="random-init")
+    table = report.split("### Paired difference to `random-init`, last")[1]
+    stp_row = next(line for line in table.splitlines() if line.startswith("| stp |")).split(" | ")
+    for suite, column in (("metaworld", 1), ("kitchen", 3)):
+        diff = stp_row[column].split(" (")[0]
+        assert re.search(rf"\| {suite} \| stp \| random-init \| {re.escape(diff)} \|", verdict), (suite, diff, verdict)

@@ -92,6 +92,24 @@ def test_two_checkpoints_with_one_name_are_two_rows(tmp_path):
         [tmp_path / "r.jsonl"], baseline="aaaaaaaa", reps=200)
 
 
+def test_a_family_with_one_checkpoint_per_suite_is_one_row(tmp_path):
+    # mae-post: post-pre-trained once per suite (Table 1's layout), so one row, its checkpoints listed per suite.
+    records = []
+    for suite, digest in (("metaworld", "aaaaaaaa11111111"), ("kitchen", "bbbbbbbb22222222")):
+        for seed, value in ((100, 20.0), (200, 40.0)):
+            records.append(record("mae-post", "t", seed, 100, value, True, suite=suite, digest=digest))
+            records.append(record("random-init", "t", seed, 100, 10.0, True, suite=suite))
+    md = write_report([write(tmp_path / "r.jsonl", records)], reps=200)
+    assert "| mae-post | 30.0 [20.0, 40.0] | 30.0 [20.0, 40.0] |" in md and "| mae-post [" not in md
+    listed = next(line for line in md.splitlines() if line.startswith("- mae-post: one checkpoint per suite"))
+    assert "metaworld [aaaaaaaa]" in listed and "kitchen [bbbbbbbb]" in listed
+    # The family is found by its name or by a member checkpoint's hash prefix; "family:" is not a hash.
+    for baseline in ("mae-post", "bbbbbbbb"):
+        assert "Paired difference to `mae-post`" in write_report([tmp_path / "r.jsonl"], baseline=baseline, reps=200)
+    with pytest.raises(ValueError, match="--baseline 'family' matches no encoder"):
+        write_report([tmp_path / "r.jsonl"], baseline="family")
+
+
 def test_other_protocols_and_demo_sets_are_never_pooled(tmp_path):
     # Fails on the old code: a 2-episode run and a 5-episode run of one encoder were averaged into one cell.
     five = record("A", "t", 100, 100, 40.0, True)

@@ -161,8 +161,7 @@ def report_lines(cfg: BenchmarkConfig, out: Path, rel: Callable[[Path], str]) ->
         lines += ["", "Records (reproduce every table: `stp report " + " ".join(rel(r) for r in results)
                   + f" --baseline {cfg.baseline}`)."]
     reports = [("report", f"Results (`stp report`, baseline {cfg.baseline})"), ("report_stp_vs_mae", "STP vs MAE (paired, baseline mae)")]
-    reports += [(f"report_stp-post_vs_mae-post/{run.suite}", f"{run.suite}: STP post-PT vs MAE post-PT (paired, baseline mae-post)")
-                for run in cfg.suites]
+    reports += [("report_stp-post_vs_mae-post", "STP post-PT vs MAE post-PT (paired, baseline mae-post)")]
     for folder, title in reports:
         report = out / folder / "report.md"
         if not report.is_file():
@@ -209,26 +208,30 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
     from eval.report import collect_runs, comparisons, paired
 
     runs, _ = collect_runs(read_records(results))
+    # The comparison over all suites, as `stp report` builds it from the same records: the paired bootstrap
+    # resamples every suite's tasks together, so the verdict's intervals are the report tables' numbers.
+    found = comparisons(runs)
     pairs = [(name, cfg.baseline) for name in ("mae", "stp", "mae-post", "stp-post", MASKVIT)]
     pairs += [("stp", "mae"), ("stp-post", "mae-post")]
     lines = ["## Verdict (last evaluation, paired on identical episode seeds)", "",
              "Suite averages of the paired difference (points, 0-100; DMControl: score), 95% stratified-bootstrap "
-             "interval over episodes within tasks (rliable), and P(improvement). \"decides\": the interval excludes zero.",
+             "interval over episodes within tasks (rliable), and P(improvement): the numbers of the paired tables "
+             "below. \"decides\": the interval excludes zero.",
              "", "| suite | encoder | vs | difference [95%] | decides | P(improvement) [95%] |", "|---|---|---|---|---|---|"]
     decided: dict[str, list[str]] = {}
     for run in cfg.suites:
-        suite_runs = [r for r in runs if r.suite == run.suite]
-        if not suite_runs:
+        holding = [c for c in found if run.suite in c.suites]
+        if not holding:
             continue
-        found = comparisons(suite_runs)
-        if len(found) != 1:
-            lines.append(f"| {run.suite} | - | - | {len(found)} protocols among its results: not compared | - | - |")
+        if len(holding) != 1:
+            lines.append(f"| {run.suite} | - | - | {len(holding)} protocols among its results: not compared | - | - |")
             continue
-        rows = {r.name: r.row for r in suite_runs}  # the benchmark's encoder names; one checkpoint each per suite
+        comparison = holding[0]
+        rows = {r.name: r.row for r in comparison.runs() if r.suite == run.suite}  # one checkpoint per name and suite
         for name, base in pairs:
             if name not in rows or base not in rows:
                 continue
-            result = paired(found[0], rows[base], rows[name], "last")
+            result = paired(comparison, rows[base], rows[name], "last")
             cell = result.suites.get(run.suite)
             if cell is None:
                 lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(result.failures) or 'no shared seeds'} | - | - |")

@@ -211,13 +211,11 @@ class Chain:
 
         def report() -> None:
             runner.stp("report", *results, "--out", out / "report", "--baseline", cfg.baseline)
-            # STP - MAE on the same episodes: the frozen pair over all suites; the post-pre-trained pair per suite (each
-            # suite has its own post-pre-trained checkpoints, which the report keys by identity, not by name).
-            pair = [r for r in results if r.parent.name in ("mae", "stp")]
-            runner.stp("report", *pair, "--out", out / "report_stp_vs_mae", "--baseline", "mae")
-            for run in cfg.suites:
-                pair = [r for r in results if r.parent.name in ("mae-post", "stp-post") and r.parent.parent.name == run.suite]
-                runner.stp("report", *pair, "--out", out / "report_stp-post_vs_mae-post" / run.suite, "--baseline", "mae-post")
+            # STP - MAE on the same episodes, frozen and post-pre-trained, over all suites (`mae-post` / `stp-post`
+            # are one row each: a family with one checkpoint per suite).
+            for names, folder, baseline in ((("mae", "stp"), "report_stp_vs_mae", "mae"),
+                                            (("mae-post", "stp-post"), "report_stp-post_vs_mae-post", "mae-post")):
+                runner.stp("report", *[r for r in results if r.parent.name in names], "--out", out / folder, "--baseline", baseline)
         runner.stage("report", report)
 
     def attention(self) -> None:

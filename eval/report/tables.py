@@ -156,9 +156,10 @@ def find_baseline(comparisons_: Sequence[Comparison], name: str) -> Row:
         labels.update(comparison.labels)
     matches = {row for row, label in labels.items() if label == name}
     if not matches:
-        names = {run.row: run.name for c in comparisons_ for run in c.runs()}
-        matches = {row for row in labels if names.get(row) == name and row[1] == "frozen"} or \
-                  {row for row in labels if len(name) >= 4 and row[0].startswith(name) and row[1] == "frozen"}
+        runs = [run for c in comparisons_ for run in c.runs() if run.row[1] == "frozen"]
+        # a name, else a checkpoint hash prefix (a family member's hash finds the family's row)
+        matches = {run.row for run in runs if run.name == name} or \
+                  {run.row for run in runs if len(name) >= 4 and run.checkpoint.startswith(name)}
     if len(matches) != 1:
         shown = ", ".join(repr(labels[r]) for r in sorted(matches or labels, key=lambda r: labels[r]))
         what = "matches several encoders" if matches else "matches no encoder"
