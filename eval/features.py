@@ -27,7 +27,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
-from stp.data.lerobot import is_dataset, open_dataset
+from stp.data.lerobot import decode_episode_frames, is_dataset, open_dataset
 from stp.errors import DataError
 from stp.io import atomic_write, cache_root
 
@@ -200,21 +200,10 @@ def iter_frames(dataset: Any, camera: str, chunk: int = 256):
 
 def _iter_video_frames(dataset: Any, key: str):
     """A video feature's frames, one decode call per episode (not one seek per frame), as uint8 (T, H, W, 3)."""
-    from lerobot.datasets.video_utils import decode_video_frames
-
     columns = read_columns(dataset, ["episode_index", "timestamp"])
     episodes, timestamps = columns["episode_index"].reshape(-1), columns["timestamp"].reshape(-1)
     for episode in dict.fromkeys(episodes.tolist()):  # episodes in row order
-        rows = np.flatnonzero(episodes == episode)
-        start = dataset.meta.episodes[episode][f"videos/{key}/from_timestamp"]
-        path = Path(dataset.root) / dataset.meta.get_video_file_path(episode, key)
-        try:
-            frames = decode_video_frames(path, [start + float(t) for t in timestamps[rows]], dataset.tolerance_s, "pyav",
-                                         return_uint8=True)
-        except Exception as error:  # av / LeRobot errors of a truncated or re-encoded file
-            raise DataError(f"{path}: cannot decode episode {episode}'s frames, a damaged video? "
-                            f"({type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''})") from None
-        yield frames.permute(0, 2, 3, 1).contiguous().numpy()
+        yield decode_episode_frames(dataset, episode, key, timestamps[episodes == episode])
 
 
 @dataclass

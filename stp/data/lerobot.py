@@ -10,7 +10,9 @@ import json
 import logging
 import shutil
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
+
+import numpy as np
 
 from stp.env import setup_environment
 from stp.errors import DataError
@@ -39,7 +41,12 @@ def open_dataset(root: str | Path, repo_id: str | None = None):
     try:
         return LeRobotDataset(repo_id=repo_id or f"local/{root.name}", root=root, video_backend="pyav")
     except Exception as error:  # LeRobot raises many types for damaged metadata
-        raise DataError(f"{root}: cannot open the LeRobot dataset ({type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''})") from None
+        raise DataError(f"{root}: cannot open the LeRobot dataset ({_reason(error)})") from None
+
+
+def _reason(error: Exception) -> str:
+    """`Type: first line of the message` (at most 200 characters of it), for one-line DataErrors."""
+    return f"{type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''}"
 
 
 def check_files(root: Path) -> None:
@@ -78,6 +85,21 @@ def check_files(root: Path) -> None:
                     container.streams.video[0]
         except Exception as error:
             raise DataError(f"{path}: damaged {kind} file, truncated? ({str(error).splitlines()[0][:200]})") from None
+
+
+def decode_episode_frames(dataset: Any, episode: int, key: str, timestamps: Sequence[float]) -> np.ndarray:
+    """One episode's frames of the video feature `key` at `timestamps` (seconds from the episode's start),
+    in one decode call, as uint8 (T, H, W, 3); a one-line DataError naming the file for a damaged video."""
+    from lerobot.datasets.video_utils import decode_video_frames
+
+    offset = float(dataset.meta.episodes[episode][f"videos/{key}/from_timestamp"])
+    path = Path(dataset.root) / dataset.meta.get_video_file_path(episode, key)
+    try:
+        frames = decode_video_frames(path, [offset + float(t) for t in timestamps], dataset.tolerance_s, "pyav",
+                                     return_uint8=True)
+    except Exception as error:  # av / LeRobot errors of a truncated or re-encoded file
+        raise DataError(f"{path}: cannot decode episode {episode}'s frames, a damaged video? ({_reason(error)})") from None
+    return frames.permute(0, 2, 3, 1).contiguous().numpy()
 
 
 def write_dataset(

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
-from stp.data.lerobot import is_dataset, open_dataset
+from stp.data.lerobot import decode_episode_frames, is_dataset, open_dataset
 from stp.errors import DataError
 from stp.io import atomic_write, cache_root
 
@@ -398,14 +398,7 @@ class LeRobotSource(FrameSource):
             raise IndexError(f"{self.name} {clip.clip_id}: frames {list(indices)} outside [0, {clip.num_frames})")
         ds = self.dataset
         if key in self.video_keys:
-            from lerobot.datasets.video_utils import decode_video_frames
-
-            episode = ds.meta.episodes[ep]
-            offset = float(episode[f"videos/{key}/from_timestamp"])
-            path = ds.root / ds.meta.get_video_file_path(ep, key)
-            timestamps = [offset + int(i) / clip.fps for i in indices]
-            frames = decode_video_frames(path, timestamps, ds.tolerance_s, "pyav", return_uint8=True)
-            return [np.ascontiguousarray(f.permute(1, 2, 0).numpy()) for f in frames]
+            return list(decode_episode_frames(ds, ep, key, [int(i) / clip.fps for i in indices]))
         images = self._column(key, [first_row + int(i) for i in indices])
         return [np.asarray(image.convert("RGB")) for image in images]
 
