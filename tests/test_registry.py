@@ -29,9 +29,11 @@ def test_registry_register_get_names_and_errors():
 
 
 def test_every_builtin_module_registers_and_maskvit_registers_itself():
-    """Each module of stp/formats/ registers a format; maskvit/registration.py adds its format and objective."""
+    """Each module of stp/formats/ registers a format, each of stp/models/ its objective; maskvit/registration.py
+    adds its format and objective."""
     from maskvit.model import MaskViT
     from stp.formats import _format_modules
+    from stp.models.objective import _objective_modules
     from stp.registry import builtin_packages, registration_modules
 
     import importlib
@@ -42,6 +44,10 @@ def test_every_builtin_module_registers_and_maskvit_registers_itself():
     for module in _format_modules():  # one file per format: it registers what it defines
         defined = [v for v in vars(importlib.import_module(module)).values() if isinstance(v, EncoderFormat)]
         assert defined and all(any(fmt is d for fmt in registered) for d in defined), module
+    for module in _objective_modules():  # one file per objective: its OBJECTIVE is the registered one
+        objective = getattr(importlib.import_module(module), "OBJECTIVE", None)
+        assert objective is None or OBJECTIVES.get(objective.name) is objective, module
+    assert {"vit", "mae", "stp", "state"} <= set(OBJECTIVES.names())  # found without an inline list
     assert "maskvit" in ENCODER_FORMATS and set(builtin_packages()) >= {"stp", "eval", "maskvit"}
     assert "maskvit.registration" in registration_modules()
     assert OBJECTIVES.get("maskvit").constructor is MaskViT and not OBJECTIVES.get("maskvit").vit_named

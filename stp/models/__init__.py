@@ -5,8 +5,9 @@ and the registry of training objectives.
     create_model("mae_vit_tiny_patch16", img_size=112)   # overrides go to the constructor
 
 `vit_*` (timm's name) is the bare encoder, `mae_*` adds the MAE decoder, `stp_*` the spatial and temporal
-decoders. An objective is one registered `Objective` (name, constructor, decoder defaults, checkpoint
-adaptation); other packages add theirs on the `stp.objectives` entry point (maskvit/registration.py).
+decoders. An objective is one `Objective` (name, constructor, decoder defaults, checkpoint adaptation)
+that its own module registers (`OBJECTIVE = register_objective(...)`; the registry, stp/models/objective.py,
+finds every module here); other packages add theirs on the `stp.objectives` entry point (maskvit/registration.py).
 Decoders default to the papers' 512 dim / 8 blocks / 16 heads for base and larger encoders, and to
 256 / 4 / 8 for tiny and small ones (a toolkit choice: a ViT-B-sized decoder would dominate a tiny
 encoder's step time).
@@ -15,109 +16,16 @@ encoder's step time).
 from __future__ import annotations
 
 import inspect
-import logging
 import re
-from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
-import torch
 import torch.nn as nn
 
 from stp.errors import ConfigError
 from stp.models.mae import MaskedAutoencoderViT
-from stp.models.state import StateRegressionViT
+from stp.models.objective import OBJECTIVES, Objective, objective_of, register_objective
 from stp.models.stp import STPViT
 from stp.models.vit import VIT_SIZES, VisionTransformer
-from stp.registry import Registry
-
-log = logging.getLogger("stp.models")
-
-
-def _no_decoder(size: str) -> dict[str, Any]:
-    return {}
-
-
-@dataclass(frozen=True)
-class Objective:
-    """A training objective: how to build its model and how a checkpoint initialises it.
-
-    decoder_defaults(size) -> constructor defaults of the decoder(s) for an encoder size.
-    adapt(state, kwargs) -> kwargs: the decoder sizes that let `state`'s decoders load (used by
-    `init_from`; the encoder architecture always comes from the checkpoint).
-    vit_named: built by `create_model("{name}_vit_{size}_patch{p}")` (False: the objective has its own config).
-    """
-
-    name: str
-    constructor: Callable[..., nn.Module]
-    decoder_defaults: Callable[[str], dict[str, Any]] = _no_decoder
-    adapt: Callable[[dict[str, torch.Tensor], dict[str, Any]], dict[str, Any]] | None = None
-    vit_named: bool = True
-
-
-OBJECTIVES = Registry("objective", group="stp.objectives")
-
-
-def register_objective(objective: Objective) -> Objective:
-    return OBJECTIVES.register(objective.name, objective)
-
-
-def objective_of(model: nn.Module) -> str:
-    """The registered name of a model's objective (its class's `objective`, else the registry's entry)."""
-    name = getattr(model, "objective", None)
-    if name is not None:
-        return name
-    return next((n for n, o in OBJECTIVES.items() if isinstance(model, o.constructor)), type(model).__name__)
-
-
-# --------------------------------------------------------------------------------------------
-# The built-in objectives: bare ViT, MAE, STP
-# --------------------------------------------------------------------------------------------
-def paper_decoder(size: str) -> dict[str, Any]:
-    small = size in ("tiny", "small")
-    return dict(decoder_embed_dim=256 if small else 512, decoder_depth=4 if small else 8, decoder_num_heads=8 if small else 16)
-
-
-def _decoder_depth(state: dict[str, torch.Tensor], prefix: str) -> int:
-    return 1 + max((int(k.split(".")[1]) for k in state if k.startswith(prefix)), default=-1)
-
-
-def _decoder_width(state: dict[str, torch.Tensor], kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The checkpoint's decoder width wins over the config's, so that its decoders load (the released STP: 512 / 16)."""
-    kwargs = dict(kwargs)
-    decoder_embed = state.get("decoder_embed_2.weight", state.get("decoder_embed.weight"))
-    if decoder_embed is None:
-        return kwargs
-    dim = int(decoder_embed.shape[0])
-    if kwargs.get("decoder_embed_dim") not in (None, dim):
-        log.info("init_from: decoder width %d from the checkpoint (config said %s)", dim, kwargs["decoder_embed_dim"])
-    kwargs["decoder_embed_dim"] = dim
-    if dim % kwargs.get("decoder_num_heads", 16):
-        kwargs["decoder_num_heads"] = 16 if dim % 16 == 0 else 8
-    return kwargs
-
-
-def adapt_mae(state: dict[str, torch.Tensor], kwargs: dict[str, Any]) -> dict[str, Any]:
-    kwargs = _decoder_width(state, kwargs)
-    depth = _decoder_depth(state, "decoder_blocks.")
-    if depth:
-        kwargs["decoder_depth"] = depth
-    return kwargs
-
-
-def adapt_stp(state: dict[str, torch.Tensor], kwargs: dict[str, Any]) -> dict[str, Any]:
-    kwargs = _decoder_width(state, kwargs)
-    spatial, temporal = _decoder_depth(state, "decoder_blocks_1."), _decoder_depth(state, "decoder_blocks_2.")
-    if temporal:
-        kwargs["decoder_depth"] = spatial or temporal
-        if spatial and temporal != spatial:
-            kwargs["temporal_decoder_depth"] = temporal
-    return kwargs
-
-
-register_objective(Objective("vit", VisionTransformer))
-register_objective(Objective("mae", MaskedAutoencoderViT, paper_decoder, adapt_mae))
-register_objective(Objective("stp", STPViT, paper_decoder, adapt_stp))
-register_objective(Objective("state", StateRegressionViT))  # the evaluation's positive control (stp/models/state.py)
 
 
 # --------------------------------------------------------------------------------------------

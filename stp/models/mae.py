@@ -7,9 +7,13 @@ Names match `models_mae.py`: `decoder_embed`, `mask_token`, `decoder_pos_embed`,
 
 from __future__ import annotations
 
+import logging
+from typing import Any
+
 import torch
 import torch.nn as nn
 
+from stp.models.objective import Objective, register_objective
 from stp.models.vit import Block, LayerNorm, VisionTransformer, init_weights, patchify, sincos_2d, unpatchify
 
 
@@ -130,3 +134,44 @@ def preview_row(
         "masked": images * (1 - pixel_mask),  # removed patches shown as the mean colour
         "prediction": images * (1 - pixel_mask) + prediction * pixel_mask,
     }
+
+
+# --------------------------------------------------------------------------------------------
+# The objective: decoder sizes by encoder size, and from a checkpoint (init_from); STP shares them
+# --------------------------------------------------------------------------------------------
+log = logging.getLogger("stp.models")
+
+
+def paper_decoder(size: str) -> dict[str, Any]:
+    small = size in ("tiny", "small")
+    return dict(decoder_embed_dim=256 if small else 512, decoder_depth=4 if small else 8, decoder_num_heads=8 if small else 16)
+
+
+def decoder_depth(state: dict[str, torch.Tensor], prefix: str) -> int:
+    return 1 + max((int(k.split(".")[1]) for k in state if k.startswith(prefix)), default=-1)
+
+
+def decoder_width(state: dict[str, torch.Tensor], kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The checkpoint's decoder width wins over the config's, so that its decoders load (the released STP: 512 / 16)."""
+    kwargs = dict(kwargs)
+    decoder_embed = state.get("decoder_embed_2.weight", state.get("decoder_embed.weight"))
+    if decoder_embed is None:
+        return kwargs
+    dim = int(decoder_embed.shape[0])
+    if kwargs.get("decoder_embed_dim") not in (None, dim):
+        log.info("init_from: decoder width %d from the checkpoint (config said %s)", dim, kwargs["decoder_embed_dim"])
+    kwargs["decoder_embed_dim"] = dim
+    if dim % kwargs.get("decoder_num_heads", 16):
+        kwargs["decoder_num_heads"] = 16 if dim % 16 == 0 else 8
+    return kwargs
+
+
+def adapt_mae(state: dict[str, torch.Tensor], kwargs: dict[str, Any]) -> dict[str, Any]:
+    kwargs = decoder_width(state, kwargs)
+    depth = decoder_depth(state, "decoder_blocks.")
+    if depth:
+        kwargs["decoder_depth"] = depth
+    return kwargs
+
+
+OBJECTIVE = register_objective(Objective("mae", MaskedAutoencoderViT, paper_decoder, adapt_mae))

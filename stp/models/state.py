@@ -15,6 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from stp.models.objective import Objective, register_objective
 from stp.models.vit import VisionTransformer
 
 
@@ -43,3 +44,6 @@ class StateRegressionViT(VisionTransformer):
                              f"(set model.kwargs.state_dim: {target.shape[-1]})")
         prediction = self.state_head(super().forward(batch["frames"][:, 0]))
         return {"loss": F.mse_loss(prediction.float(), target.float())}
+
+
+OBJECTIVE = register_objective(Objective("state", StateRegressionViT))  # the evaluation's positive control

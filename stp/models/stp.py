@@ -18,10 +18,13 @@ Ablations of the paper's Table 2 by constructor arguments: `current_mask_ratio` 
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn as nn
 
-from stp.models.mae import insert_mask_tokens, preview_row, reconstruction_loss
+from stp.models.mae import decoder_depth, decoder_width, insert_mask_tokens, paper_decoder, preview_row, reconstruction_loss
+from stp.models.objective import Objective, register_objective
 from stp.models.vit import Attention, Block, attention, LayerNorm, Mlp, VisionTransformer, init_weights, sincos_2d
 
 
@@ -223,3 +226,17 @@ class STPViT(VisionTransformer):
             rows.append(preview_row(self, current, out["pred_current"], out["mask_current"], "current"))
         rows.append(preview_row(self, future, out["pred_future"], out["mask_future"], "future"))
         return rows
+
+
+def adapt_stp(state: dict[str, torch.Tensor], kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Decoder width and spatial / temporal depths from a checkpoint (init_from)."""
+    kwargs = decoder_width(state, kwargs)
+    spatial, temporal = decoder_depth(state, "decoder_blocks_1."), decoder_depth(state, "decoder_blocks_2.")
+    if temporal:
+        kwargs["decoder_depth"] = spatial or temporal
+        if spatial and temporal != spatial:
+            kwargs["temporal_decoder_depth"] = temporal
+    return kwargs
+
+
+OBJECTIVE = register_objective(Objective("stp", STPViT, paper_decoder, adapt_stp))

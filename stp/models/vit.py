@@ -17,6 +17,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from stp.models.objective import Objective, register_objective
+
 LayerNorm = partial(nn.LayerNorm, eps=1e-6)
 
 
@@ -316,3 +318,6 @@ VIT_SIZES: dict[str, tuple[int, int, int]] = {
 
 # Heads are not visible in tensor shapes; the standard sizes fix them by width.
 HEADS_BY_WIDTH = {dim: heads for dim, _, heads in VIT_SIZES.values()}
+
+
+OBJECTIVE = register_objective(Objective("vit", VisionTransformer))  # the bare encoder (timm's `vit_*` names)
