@@ -110,6 +110,21 @@ def test_a_family_with_one_checkpoint_per_suite_is_one_row(tmp_path):
         write_report([tmp_path / "r.jsonl"], baseline="family")
 
 
+@pytest.mark.parametrize("score, horizon, pooled", [("return/10", 250, False), ("return/10", 1000, True), ("expert", 250, True)])
+def test_weighted_average_pools_only_suites_on_a_0_100_scale(tmp_path, score, horizon, pooled):
+    # metaworld 40 % success; dmcontrol 20 points: return / 10 over 250 steps is a 0-25 scale, not averaged in.
+    dmc = {**PROTOCOL, "suite": "dmcontrol", "metric": "score", "score": score, "horizon": horizon}
+    records = [record("A", "t", seed, 100, 40.0, True) for seed in (100, 200)]
+    records += [dict(record("A", "r", seed, 100, 20.0, True, suite="dmcontrol", protocol=dmc), metric="score")
+                for seed in (100, 200)]
+    md = write_report([write(tmp_path / "r.jsonl", records)], out=tmp_path / "out", reps=200)
+    summary = next(line for line in md.splitlines() if line.startswith("| A |"))
+    wa = summary.split(" | ")[-1].rstrip(" |")
+    assert wa.startswith("30.0 [30.0, 30.0]" if pooled else "40.0 [40.0, 40.0]"), summary
+    assert ("it leaves out dmcontrol (score (return / 10) over 250 steps)" in md) is not pooled
+    assert (tmp_path / "out" / "profile.png").is_file()
+
+
 def test_other_protocols_and_demo_sets_are_never_pooled(tmp_path):
     # Fails on the old code: a 2-episode run and a 5-episode run of one encoder were averaged into one cell.
     five = record("A", "t", 100, 100, 40.0, True)

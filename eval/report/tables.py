@@ -48,6 +48,8 @@ class Table:
     weighted: dict[str, Cell]  # encoder -> weighted average over suites
     iqm: dict[str, Cell] = field(default_factory=dict)  # encoder -> IQM of run scores (>= MIN_IQM_RUNS runs)
     axis_labels: dict[str, str] = field(default_factory=dict)  # suite -> the unit of its cells (axis_label)
+    pooled: list[str] = field(default_factory=list)  # the suites WA averages (pooled_suites)
+    wa_text: str = ""
 
 
 def axis_label(protocol: dict) -> str:
@@ -57,17 +59,42 @@ def axis_label(protocol: dict) -> str:
     return "% of the expert's return" if protocol.get("score") == "expert" else "score (return / 10)"
 
 
-def table_cells(columns: dict[tuple[str, str], np.ndarray], seeds: dict[tuple[str, str], int], reps: int
-                ) -> tuple[dict[tuple[str, str], Cell], dict[str, Cell], Cell]:
-    """Per (suite, task) column of units: the task means, suite averages and WA (mean of task means), with
-    intervals from one stratified bootstrap, so every cell of a row comes from the same resamples."""
+def normalised(protocol: dict) -> bool:
+    """Whether a suite's cells are points on a 0-100 scale that may be averaged with other suites': success
+    rates, % of the expert's return, or return / 10 over 1000 steps (DMControl's reward is at most 1 a step)."""
+    if protocol.get("metric", "success") == "success" or protocol.get("score") == "expert":
+        return True
+    return protocol.get("horizon") == 1000
+
+
+def pooled_suites(comparison: Comparison) -> list[str]:
+    """The suites the weighted average (WA) pools: those on a normalised 0-100 scale."""
+    return [suite for suite in comparison.suites if normalised(comparison.protocols[suite][1])]
+
+
+def wa_text(comparison: Comparison) -> str:
+    """What WA averages, and which suites it leaves out (not on a 0-100 scale)."""
+    pooled = pooled_suites(comparison)
+    left = [f"{s} ({axis_label(comparison.protocols[s][1])} over {comparison.protocols[s][1].get('horizon')} steps)"
+            for s in comparison.suites if s not in pooled]
+    text = ("WA: the weighted average, the mean of the task means over the suites on a 0-100 scale (each suite "
+            "weighted by its number of tasks, as in the STP paper's Table 1)")
+    return text + (f"; it leaves out {', '.join(left)}: not a 0-100 scale" if left else "")
+
+
+def table_cells(columns: dict[tuple[str, str], np.ndarray], seeds: dict[tuple[str, str], int], reps: int,
+                pooled: Sequence[str]) -> tuple[dict[tuple[str, str], Cell], dict[str, Cell], Cell | None]:
+    """Per (suite, task) column of units: the task means, suite averages and WA (the mean of the task means of
+    the `pooled` suites; None without one), with intervals from one stratified bootstrap, so every cell of a
+    row comes from the same resamples."""
     keys = list(columns)
     suites = list(dict.fromkeys(suite for suite, _ in keys))
     members = [[i for i, (s, _) in enumerate(keys) if s == suite] for suite in suites]
+    wa = [i for i, (s, _) in enumerate(keys) if s in pooled]
 
     def statistics(cols: list[np.ndarray]) -> np.ndarray:
         means = np.array([c.mean() for c in cols])
-        return np.array([*means, *(means[m].mean() for m in members), means.mean()])
+        return np.array([*means, *(means[m].mean() for m in members), *([means[wa].mean()] if wa else [])])
 
     points, lows, highs = estimate_all([columns[k] for k in keys], statistics, reps)
 
@@ -77,7 +104,7 @@ def table_cells(columns: dict[tuple[str, str], np.ndarray], seeds: dict[tuple[st
 
     tasks = {key: cell(i, [i]) for i, key in enumerate(keys)}
     per_suite = {suite: cell(len(keys) + n, members[n]) for n, suite in enumerate(suites)}
-    return tasks, per_suite, cell(len(points) - 1, list(range(len(keys))))
+    return tasks, per_suite, cell(len(points) - 1, wa) if wa else None
 
 
 def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BOOTSTRAP_REPS) -> Table:
@@ -86,7 +113,8 @@ def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BO
     comparison = single_comparison(runs)
     labels = comparison.labels
     table = Table(selection, [labels[r] for r in comparison.rows], comparison.suites, {}, {}, {},
-                  axis_labels={suite: axis_label(protocol) for suite, (_, protocol) in comparison.protocols.items()})
+                  axis_labels={suite: axis_label(protocol) for suite, (_, protocol) in comparison.protocols.items()},
+                  pooled=pooled_suites(comparison), wa_text=wa_text(comparison))
     for row in comparison.rows:
         label = labels[row]
         columns, seeds_of, scores = {}, {}, []
@@ -99,10 +127,11 @@ def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BO
                     scores.append(np.array([seeds[s].score(selection) for s in sorted(seeds)]))
         if not columns:
             continue
-        tasks, suites, weighted = table_cells(columns, seeds_of, reps)
+        tasks, suites, weighted = table_cells(columns, seeds_of, reps, table.pooled)
         table.task_cells.update({(label, suite, task): c for (suite, task), c in tasks.items()})
         table.suite_cells.update({(label, suite): c for suite, c in suites.items()})
-        table.weighted[label] = weighted
+        if weighted is not None:
+            table.weighted[label] = weighted
         if sum(len(s) for s in scores) >= MIN_IQM_RUNS:
             table.iqm[label] = Cell(*estimate(scores, iqm, min(reps, POI_REPS)), seeds=min(len(s) for s in scores), tasks=len(scores),
                                     units=sum(len(s) for s in scores))
@@ -123,7 +152,7 @@ def markdown(table: Table) -> str:
     title = TITLES[table.selection]
     lines = [f"### Summary, {title}", ""]
     suites = list(table.suites)
-    total_tasks = sum(len(t) for t in table.suites.values())
+    total_tasks = sum(len(table.suites[s]) for s in table.pooled)
     lines.append("| encoder | " + " | ".join(suites) + " | WA |")
     lines.append("|---" * (len(suites) + 2) + "|")
     for encoder in table.encoders:
@@ -131,8 +160,7 @@ def markdown(table: Table) -> str:
         row.append(_cell_text(table.weighted.get(encoder), total_tasks))
         lines.append(f"| {encoder} | " + " | ".join(row) + " |")
     units = "; ".join(f"{suite}: {table.axis_labels[suite]}" for suite in suites if suite in table.axis_labels)
-    lines += ["", "WA: the weighted average, the mean of the task means over all suites (each suite weighted by its "
-              "number of tasks, as in the STP paper's Table 1)." + (f" Units: {units}." if units else "")]
+    lines += ["", table.wa_text + "." + (f" Units: {units}." if units else "")]
     if table.iqm:
         lines += ["", "| encoder | IQM of run scores | runs |", "|---|---|---|"]
         lines += [f"| {e} | {table.iqm[e].text()} | {table.iqm[e].units} |" for e in table.encoders if e in table.iqm]
@@ -208,6 +236,7 @@ class Paired:
 
 def paired(comparison: Comparison, baseline: Row, row: Row, selection: str, reps: int = BOOTSTRAP_REPS) -> Paired:
     result = Paired(comparison.labels[row], [])
+    pooled = pooled_suites(comparison)
     columns, seeds_of = {}, {}
     scores: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = defaultdict(lambda: ([], []))
     for suite, tasks in comparison.suites.items():
@@ -220,18 +249,18 @@ def paired(comparison: Comparison, baseline: Row, row: Row, selection: str, reps
                 continue
             columns[(suite, task)] = np.concatenate([paired_units(base[s], other[s], selection) for s in seeds])
             seeds_of[(suite, task)] = len(seeds)
-            for key in (suite, "WA"):
+            for key in (suite, "WA") if suite in pooled else (suite,):
                 scores[key][0].append(np.array([other[s].score(selection) for s in seeds]))
                 scores[key][1].append(np.array([base[s].score(selection) for s in seeds]))
     if result.failures or not columns:
         return result
-    result.tasks, result.suites, result.weighted = table_cells(columns, seeds_of, reps)
-    one = len(result.suites) == 1  # one suite: WA's P(improvement) is that suite's
+    result.tasks, result.suites, result.weighted = table_cells(columns, seeds_of, reps, pooled)
+    one = len([s for s in result.suites if s in pooled]) == 1  # one pooled suite: WA's P(improvement) is that suite's
     for key, (x, y) in scores.items():
         if key != "WA" or not one:
             result.poi[key] = probability_of_improvement(x, y, min(reps, POI_REPS))
-    if one:
-        result.poi["WA"] = next(iter(result.poi.values()))
+    if one and "WA" in scores:
+        result.poi["WA"] = result.poi[next(s for s in result.suites if s in pooled)]
     return result
 
 
@@ -250,7 +279,7 @@ def paired_markdown(comparison: Comparison, baseline: Row, results: list[Paired]
     name = comparison.labels[baseline]
     title = TITLES[selection]
     suites = list(comparison.suites)
-    total = sum(len(t) for t in comparison.suites.values())
+    total = sum(len(comparison.suites[s]) for s in pooled_suites(comparison))
     lines = [f"### Paired difference to `{name}`, {title}", "",
              "| encoder | " + " | ".join(f"{s}: diff | {s}: P(improvement)" for s in suites) + " | WA: diff | WA: P(improvement) |",
              "|---" * (2 * len(suites) + 3) + "|"]
@@ -275,6 +304,7 @@ def paired_markdown(comparison: Comparison, baseline: Row, results: list[Paired]
             pairs = sorted({c.units for c in cells if c})
             lines.append(f"| {p.label} | " + " | ".join(_diff_text(c, 1) for c in cells) + " | "
                          + ("/".join(map(str, pairs)) or "-") + " |")
+    lines += ["", wa_text(comparison) + "."]
     for p in refused:
         lines.append("")
         lines.append(f"Not paired with `{name}`: {p.label}: " + "; ".join(dict.fromkeys(p.failures)))
