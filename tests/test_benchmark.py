@@ -167,12 +167,14 @@ def test_benchmark_smoke_end_to_end(tmp_path):
 
 
 def test_verdict_intervals_are_the_report_tables(tmp_path):
-    """The page's verdict and `stp report`'s paired table bootstrap the same resamples (all suites together)."""
+    """The page's verdict and `stp report`'s paired table bootstrap the same resamples (all suites together);
+    `--rereport` redoes a written page's report sections from the records next to it, keeping the rest."""
     from eval.benchmark import verdict_lines
+    from eval.benchmark.page import rereport
     from eval.report import write_report
 
     rng = np.random.default_rng(3)
-    lines = []
+    page = tmp_path / "results.md"
     for suite, tasks in (("metaworld", ("button-press-topdown", "hammer")), ("kitchen", ("microwave",))):
         for task in tasks:
             for seed in (100, 200, 300):
@@ -184,15 +186,23 @@ def test_verdict_intervals_are_the_report_tables(tmp_path):
                                       value=float(np.mean([e.value for e in episodes])), protocol={"suite": suite},
                                       demos={"root": f"/demos/{task}", "episodes": 25, "frames": 5000},
                                       episode_seeds=[seed * 10, seed * 10 + 9], episode_results=episodes)
-                    lines.append(record)
-    path = tmp_path / "results.jsonl"
-    for record in lines:
-        write_record(path, record)
+                    write_record(tmp_path / "results" / "bc" / suite / name / "results.jsonl", record)
+    paths = sorted(tmp_path.glob("results/bc/*/*/results.jsonl"))
     cfg = load_config(BenchmarkConfig, "benchmark/smoke", [f"out={tmp_path / 'bench'}"])
-    verdict = "\n".join(verdict_lines(cfg, [path]))
-    report = write_report([path], baseline="random-init")
+    verdict = "\n".join(verdict_lines(cfg, paths))
+    report = write_report(paths, baseline="random-init")
     table = report.split("### Paired difference to `random-init`, last")[1]
     stp_row = next(line for line in table.splitlines() if line.startswith("| stp |")).split(" | ")
     for suite, column in (("metaworld", 1), ("kitchen", 3)):
         diff = stp_row[column].split(" (")[0]
         assert re.search(rf"\| {suite} \| stp \| random-init \| {re.escape(diff)} \|", verdict), (suite, diff, verdict)
+
+    stale = tmp_path / "results" / "report_stp-post_vs_mae-post" / "metaworld"
+    stale.mkdir(parents=True)
+    page.write_text("# head\n\nkept\n\n## Verdict (old)\n\nold numbers\n\n## Time estimate per stage\n\nkept too\n")
+    rereport(cfg, page, "the test's command")
+    text = page.read_text()
+    assert text.startswith("# head\n\nkept\n\n## Verdict") and text.endswith("## Time estimate per stage\n\nkept too\n")
+    assert "old numbers" not in text and "the test's command" in text and verdict.split("\n", 1)[1] in text
+    assert "## Results (`stp report`, baseline random-init)" in text and (tmp_path / "results" / "report" / "last.png").is_file()
+    assert not stale.exists()

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from eval.benchmark.config import BenchmarkConfig
 from eval.benchmark.costs import estimate, measure_costs, read_costs
-from eval.benchmark.page import machine, write_plan
+from eval.benchmark.page import machine, rereport, write_plan
 from eval.benchmark.pipeline import run_benchmark
 from stp.io import atomic_write
 
@@ -23,6 +23,10 @@ def _main(args: argparse.Namespace) -> int:
     if args.plan:
         write_plan(Path(args.plan))
         print(f"wrote {args.plan}")
+        return 0
+    if args.rereport:
+        rereport(cfg, Path(args.rereport), f"python -m eval.benchmark --config {args.config} --rereport {args.rereport}")
+        print(f"rewrote the report sections of {args.rereport}")
         return 0
     if args.measure_costs:
         costs = measure_costs(cfg)
@@ -56,5 +60,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--estimate", action="store_true", help="print the time estimate per stage instead of running")
     parser.add_argument("--costs", default="benchmark/costs", help="unit costs for --estimate (configs/benchmark/costs.yaml)")
     parser.add_argument("--plan", metavar="PAGE", help="write the page of a benchmark not yet run (how to run, estimates)")
+    parser.add_argument("--rereport", metavar="PAGE", help="redo the report sections of a written page (e.g. docs/results-cpu.md) "
+                        "from the records next to it, with the current report code")
     parser.add_argument("--measure-costs", metavar="PATH", help="measure the unit costs and write them to PATH ('-': print only)")
     parser.set_defaults(func=_main)

@@ -56,7 +56,8 @@ def _pretrain_rows(out: Path, rel: Callable[[Path], str]) -> list[str]:
         from stp.train_config import TrainConfig
 
         train = load_config(TrainConfig, config)
-        images = records[-1]["step"] * train.batch_size * train.accum_iter * train.data.num_frames
+        samples_per_step = train.effective_batch_size or train.batch_size * train.accum_iter  # one process (the CPU benchmark)
+        images = records[-1]["step"] * samples_per_step * train.data.num_frames
         speed = np.mean([r["samples_per_s"] for r in records if "samples_per_s" in r]) if records else float("nan")
         previews = sorted((metrics.parent / "previews").glob("*.png"))
         links = f"[metrics.jsonl]({rel(metrics)})" + (f", [{previews[-1].name}]({rel(previews[-1])})" if previews else "")
@@ -152,6 +153,19 @@ def sizing_lines(out: Path) -> list[str]:
     return lines + ["", *scale_lines(sizing)]
 
 
+def report_jobs(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[tuple[list[Path], str, str, str]]:
+    """The benchmark's `stp report`s, (results files, folder, baseline, page title): every encoder against the
+    baseline, and STP - MAE on the same episodes, frozen and post-pre-trained, over all suites (`mae-post` /
+    `stp-post` are one row each: a family with one checkpoint per suite). `results`: out/bc/SUITE/NAME/results.jsonl."""
+    def named(*names: str) -> list[Path]:
+        return [r for r in results if r.parent.name in names]
+
+    return [(list(results), "report", cfg.baseline, f"Results (`stp report`, baseline {cfg.baseline})"),
+            (named("mae", "stp"), "report_stp_vs_mae", "mae", "STP vs MAE (paired, baseline mae)"),
+            (named("mae-post", "stp-post"), "report_stp-post_vs_mae-post", "mae-post",
+             "STP post-PT vs MAE post-PT (paired, baseline mae-post)")]
+
+
 def report_lines(cfg: BenchmarkConfig, out: Path, rel: Callable[[Path], str]) -> list[str]:
     """The verdict, the records, every `stp report` of the run with its plots, and the attention maps."""
     lines = []
@@ -160,9 +174,7 @@ def report_lines(cfg: BenchmarkConfig, out: Path, rel: Callable[[Path], str]) ->
         lines += ["", *verdict_lines(cfg, results)]
         lines += ["", "Records (reproduce every table: `stp report " + " ".join(rel(r) for r in results)
                   + f" --baseline {cfg.baseline}`)."]
-    reports = [("report", f"Results (`stp report`, baseline {cfg.baseline})"), ("report_stp_vs_mae", "STP vs MAE (paired, baseline mae)")]
-    reports += [("report_stp-post_vs_mae-post", "STP post-PT vs MAE post-PT (paired, baseline mae-post)")]
-    for folder, title in reports:
+    for _, folder, _, title in report_jobs(cfg, results):
         report = out / folder / "report.md"
         if not report.is_file():
             continue
@@ -174,6 +186,36 @@ def report_lines(cfg: BenchmarkConfig, out: Path, rel: Callable[[Path], str]) ->
         lines += ["", "## Attention maps ([CLS], last layer; rows: encoders)", ""]
         lines += [f"{a.parent.name}: ![{a.parent.name}]({rel(a)})" for a in attention]
     return lines
+
+
+REPORT_START, REPORT_END = "## Verdict", "## Time estimate per stage"  # the page's report sections lie between
+
+
+def rereport(cfg: BenchmarkConfig, page: Path, command: str) -> None:
+    """Redo the report sections of a written page (the verdict, every `stp report` with its plots, the attention
+    links) from the records published next to it (PAGE's folder: bc/SUITE/NAME/results.jsonl) with the current
+    report code; the rest of the page is kept. The records are unchanged: this is how report code changes reach
+    a committed page without rerunning the benchmark. `command`: how this was run (the page says so)."""
+    from eval.report import write_report
+
+    assets = page.with_suffix("")
+    results = sorted(assets.glob("bc/*/*/results.jsonl"))
+    text = page.read_text() if page.is_file() else ""
+    if not results or REPORT_START not in text or REPORT_END not in text:
+        raise ConfigError(f"{page}: not a benchmark page with records in {assets}/bc/SUITE/NAME/results.jsonl "
+                          f"and its sections {REPORT_START!r} ... {REPORT_END!r}")
+    for paths, folder, baseline, _ in report_jobs(cfg, results):
+        shutil.rmtree(assets / folder, ignore_errors=True)  # plots of an older report layout go too
+        if any(p.parent.name == baseline for p in paths):  # a pair without its baseline's records has no report
+            write_report(paths, out=assets / folder, baseline=baseline)
+    lines = report_lines(cfg, assets, lambda path: os.path.relpath(path, page.parent))
+    head, rest = text.split(REPORT_START, 1)
+    heading, body = "\n".join(lines).strip("\n").split("\n", 1)
+    body = (f"{heading}\n\nThe report sections (this one to the attention maps) were redone on {time.strftime('%Y-%m-%d')} "
+            f"from the records committed next to this page with the report code of that day (`{command}`); the runs "
+            f"are those of the date above.\n{body}")
+    with atomic_write(page) as tmp:
+        tmp.write_text(head.rstrip("\n") + "\n\n" + body + "\n\n" + REPORT_END + rest.split(REPORT_END, 1)[1])
 
 
 PAPER_GAPS = (4.1, 3.9)  # STP paper Table 1: STP - MAE on the weighted average, frozen (59.6 -> 63.7) and post-PT (72.5 -> 76.4)
@@ -219,6 +261,7 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
              "below. \"decides\": the interval excludes zero.",
              "", "| suite | encoder | vs | difference [95%] | decides | P(improvement) [95%] |", "|---|---|---|---|---|---|"]
     decided: dict[str, list[str]] = {}
+    done: dict[tuple[int, Any, Any], Any] = {}  # one paired bootstrap per (comparison, baseline row, row): all its suites
     for run in cfg.suites:
         holding = [c for c in found if run.suite in c.suites]
         if not holding:
@@ -231,7 +274,8 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
         for name, base in pairs:
             if name not in rows or base not in rows:
                 continue
-            result = paired(comparison, rows[base], rows[name], "last")
+            key = (found.index(comparison), rows[base], rows[name])
+            result = done[key] = done.get(key) or paired(comparison, rows[base], rows[name], "last")
             cell = result.suites.get(run.suite)
             if cell is None:
                 lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(result.failures) or 'no shared seeds'} | - | - |")

@@ -8,8 +8,9 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
+from eval.bc import demo_root  # `stp demos` writes one dataset per task, root/{task}
 from eval.benchmark.config import MASKVIT, BenchmarkConfig, CorpusPart, SuiteRun, protocol_overrides, same_images, suite_protocol
-from eval.benchmark.page import write_page
+from eval.benchmark.page import report_jobs, write_page
 from eval.benchmark.runner import Runner
 from eval.benchmark.seeds import check_corpus, evaluation_seeds
 from eval.benchmark.sizing import size_episodes
@@ -41,13 +42,6 @@ def composition(cfg: BenchmarkConfig) -> dict[str, Any]:
                       "episodes": sum(t["episodes"] for t in tasks.values()), "frames": sum(t["frames"] for t in tasks.values())})
     return {"parts": parts, "episodes": sum(p["episodes"] for p in parts), "frames": sum(p["frames"] for p in parts),
             "evaluation_seeds_avoided": [min(evaluation_seeds(cfg)), max(evaluation_seeds(cfg))]}
-
-
-def demo_root(root: Path, task: str) -> Path:
-    """`stp demos` writes one task's demos at its root, several tasks' at root/{task}."""
-    from eval.bc import demo_root as find
-
-    return find(root, task)
 
 
 def latest(run_dir: Path) -> Path:
@@ -186,7 +180,9 @@ class Chain:
             for step in ("videos", "tokenizer", "train"):
                 self.runner.stp(command, step, "--config", cfg.maskvit_config, f"run_dir={maskvit_dir}", *cfg.maskvit_overrides)
         self.runner.stage(MASKVIT, maskvit_stages)
-        self.maskvit = next(maskvit_dir.glob("*.safetensors"))  # the trained model + tokenizer (`stp maskvit train`)
+        # the trained model + tokenizer (`stp maskvit train`: maskvit.pipeline.MODEL_FILE; eval/ imports nothing of
+        # maskvit/), not the tokenizer.safetensors beside it
+        self.maskvit = maskvit_dir / "maskvit.safetensors"
 
     def encoders(self, suite: str) -> list[tuple[str, Any]]:
         """(name, encoder spec) of every encoder BC evaluates on a suite, the baseline first."""
@@ -210,12 +206,8 @@ class Chain:
         cfg, runner, results, out = self.cfg, self.runner, self.results, self.out
 
         def report() -> None:
-            runner.stp("report", *results, "--out", out / "report", "--baseline", cfg.baseline)
-            # STP - MAE on the same episodes, frozen and post-pre-trained, over all suites (`mae-post` / `stp-post`
-            # are one row each: a family with one checkpoint per suite).
-            for names, folder, baseline in ((("mae", "stp"), "report_stp_vs_mae", "mae"),
-                                            (("mae-post", "stp-post"), "report_stp-post_vs_mae-post", "mae-post")):
-                runner.stp("report", *[r for r in results if r.parent.name in names], "--out", out / folder, "--baseline", baseline)
+            for paths, folder, baseline, _ in report_jobs(cfg, results):
+                runner.stp("report", *paths, "--out", out / folder, "--baseline", baseline)
         runner.stage("report", report)
 
     def attention(self) -> None:
