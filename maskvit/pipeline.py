@@ -26,6 +26,7 @@ from maskvit.tokenizer import (
 from stp.errors import CheckpointError, ConfigError
 
 TOKENIZER_FILE = "tokenizer.safetensors"  # run_dir/TOKENIZER_FILE: the trained tokenizer (step_tokenizer)
+MODEL_FILE = "maskvit.safetensors"  # run_dir/MODEL_FILE: the trained transformer with its tokenizer (step_train)
 
 
 # --------------------------------------------------------------------------------------------
@@ -124,7 +125,7 @@ def tokens_of(cfg: MaskViTRunConfig, tokenizer: VQTokenizer, split: str):
 def step_train(cfg: MaskViTRunConfig, force: bool = False) -> Path:
     from stp.train import train
 
-    out = run_path(cfg, "maskvit.safetensors")
+    out = run_path(cfg, MODEL_FILE)
     if out.is_file() and not force:
         return out
     tokenizer = step_tokenizer(cfg)

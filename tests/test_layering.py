@@ -28,6 +28,12 @@ def modules() -> dict[str, Path]:
     return {module_name(p): p for package in PACKAGES for p in sorted((ROOT / package).rglob("*.py"))}
 
 
+def is_module(name: str) -> bool:
+    """Whether a dotted name is a module or package of this repository (not a file name like `maskvit.safetensors`)."""
+    path = ROOT.joinpath(*name.split("."))
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
 def imported_names(path: Path, name: str, source: str | None = None) -> set[str]:
     """Every module `path` (or `source`, read as that module) imports or names in an import string (absolute names)."""
     tree = ast.parse(path.read_text() if source is None else source, str(path))
@@ -45,7 +51,7 @@ def imported_names(path: Path, name: str, source: str | None = None) -> set[str]
             found.update(f"{base}.{alias.name}" for alias in node.names)
         elif isinstance(node, ast.Constant) and isinstance(node.value, str):
             text = node.value.split(":")[0].strip()  # "module:attr" strings and import_module("module")
-            if text.split(".")[0] in PACKAGES and text.replace(".", "").replace("_", "").isalnum():
+            if text.split(".")[0] in PACKAGES and text.replace(".", "").replace("_", "").isalnum() and is_module(text):
                 found.add(text)
     return found
 
