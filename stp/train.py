@@ -231,14 +231,15 @@ RUN_FILES = ("checkpoints", "metrics.jsonl", "tb", "previews", "train.log")
 def check_run_folder(cfg: TrainConfig, resume: bool = False, overwrite: bool = False) -> None:
     """Refuse to train into a run folder that already holds checkpoints unless resuming it or told to
     overwrite it (then its checkpoints, metrics, previews and log are deleted first); a resume must
-    continue the same `init_from`. Called before anything is built or written."""
+    continue the same `init_from`. Called before anything is built or written, by the main process only: under
+    torchrun the other ranks would otherwise race its deletion (and refuse a folder it is emptying)."""
+    if os.environ.get("RANK", "0") != "0":
+        return
     run_dir = Path(cfg.run_dir)
     existing = sorted((run_dir / "checkpoints").glob("step_*")) if (run_dir / "checkpoints").is_dir() else []
     if not existing:
         return
     if overwrite:
-        if os.environ.get("RANK", "0") != "0":
-            return  # the main process deletes
         log.warning("--overwrite: deleting the checkpoints, metrics and previews of %s", run_dir)
         for name in RUN_FILES:
             target = run_dir / name
