@@ -28,6 +28,8 @@ import numpy as np
 
 from eval.records import BCRecord, as_record
 from eval.report import Run, collect_runs, estimate, read_records
+from eval.report.runs import demos_id
+from stp.errors import ConfigError
 
 STATE_SHARE = 0.6
 MIN_GAP = 30.0
@@ -69,7 +71,7 @@ def expert_score(record: BCRecord) -> float:
     """The expert's score in the record's normalised points (see the module docstring)."""
     if record.metric == "score":
         if record.score_kind != "expert":
-            raise ValueError(f"{record.suite}/{record.task}: score {record.score_kind or 'return/10'!r} is not "
+            raise ConfigError(f"{record.suite}/{record.task}: score {record.score_kind or 'return/10'!r} is not "
                              "normalised by the expert's return; calibrate with the protocol's score=expert")
         return 100.0
     summary = Path((record.demos or {}).get("root", "")) / "meta" / "stp_demos.json"
@@ -124,18 +126,19 @@ def calibrate(records: Sequence[BCRecord | dict[str, Any]]) -> list[TaskGate]:
     experts: dict[tuple[str, str, str], float] = {}
     for run in runs:
         kind = row_kind(run)
-        key = (run.suite, run.task, _demo_set(run.evaluations[0]))
+        key = (run.suite, run.task, run.demos)  # the dataset's fingerprint (eval.report.demos_id), as the report pairs
         grouped.setdefault(key, {})
         if kind is not None:
             grouped[key].setdefault(kind, []).append(run)
             if kind == "state":
                 experts[key] = expert_score(run.evaluations[-1])
-    order = list(dict.fromkeys((r.suite, r.task, _demo_set(r)) for r in records))
-    return [gate_task(key[0], key[1], grouped[key], experts.get(key, 100.0), demos=key[2]) for key in order if key in grouped]
+    labels = {(r.suite, r.task, demos_id(r)): _demo_label(r) for r in records}
+    order = list(dict.fromkeys((r.suite, r.task, demos_id(r)) for r in records))
+    return [gate_task(key[0], key[1], grouped[key], experts.get(key, 100.0), demos=labels[key]) for key in order if key in grouped]
 
 
-def _demo_set(record: BCRecord) -> str:
-    """The demo set of a record: its dataset's folder and parent (e.g. dmcontrol-mlp/reacher-hard), else its hash."""
+def _demo_label(record: BCRecord) -> str:
+    """How the page names a demo set: its dataset's folder and parent (e.g. dmcontrol-mlp/reacher-hard), else its hash."""
     demos = record.demos or {}
     root = Path(str(demos.get("root") or ""))
     return f"{root.parent.name}/{root.name}" if root.name else str(demos.get("hash", ""))

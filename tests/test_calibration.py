@@ -6,6 +6,7 @@ import pytest
 
 from eval.calibration import MIN_GAP, calibrate, expert_score, markdown
 from eval.records import BCRecord
+from stp.errors import ConfigError
 
 
 def _records(kind, task, outcomes, suite="metaworld", seeds=(100, 200)):
@@ -55,7 +56,7 @@ def test_dmcontrol_points_are_percent_of_the_experts_return(tmp_path):
     (gate,) = calibrate(records)
     assert gate.rows["state"].mean == pytest.approx(80) and gate.gap.mean == pytest.approx(70) and gate.admitted
     paper = BCRecord.from_json(dict(records[0], score_kind="return/10"))
-    with pytest.raises(ValueError, match="not normalised by the expert's return"):
+    with pytest.raises(ConfigError, match="not normalised by the expert's return"):
         expert_score(paper)
     # success suites: the expert's success rate from the demos' collection summary
     meta = tmp_path / "meta"
