@@ -22,8 +22,9 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from stp.data.sources import STATE_KEY  # the privileged state column every demo records
+
 CONTROLS = ("state", "blind", "pixels")
-STATE_KEY = "observation.environment_state"
 PIXELS_SIZE = 16
 
 

@@ -115,14 +115,11 @@ def heldout_action_error(train: DemoData, heldout: DemoData, cameras: Sequence[s
 
 
 def demo_states(root: str | Path, demos: DemoData) -> np.ndarray:
-    """The privileged state of `demos`' rows (observation.environment_state)."""
-    from eval.controls import STATE_KEY
-    from eval.features import read_columns
+    """The privileged state of `demos`' rows (observation.environment_state; a DataError without it)."""
+    from eval.controls import ControlEncoder
     from stp.data.lerobot import open_dataset
 
-    dataset = open_dataset(root)
-    state = read_columns(dataset, [STATE_KEY])[STATE_KEY].reshape(dataset.num_frames, -1)
-    return state[demos.rows.numpy()]
+    return ControlEncoder("state").embed_dataset(open_dataset(root), "").numpy()[demos.rows.numpy()]
 
 
 def probe_encoder(spec: str, root: Path, task: str, protocol: SuiteProtocol, heldout: int, cache_dir: Path | None = None,

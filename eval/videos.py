@@ -8,6 +8,7 @@ at the last step and its return (and the step, in the video): green for a succes
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Sequence
 
@@ -26,12 +27,19 @@ def _views(result, t: int) -> np.ndarray:
 
 def _labelled(image: np.ndarray, text: str, colour: tuple[int, int, int] = (0, 0, 0)) -> np.ndarray:
     """`image` under a header line of `colour` carrying `text` (PIL's built-in font)."""
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import Image, ImageDraw
 
     canvas = Image.new("RGB", (image.shape[1], image.shape[0] + HEADER), colour)
     canvas.paste(Image.fromarray(image), (0, HEADER))
-    ImageDraw.Draw(canvas).text((3, 1), text, fill=(255, 255, 255), font=ImageFont.load_default(size=FONT_SIZE))
+    ImageDraw.Draw(canvas).text((3, 1), text, fill=(255, 255, 255), font=_font())
     return np.asarray(canvas)
+
+
+@functools.lru_cache(maxsize=1)
+def _font():
+    from PIL import ImageFont
+
+    return ImageFont.load_default(size=FONT_SIZE)  # loaded once, not per frame
 
 
 def _colour(result) -> tuple[int, int, int]:

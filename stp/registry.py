@@ -106,11 +106,6 @@ class Registry:
         return name in self._items
 
 
-def entry_point_names(group: str) -> list[str]:
-    """The names declared for an entry-point group, without loading them (fast: e.g. `stp --help`)."""
-    return [point.name for point in entry_points(group=group)]
-
-
 DISTRIBUTION = "stp-toolkit"  # this repository's distribution (pyproject.toml [project] name)
 COMMANDS_DECLARATION = "STP_COMMANDS"
 

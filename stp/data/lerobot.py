@@ -37,7 +37,7 @@ def open_dataset(root: str | Path, repo_id: str | None = None):
         if root.with_name(root.name + ".partial").exists():
             hint = f" (an unfinished collection is in {root.name}.partial: re-run the same command to resume it)"
         raise DataError(f"{root}: not a LeRobot dataset, {root / 'meta' / 'info.json'} is missing{hint}")
-    check_files(root)  # a missing file would send LeRobot to the Hub for it
+    _check_once(root)  # a missing file would send LeRobot to the Hub for it
     try:
         return LeRobotDataset(repo_id=repo_id or f"local/{root.name}", root=root, video_backend="pyav")
     except Exception as error:  # LeRobot raises many types for damaged metadata
@@ -47,6 +47,22 @@ def open_dataset(root: str | Path, repo_id: str | None = None):
 def _reason(error: Exception) -> str:
     """`Type: first line of the message` (at most 200 characters of it), for one-line DataErrors."""
     return f"{type(error).__name__}: {str(error).splitlines()[0][:200] if str(error) else ''}"
+
+
+_CHECKED: set[tuple] = set()  # datasets check_files passed, keyed by every file's path, size and mtime
+
+
+def _check_once(root: Path) -> None:
+    """check_files once per dataset state and process (a BC run or probe opens one dataset several times):
+    a file that changes (size or mtime) since is checked again. Stat calls only, no file opened."""
+    try:
+        key = (str(root.resolve()), *sorted((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in root.rglob("*") if p.is_file()))
+    except OSError:  # a file vanished while listing: check it all
+        key = None
+    if key is None or key not in _CHECKED:
+        check_files(root)
+        if key is not None:
+            _CHECKED.add(key)
 
 
 def check_files(root: Path) -> None:

@@ -351,6 +351,7 @@ class LeRobotSource(FrameSource):
         self.repo_id = repo_id or f"local/{root.name}"
         self.skipped = Counter()
         self._dataset = None
+        self._state_stats: tuple[np.ndarray, np.ndarray] | None = None  # read_states: mean, std
         ds = self.dataset
         meta = ds.meta
         available = list(meta.camera_keys)
@@ -416,9 +417,11 @@ class LeRobotSource(FrameSource):
             raise DataError(f"lerobot source {self.name!r}: the dataset has no `{STATE_KEY}` feature")
         _, _, first_row = clip.ref
         states = np.asarray(self._column(STATE_KEY, [first_row + int(i) for i in indices]), dtype=np.float32)
-        stats = self.dataset.meta.stats[STATE_KEY]
-        mean, std = np.asarray(stats["mean"], np.float32), np.asarray(stats["std"], np.float32)
-        return ((states.reshape(len(indices), -1) - mean) / np.maximum(std, 1e-6)).astype(np.float32)
+        if self._state_stats is None:  # once per process: the statistics are constant
+            stats = self.dataset.meta.stats[STATE_KEY]
+            self._state_stats = (np.asarray(stats["mean"], np.float32), np.maximum(np.asarray(stats["std"], np.float32), 1e-6))
+        mean, std = self._state_stats
+        return ((states.reshape(len(indices), -1) - mean) / std).astype(np.float32)
 
 
 def _progress(items: list, desc: str, min_count: int):
