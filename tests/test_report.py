@@ -121,7 +121,7 @@ def test_weighted_average_pools_only_suites_on_a_0_100_scale(tmp_path, score, ho
     summary = next(line for line in md.splitlines() if line.startswith("| A |"))
     wa = summary.split(" | ")[-1].rstrip(" |")
     assert wa.startswith("30.0 [30.0, 30.0]" if pooled else "40.0 [40.0, 40.0]"), summary
-    assert ("it leaves out dmcontrol (score (return / 10) over 250 steps)" in md) is not pooled
+    assert ("it leaves out dmcontrol (score: return / 10, 250-step episodes)" in md) is not pooled
     assert (tmp_path / "out" / "profile.png").is_file()
 
 

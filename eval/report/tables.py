@@ -56,7 +56,7 @@ def axis_label(protocol: dict) -> str:
     """The unit of a suite's cells: success rate in %, DMControl's score as % of the expert's return or return / 10."""
     if protocol.get("metric", "success") == "success":
         return "success rate (%)"
-    return "% of the expert's return" if protocol.get("score") == "expert" else "score (return / 10)"
+    return "% of the expert's return" if protocol.get("score") == "expert" else "score: return / 10"
 
 
 def normalised(protocol: dict) -> bool:
@@ -75,7 +75,7 @@ def pooled_suites(comparison: Comparison) -> list[str]:
 def wa_text(comparison: Comparison) -> str:
     """What WA averages, and which suites it leaves out (not on a 0-100 scale)."""
     pooled = pooled_suites(comparison)
-    left = [f"{s} ({axis_label(comparison.protocols[s][1])} over {comparison.protocols[s][1].get('horizon')} steps)"
+    left = [f"{s} ({axis_label(comparison.protocols[s][1])}, {comparison.protocols[s][1].get('horizon')}-step episodes)"
             for s in comparison.suites if s not in pooled]
     text = ("WA: the weighted average, the mean of the task means over the suites on a 0-100 scale (each suite "
             "weighted by its number of tasks, as in the STP paper's Table 1)")
@@ -124,7 +124,8 @@ def build_table(runs: Sequence[Run] | Comparison, selection: str, reps: int = BO
                 if seeds:
                     columns[(suite, task)] = task_units(seeds, selection)
                     seeds_of[(suite, task)] = len(seeds)
-                    scores.append(np.array([seeds[s].score(selection) for s in sorted(seeds)]))
+                    if suite in table.pooled:  # the IQM pools run scores on one 0-100 scale, as WA does
+                        scores.append(np.array([seeds[s].score(selection) for s in sorted(seeds)]))
         if not columns:
             continue
         tasks, suites, weighted = table_cells(columns, seeds_of, reps, table.pooled)
