@@ -35,23 +35,16 @@ CORPUS_IMAGE_SIZE = 112
 CORPUS_SEED = 10_000  # seeds disjoint from the evaluation seeds (100-400)
 
 
-def held_out_tasks(evaluation_tasks: Sequence[str]) -> set[str]:
-    """Evaluation tasks and the variants that share their objects (kept out of the corpus)."""
-    from eval.suites.metaworld import all_tasks
+def held_out_tasks() -> set[str]:
+    """MetaWorld's evaluation tasks and the tasks sharing their objects (MetaWorldSuite.held_out_tasks)."""
+    from eval.suites.base import get_suite
 
-    related = {"assembly": ["disassemble"], "drawer-open": ["drawer-close"]}
-    held = set(evaluation_tasks)
-    for task in evaluation_tasks:
-        held.update(t for t in all_tasks() if t.startswith(task))
-        held.update(related.get(task, []))
-    return held
+    return get_suite("metaworld").held_out_tasks()
 
 
 def corpus_tasks() -> tuple[str, ...]:
     """The corpus' tasks; asserts that no evaluation task (or close variant) is among them."""
-    from eval.suites.metaworld import EVALUATION_TASKS
-
-    overlap = set(CORPUS_TASKS) & held_out_tasks(EVALUATION_TASKS)
+    overlap = set(CORPUS_TASKS) & held_out_tasks()
     if overlap:
         raise ConfigError(f"corpus tasks {sorted(overlap)} overlap the evaluation tasks")
     return CORPUS_TASKS
@@ -69,10 +62,8 @@ def build_corpus(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Render the corpus (every episode kept, success or not) into one LeRobot dataset."""
-    from eval.suites.metaworld import EVALUATION_TASKS
-
     tasks = corpus_tasks() if tasks is None else tuple(tasks)
-    overlap = set(tasks) & held_out_tasks(EVALUATION_TASKS)
+    overlap = set(tasks) & held_out_tasks()
     if overlap:
         raise ConfigError(f"the corpus must not contain evaluation tasks; got {sorted(overlap)}")
     return collect_demos(

@@ -49,20 +49,14 @@ def demo_means(records: Sequence[Any], task: str) -> dict[str, dict[str, float]]
     """{encoder name: {"best", "last"}}: success at the last step, mean over the runs (seeds) of the max over a
     run's evaluations and of its final one (every run has the same episodes, so this is the mean over episodes).
     `records`: BCRecords (eval/records.py) or their JSON objects."""
-    from eval.records import as_record
+    from eval.report import collect_runs
 
-    runs: dict[tuple[str, int], dict[int, Any]] = {}
-    for record in map(as_record, records):
-        if record.task == task:
-            runs.setdefault((record.encoder["name"], record.seed), {})[record.epoch] = record  # a rerun's wins
     values: dict[str, dict[str, list[float]]] = {}
-    for (name, _), evaluations in sorted(runs.items()):
-        final = evaluations[max(evaluations)]
-        if not final.final:
-            continue
-        cell = values.setdefault(name, {"best": [], "last": []})
-        cell["best"].append(max(r.value for r in evaluations.values()))
-        cell["last"].append(final.value)
+    for run in collect_runs(records)[0]:  # complete runs, a rerun's records replacing the first's
+        if run.task == task:
+            cell = values.setdefault(run.name, {"best": [], "last": []})
+            cell["best"].append(run.score("best"))
+            cell["last"].append(run.score("last"))
     return {name: {key: sum(v) / len(v) for key, v in cell.items()} for name, cell in values.items()}
 
 

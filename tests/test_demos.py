@@ -152,7 +152,7 @@ def test_interrupted_collection_resumes(tmp_path):
 
 def test_corpus_excludes_the_evaluation_tasks():
     tasks = corpus.corpus_tasks()
-    held = corpus.held_out_tasks(EVALUATION_TASKS)
+    held = corpus.held_out_tasks()
     assert not set(tasks) & held
     assert {"disassemble", "drawer-close", "button-press-topdown-wall"} <= held
     available = get_suite("metaworld").available_tasks()

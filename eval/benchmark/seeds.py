@@ -19,14 +19,12 @@ def evaluation_seeds(cfg: BenchmarkConfig) -> set[int]:
 
 def check_corpus(cfg: BenchmarkConfig) -> None:
     """No corpus task is an evaluation task (MetaWorld: nor shares its object), no corpus seed an evaluation seed."""
-    from eval.corpus import held_out_tasks
     from eval.suites.base import get_suite, max_demo_attempts
     from eval.suites.motions import split_task
 
     evaluation = evaluation_seeds(cfg)
     for part in cfg.corpus:
-        suite = get_suite(part.suite)
-        held = held_out_tasks(suite.evaluation_tasks) if part.suite == "metaworld" else set(suite.evaluation_tasks)
+        held = get_suite(part.suite).held_out_tasks()
         bad = sorted({split_task(t)[0] for t in part.tasks} & held)
         if bad:
             raise ConfigError(f"corpus part {part.suite}: tasks {bad} are (or share objects with) evaluation tasks")

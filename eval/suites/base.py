@@ -344,6 +344,10 @@ class Suite(abc.ABC):
     def available_tasks(self) -> tuple[str, ...]:
         """Every task name `make_env` accepts."""
 
+    def held_out_tasks(self) -> set[str]:
+        """The evaluation tasks and the tasks that share their objects: what a pre-training corpus leaves out."""
+        return set(self.evaluation_tasks)
+
     def check_tasks(self, tasks: Any) -> None:
         """A ConfigError naming each unknown task and the closest known name, before any work starts."""
         known = self.available_tasks()

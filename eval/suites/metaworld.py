@@ -216,6 +216,15 @@ class MetaWorldSuite(Suite):
     def available_tasks(self) -> tuple[str, ...]:
         return all_tasks()
 
+    def held_out_tasks(self) -> set[str]:
+        """The evaluation tasks, their variants (`button-press-topdown-wall`) and the tasks on their objects."""
+        related = {"assembly": ["disassemble"], "drawer-open": ["drawer-close"]}
+        held = set(self.evaluation_tasks)
+        for task in self.evaluation_tasks:
+            held.update(t for t in all_tasks() if t.startswith(task))
+            held.update(related.get(task, []))
+        return held
+
     def make_env(
         self,
         task: str,
