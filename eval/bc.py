@@ -489,6 +489,9 @@ class ViewTraining:
             self.features, self.input_dim = inputs.__getitem__, inputs.shape[1]
             self.lr, self.batch_size = protocol.bc_lr, protocol.bc_batch_size
         self.policy = make_policy(protocol.bc_policy, self.input_dim, demos.actions.shape[1], protocol.bc_small_init).to(run.device)
+        self.heldout = None  # the held-out demo inputs of the action error (frozen embeddings: built once)
+        if run.heldout is not None and not config.finetune:
+            self.heldout = run.heldout.inputs(cameras, protocol.history_window, protocol.use_proprio)
         self.agent = PolicyAgent(self.encoder, self.policy, cameras, protocol.history_window, protocol.use_proprio)
 
     def train(self, evaluated: Callable[[int, str, Evaluation], None]) -> None:
@@ -518,10 +521,7 @@ class ViewTraining:
         episodes = run.pool.evaluate(self.agent, episode_seeds(self.seed, protocol.episodes), protocol.horizon,
                                      progress=run.config.progress, record_episodes=record)
         summary = summarize(episodes, protocol.metric, functools.partial(protocol.normalised_score, run.task))
-        error = None
-        if run.heldout is not None and not run.config.finetune:
-            held = run.heldout.inputs(self.cameras, protocol.history_window, protocol.use_proprio)
-            error = action_error(self.policy, held, run.heldout.actions)
+        error = None if self.heldout is None else action_error(self.policy, self.heldout, run.heldout.actions)
         if record:
             save_videos(episodes, run.out / "videos", run.encoder_info["name"], run.task)
         if run.config.finetune:
