@@ -142,7 +142,7 @@ def probe_encoder(spec: str, root: Path, task: str, protocol: SuiteProtocol, hel
 
 def run_probe(encoders: Sequence[str], demos: str, suite: str, tasks: Sequence[str] = (), profile: str = "cpu",
               overrides: Sequence[str] = (), heldout_fraction: float = 0.2, names: Sequence[str] = (),
-              cache_dir: str = "") -> list[dict[str, Any]]:
+              cache_dir: str = "", seed: int = 0) -> list[dict[str, Any]]:
     """One row per (task, encoder), with a `pixels` row per task when it was not asked for."""
     from eval.bc import BCConfig, demo_root, load_protocol
     from stp.data.lerobot import open_dataset
@@ -156,7 +156,7 @@ def run_probe(encoders: Sequence[str], demos: str, suite: str, tasks: Sequence[s
         episodes = open_dataset(root).meta.total_episodes
         heldout = max(1, int(round(heldout_fraction * episodes)))
         for spec, name in zip(specs, names):
-            row = probe_encoder(spec, root, task, protocol, heldout, Path(cache_dir) if cache_dir else None, name)
+            row = probe_encoder(spec, root, task, protocol, heldout, Path(cache_dir) if cache_dir else None, name, seed)
             log.info("%s %s: action error %.3f, probe R^2 %.3f", task, row["encoder"], row["heldout_action_error"], row["probe_r2"])
             rows.append({"suite": suite, "profile": profile, **row})
     return rows
@@ -184,6 +184,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", default="cpu")
     parser.add_argument("--set", action="append", default=[], dest="overrides", help="protocol override KEY=VALUE")
     parser.add_argument("--heldout-fraction", type=float, default=0.2, help="share of the episodes held out for the action error")
+    parser.add_argument("--seed", type=int, default=0, help="the action-error policy's seed (the proxies hardly vary with it)")
+    parser.add_argument("--cache-dir", default="", metavar="DIR", help="embedding cache (as stp bc's cache_dir; default none)")
     parser.add_argument("--json", default="", help="also write the rows to this JSON file")
     parser.set_defaults(func=_main)
 
@@ -193,7 +195,8 @@ def _main(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.set_num_threads(1)
-    rows = run_probe(args.encoder, args.demos, args.suite, args.task, args.profile, args.overrides, args.heldout_fraction, args.name)
+    rows = run_probe(args.encoder, args.demos, args.suite, args.task, args.profile, args.overrides, args.heldout_fraction,
+                     args.name, args.cache_dir, args.seed)
     print(markdown(rows))
     if args.json:
         with atomic_write(Path(args.json)) as tmp:
