@@ -176,13 +176,12 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from stp.io import atomic_write
+    from stp.io import write_text_atomic
 
     gates = calibrate(read_records(args.results))
     text = markdown(gates)
     print(text)
     for path, content in ((args.out, text + "\n"), (args.json, json.dumps([asdict(g) for g in gates], indent=1))):
         if path:
-            with atomic_write(Path(path)) as tmp:
-                Path(tmp).write_text(content)
+            write_text_atomic(Path(path), content)
     return 0

@@ -45,7 +45,7 @@ from eval.episode import rollout_expert
 from eval.suites.base import RenderConfig, Suite, get_suite, max_demo_attempts
 from stp.data.lerobot import is_dataset, write_dataset
 from stp.errors import ConfigError, DataError
-from stp.io import atomic_write, file_lock
+from stp.io import atomic_write, file_lock, write_text_atomic
 
 log = logging.getLogger("stp.demos")
 
@@ -119,7 +119,7 @@ class _Worker:
         folder.mkdir(parents=True, exist_ok=True)
         if info["kept"]:
             _atomic_npz(folder / f"{seed}.npz", frames)
-        _atomic_text(folder / f"{seed}.json", json.dumps(info))
+        write_text_atomic(folder / f"{seed}.json", json.dumps(info))
         return info
 
     def close(self) -> None:
@@ -148,11 +148,6 @@ def _run_in_worker(job: tuple[str, int]) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 def _safe(task: str) -> str:
     return task.replace("/", "_")
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    with atomic_write(path) as tmp:
-        tmp.write_text(text)
 
 
 def _atomic_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
@@ -341,7 +336,7 @@ def _collect_into(root: Path, plan: CollectionPlan, options: DemoOptions) -> dic
         log.warning("%s was collected with other settings; discarding its episodes", partial)
         shutil.rmtree(partial)
     episodes_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_text(spec_path, spec_json)
+    write_text_atomic(spec_path, spec_json)
     handler = logging.FileHandler(partial / "collect.log")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
     log.addHandler(handler)
@@ -373,7 +368,7 @@ def _collect_into(root: Path, plan: CollectionPlan, options: DemoOptions) -> dic
                                  options.video)
         summary.update(root=str(root), collect_seconds=collect_seconds, workers=options.workers, resumed_episodes=resumed)
         log.info("wrote %s: %s", root, json.dumps(summary["tasks"]))
-        _atomic_text(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
+        write_text_atomic(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
         shutil.copy(partial / "collect.log", target / "meta" / "collect.log")
         _move_into_place(target, root, options.overwrite)
     finally:

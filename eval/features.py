@@ -29,7 +29,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from stp.data.lerobot import decode_episode_frames, is_dataset, open_dataset
 from stp.errors import DataError
-from stp.io import atomic_write, cache_root
+from stp.io import atomic_write, cache_root, write_text_atomic
 
 CACHE_VERSION = 1
 
@@ -308,8 +308,7 @@ def embed_camera(
     cache_dir.mkdir(parents=True, exist_ok=True)
     with atomic_write(path) as tmp:
         save_file({"embeddings": embeddings}, str(tmp), metadata=meta)
-    with atomic_write(path.with_suffix(".json")) as tmp:
-        tmp.write_text(json.dumps(meta, indent=1))
+    write_text_atomic(path.with_suffix(".json"), json.dumps(meta, indent=1))
     return embeddings, path, False
 
 

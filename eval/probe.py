@@ -191,7 +191,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from stp.io import atomic_write
+    from stp.io import write_text_atomic
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     torch.set_num_threads(1)
@@ -199,6 +199,5 @@ def _main(args: argparse.Namespace) -> int:
                      args.name, args.cache_dir, args.seed)
     print(markdown(rows))
     if args.json:
-        with atomic_write(Path(args.json)) as tmp:
-            Path(tmp).write_text(json.dumps(rows, indent=1))
+        write_text_atomic(Path(args.json), json.dumps(rows, indent=1))
     return 0

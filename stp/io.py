@@ -64,6 +64,12 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """`text` into `path` through atomic_write: a reader sees the old file or the new one, never half of it."""
+    with atomic_write(path) as tmp:
+        tmp.write_text(text)
+
+
 @contextlib.contextmanager
 def file_lock(path: str | Path, what: str = "") -> Iterator[None]:
     """An exclusive lock on `path` (created) for the block: two processes writing one output wait for

@@ -116,7 +116,7 @@ def unit_of(module: str, units: set[str]) -> str:
 def test_the_graph_sees_function_local_and_string_imports():
     graph = import_graph()
     assert "eval.corpus" in graph["eval.demos"]  # module level
-    assert "eval.suites.metaworld" in graph["eval.corpus"]  # inside a function
+    assert "eval.records" in graph["eval.benchmark.page"]  # inside a function (verdict_lines)
     assert "eval.collect" in graph["eval.demos"]
     source = 'import importlib\n\ndef f():\n    return importlib.import_module("eval.bc"), "maskvit.cli:register"\n'
     assert {"eval.bc", "maskvit.cli"} <= imported_names(ROOT / "stp" / "probe.py", "stp.probe", source)  # nothing written

@@ -12,7 +12,7 @@ from eval.benchmark.config import BenchmarkConfig
 from eval.benchmark.costs import estimate, measure_costs, read_costs
 from eval.benchmark.page import machine, rereport, write_plan
 from eval.benchmark.pipeline import run_benchmark
-from stp.io import atomic_write
+from stp.io import write_text_atomic
 
 
 def _main(args: argparse.Namespace) -> int:
@@ -33,10 +33,9 @@ def _main(args: argparse.Namespace) -> int:
         text = "".join(f"{k}: {v:.6g}\n" for k, v in costs.items())
         print(text, end="")
         if args.measure_costs != "-":
-            with atomic_write(Path(args.measure_costs)) as tmp:
-                tmp.write_text(f"# measured by `python -m eval.benchmark --config {args.config} --measure-costs {args.measure_costs}` "
-                               f"on {time.strftime('%Y-%m-%d %H:%M')} ({machine()}), OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}\n"
-                               + text)
+            write_text_atomic(Path(args.measure_costs), f"# measured by `python -m eval.benchmark --config {args.config} --measure-costs {args.measure_costs}` "
+                           f"on {time.strftime('%Y-%m-%d %H:%M')} ({machine()}), OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}\n"
+                           + text)
         return 0
     if args.estimate:
         rows = estimate(cfg, read_costs(args.costs))

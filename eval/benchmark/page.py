@@ -19,7 +19,7 @@ from eval.benchmark.costs import estimate_section
 from eval.benchmark.runner import STAGE_LOG
 from eval.benchmark.sizing import episodes_for
 from stp.errors import ConfigError
-from stp.io import atomic_write, read_jsonl
+from stp.io import read_jsonl, write_text_atomic
 
 
 TEMPLATE = Path(__file__).with_name("page.md")
@@ -108,8 +108,7 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     except (KeyError, ConfigError, FileNotFoundError) as error:  # no unit costs for this config's suites
         lines += ["", f"(no time estimate: {error})"]
     page.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_write(page) as tmp:
-        tmp.write_text("\n".join(lines) + "\n")
+    write_text_atomic(page, "\n".join(lines) + "\n")
 
 
 def corpus_lines(out: Path, rel: Callable[[Path], str]) -> list[str]:
@@ -214,8 +213,7 @@ def rereport(cfg: BenchmarkConfig, page: Path, command: str) -> None:
     body = (f"{heading}\n\nThe report sections (this one to the attention maps) were redone on {time.strftime('%Y-%m-%d')} "
             f"from the records committed next to this page with the report code of that day (`{command}`); the runs "
             f"are those of the date above.\n{body}")
-    with atomic_write(page) as tmp:
-        tmp.write_text(head.rstrip("\n") + "\n\n" + body + "\n\n" + REPORT_END + rest.split(REPORT_END, 1)[1])
+    write_text_atomic(page, head.rstrip("\n") + "\n\n" + body + "\n\n" + REPORT_END + rest.split(REPORT_END, 1)[1])
 
 
 PAPER_GAPS = (4.1, 3.9)  # STP paper Table 1: STP - MAE on the weighted average, frozen (59.6 -> 63.7) and post-PT (72.5 -> 76.4)
@@ -301,5 +299,4 @@ def write_plan(page: Path) -> None:
              *estimate_section([(f"configs/{name}.yaml", load_config(BenchmarkConfig, name))
                                 for name in ("benchmark/cpu", "benchmark/cpu_reduced")]),
              *section("plan-tail")]
-    with atomic_write(page) as tmp:
-        tmp.write_text("\n".join(lines))
+    write_text_atomic(page, "\n".join(lines))

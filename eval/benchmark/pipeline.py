@@ -14,7 +14,7 @@ from eval.benchmark.page import report_jobs, write_page
 from eval.benchmark.runner import Runner
 from eval.benchmark.seeds import check_corpus, evaluation_seeds
 from eval.benchmark.sizing import size_episodes
-from stp.io import atomic_write
+from stp.io import write_text_atomic
 
 
 log = logging.getLogger("stp.benchmark")
@@ -101,8 +101,7 @@ class Chain:
                     f"stop_after_success={'null' if part.stop_after_success is None else part.stop_after_success}"))
 
         def write_composition() -> None:
-            with atomic_write(self.out / "corpus" / "composition.json") as tmp:
-                tmp.write_text(json.dumps(composition(cfg), indent=2))
+            write_text_atomic(self.out / "corpus" / "composition.json", json.dumps(composition(cfg), indent=2))
         runner.stage("corpus-composition", write_composition)
 
     def demos(self) -> None:
@@ -137,8 +136,7 @@ class Chain:
                     self.run_bc(run, cfg.baseline, self.random_init, folder, [f"episodes={cfg.sizing.episodes}"],
                                 list(run.tasks or protocol.tasks)[: cfg.sizing.tasks], list(run.seeds or protocol.seeds)[:1])
                     results[run.suite] = folder / "results.jsonl"
-                with atomic_write(sizing_path) as tmp:
-                    tmp.write_text(json.dumps(size_episodes(cfg, results), indent=2))
+                write_text_atomic(sizing_path, json.dumps(size_episodes(cfg, results), indent=2))
             self.runner.stage("sizing", sizing)
         self.sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
 

@@ -19,7 +19,7 @@ import numpy as np
 from eval.collect import CollectionSpec, run_episodes
 from eval.suites.base import RenderConfig, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args
-from stp.io import atomic_write
+from stp.io import write_text_atomic
 
 log = logging.getLogger("stp.experts")
 
@@ -154,6 +154,5 @@ def _main(args: argparse.Namespace) -> int:
     records = evaluate_experts(cfg)
     print(markdown_table(records))
     if cfg.json:
-        with atomic_write(cfg.json) as tmp:
-            tmp.write_text(json.dumps(records, indent=2))
+        write_text_atomic(cfg.json, json.dumps(records, indent=2))
     return 0

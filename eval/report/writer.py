@@ -14,7 +14,7 @@ from eval.report.runs import SELECTIONS, Comparison, collect_runs, comparisons, 
 from eval.report.stats import BOOTSTRAP_REPS, POI_REPS
 from eval.report.tables import Table, build_table, find_baseline, markdown, paired, paired_markdown
 from stp.errors import DataError
-from stp.io import atomic_write, writable_folder
+from stp.io import writable_folder, write_text_atomic
 
 
 def protocols(comparison: Comparison) -> str:
@@ -103,8 +103,7 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
         text += f"\nIncomplete runs not counted: {len(incomplete)} ({', '.join(incomplete)})\n"
     text += videos_markdown(paths, out)
     if out is not None:
-        with atomic_write(out / "report.md") as tmp:
-            Path(tmp).write_text(text)
+        write_text_atomic(out / "report.md", text)
         for name, draw in plots:
             draw(out / name)
     return text

@@ -12,7 +12,7 @@ import torch
 
 from eval.suites.base import Expert, Observation
 from stp.errors import DataError
-from stp.io import atomic_write
+from stp.io import atomic_write, write_text_atomic
 
 DISTILLED_DIR = Path(__file__).parent / "distilled"
 
@@ -58,8 +58,7 @@ def save_mlp(model: StateMLP, folder: Path, summary: dict[str, Any]) -> None:
     tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
     with atomic_write(folder / "mlp.safetensors") as tmp:
         save_file(tensors, str(tmp), metadata={"stp_distilled": json.dumps(meta)})
-    with atomic_write(folder / "summary.json") as tmp:
-        tmp.write_text(json.dumps({**summary, "architecture": meta}, indent=1))
+    write_text_atomic(folder / "summary.json", json.dumps({**summary, "architecture": meta}, indent=1))
 
 
 def load_mlp(folder: str | Path) -> StateMLP:
