@@ -1,6 +1,8 @@
 """Every command in the README's code blocks runs, in README order, at a tiny size: the commands themselves
 with size overrides appended (later `key=value` and flags win), in a scratch folder, so an example that
-stops working fails here. Placeholders become files this test makes: `~/videos` toy videos, the EgoClip
+stops working fails here. `stp` commands run through the CLI's main in this process (an interpreter start
+per command was half this test's time; tests/test_packaging.py runs the installed `stp` script), torchrun
+as its own processes. Placeholders become files this test makes: `~/videos` toy videos, the EgoClip
 manifest a tiny one, `my_checkpoint.pth` an MAE-layout .pth. A SLURM command is resolved and validated
 (`--print-config`): there is no cluster here; tests/test_launch.py checks its sbatch file and runs the
 launcher's requeue path under the local executor."""
@@ -99,8 +101,31 @@ def tiny(command: str, placeholders: dict[str, str]) -> list[str] | None:
     return argv
 
 
+def run_stp(argv: list[str], cwd: Path, env: dict[str, str], monkeypatch, capfd) -> tuple[int, str]:
+    """`stp ARGV` through stp.cli.main in this process, in `cwd` with `env`; (exit code, stderr). The process
+    state a command may change (thread count, root log handlers) is restored after it."""
+    import logging
+
+    from stp.cli import main
+
+    threads, handlers = torch.get_num_threads(), list(logging.getLogger().handlers)
+    with monkeypatch.context() as patch:
+        patch.chdir(cwd)
+        for key, value in env.items():
+            if os.environ.get(key) != value:
+                patch.setenv(key, value)
+        try:
+            code = main(argv)
+        except SystemExit as exit_:  # argparse's errors
+            code = exit_.code if isinstance(exit_.code, int) else 1
+        finally:
+            torch.set_num_threads(threads)
+            logging.getLogger().handlers[:] = handlers
+    return code, capfd.readouterr().err
+
+
 @pytest.mark.slow
-def test_every_readme_command_runs(tmp_path):
+def test_every_readme_command_runs(tmp_path, monkeypatch, capfd):
     from eval import corpus
     from stp.data.corpus import CORPUS_NAME
 
@@ -127,8 +152,12 @@ def test_every_readme_command_runs(tmp_path):
         argv = tiny(command, placeholders)
         if argv is None:
             continue
-        result = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, timeout=600)
-        assert result.returncode == 0, f"README command failed: {command}\n{result.stderr[-3000:]}"
+        if argv[1:3] == ["-m", "stp.cli"]:  # the stp CLI's own main, in this process: no interpreter start per command
+            code, stderr = run_stp(argv[3:], work, env, monkeypatch, capfd)
+        else:  # torchrun: its processes are the point
+            result = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, timeout=600)
+            code, stderr = result.returncode, result.stderr
+        assert code == 0, f"README command failed: {command}\n{stderr[-3000:]}"
         ran += 1
     assert ran == len(commands) - len([c for c in commands if c in COVERED])
     assert (work / "runs" / "report" / "report.md").is_file() and (work / "runs" / "report" / "mine" / "report.md").is_file()
