@@ -190,7 +190,7 @@ def test_verdict_intervals_are_the_report_tables(tmp_path):
     paths = sorted(tmp_path.glob("results/bc/*/*/results.jsonl"))
     cfg = load_config(BenchmarkConfig, "benchmark/smoke", [f"out={tmp_path / 'bench'}"])
     verdict = "\n".join(verdict_lines(cfg, paths))
-    report = write_report(paths, baseline="random-init")
+    report = write_report(paths, baseline="random-init", reps=cfg.bootstrap_reps)
     table = report.split("### Paired difference to `random-init`, last")[1]
     stp_row = next(line for line in table.splitlines() if line.startswith("| stp |")).split(" | ")
     for suite, column in (("metaworld", 1), ("kitchen", 3)):

@@ -22,6 +22,7 @@ sizing: {enabled: true, tasks: 1, episodes: 2, target_half_width: 50.0, min_epis
 maskvit: true
 maskvit_overrides: [videos.episodes=2, held_out_episodes=1, tokenizer_train.max_steps=2, tokenizer_train.batch_size=2,
                     tokenizer_train.checkpoint_every=2, train.max_steps=2, train.batch_size=2, train.checkpoint_every=2]
+bootstrap_reps: 200          # intervals from 200 resamples: the chain is tested, not the numbers
 workers: 1
 bc_workers: 0                # BC envs in the BC process: no worker process to start per `stp bc` (the test's time)
 results_page: ""            # {out}/results.md

@@ -68,6 +68,7 @@ class BenchmarkConfig:
     post_pretrain_overrides: list[str] = field(default_factory=list)
     random_arch: str = "vit_tiny_patch8"  # the random-init floor: the pre-trained encoders' architecture
     baseline: str = "random-init"
+    bootstrap_reps: int = 5000  # resamples of the report's and the verdict's intervals (eval.report.stats.BOOTSTRAP_REPS)
     suites: list[SuiteRun] = field(default_factory=list)
     sizing: Sizing = field(default_factory=Sizing)
     maskvit: bool = True
@@ -88,6 +89,8 @@ class BenchmarkConfig:
                 raise ValueError(f"corpus part {part.suite}: episodes and horizon must be >= 1")
         if set(self.pretrain) != {"mae", "stp"} or set(self.post_pretrain) != {"mae", "stp"}:
             raise ValueError("pretrain and post_pretrain name exactly the objectives mae and stp")
+        if self.bootstrap_reps < 100:
+            raise ValueError(f"bootstrap_reps {self.bootstrap_reps}: at least 100 resamples are needed for a 95% interval")
 
 
 def suite_protocol(cfg: BenchmarkConfig, run: SuiteRun):

@@ -172,7 +172,7 @@ def report_lines(cfg: BenchmarkConfig, out: Path, rel: Callable[[Path], str]) ->
     if results:
         lines += ["", *verdict_lines(cfg, results)]
         lines += ["", "Records (reproduce every table: `stp report " + " ".join(rel(r) for r in results)
-                  + f" --baseline {cfg.baseline}`)."]
+                  + f" --baseline {cfg.baseline}" + (f" --reps {cfg.bootstrap_reps}" if cfg.bootstrap_reps != 5000 else "") + "`)."]
     for _, folder, _, title in report_jobs(cfg, results):
         report = out / folder / "report.md"
         if not report.is_file():
@@ -206,7 +206,7 @@ def rereport(cfg: BenchmarkConfig, page: Path, command: str) -> None:
     for paths, folder, baseline, _ in report_jobs(cfg, results):
         shutil.rmtree(assets / folder, ignore_errors=True)  # plots of an older report layout go too
         if any(p.parent.name == baseline for p in paths):  # a pair without its baseline's records has no report
-            write_report(paths, out=assets / folder, baseline=baseline)
+            write_report(paths, out=assets / folder, baseline=baseline, reps=cfg.bootstrap_reps)
     lines = report_lines(cfg, assets, lambda path: os.path.relpath(path, page.parent))
     head, rest = text.split(REPORT_START, 1)
     heading, body = "\n".join(lines).strip("\n").split("\n", 1)
@@ -273,7 +273,7 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
             if name not in rows or base not in rows:
                 continue
             key = (found.index(comparison), rows[base], rows[name])
-            result = done[key] = done.get(key) or paired(comparison, rows[base], rows[name], "last")
+            result = done[key] = done.get(key) or paired(comparison, rows[base], rows[name], "last", cfg.bootstrap_reps)
             cell = result.suites.get(run.suite)
             if cell is None:
                 lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(result.failures) or 'no shared seeds'} | - | - |")

@@ -205,7 +205,7 @@ class Chain:
 
         def report() -> None:
             for paths, folder, baseline, _ in report_jobs(cfg, results):
-                runner.stp("report", *paths, "--out", out / folder, "--baseline", baseline)
+                runner.stp("report", *paths, "--out", out / folder, "--baseline", baseline, "--reps", cfg.bootstrap_reps)
         runner.stage("report", report)
 
     def attention(self) -> None:

@@ -13,7 +13,7 @@ from eval.report.plots import plot, plot_paired, plot_profiles
 from eval.report.runs import SELECTIONS, Comparison, collect_runs, comparisons, family_checkpoints
 from eval.report.stats import BOOTSTRAP_REPS, POI_REPS
 from eval.report.tables import Table, build_table, find_baseline, markdown, paired, paired_markdown
-from stp.errors import DataError
+from stp.errors import ConfigError, DataError
 from stp.io import writable_folder, write_text_atomic
 
 
@@ -132,11 +132,15 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("results", nargs="+", help="results JSONL files (or run folders holding results.jsonl)")
     parser.add_argument("--out", default=None, help="folder for report.md and the plots (best.png, last.png, profile.png, paired_*.png)")
     parser.add_argument("--baseline", default=None, help="encoder (name, `name [hash8]` or hash) to pair every other encoder with")
+    parser.add_argument("--reps", type=int, default=BOOTSTRAP_REPS, metavar="N",
+                        help=f"bootstrap resamples of the intervals (default {BOOTSTRAP_REPS}; fewer: a quicker draft)")
     parser.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
-    print(write_report(args.results, args.out, args.baseline), end="")
+    if args.reps < 100:
+        raise ConfigError(f"--reps {args.reps}: at least 100 resamples are needed for a 95% interval")
+    print(write_report(args.results, args.out, args.baseline, args.reps), end="")
     if args.out:
         print(f"\nwrote {Path(args.out) / 'report.md'} and the plots")
     return 0
