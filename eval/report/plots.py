@@ -91,8 +91,9 @@ def plot_paired(comparison: Comparison, baseline: Row, results: list[Paired], se
     cells = {p.label: [*(p.suites.get(s) for s in comparison.suites), p.weighted] for p in shown}
     points = {k: np.array([c.mean if c else np.nan for c in v]) for k, v in cells.items()}
     intervals = {k: np.array([[c.low if c else np.nan for c in v], [c.high if c else np.nan for c in v]]) for k, v in cells.items()}
+    xlabel_y = -1.0 / len(cells)  # figure fraction: rliable's x label sits one row height below the axes
     fig, axes = plot_utils.plot_interval_estimates(points, intervals, metric_names=metrics_, algorithms=list(cells),
-                                                   row_height=0.6, xlabel_y_coordinate=-0.6 / (0.6 * len(cells)),
+                                                   row_height=0.6, xlabel_y_coordinate=xlabel_y,
                                                    xlabel=f"difference to {baseline_label} ({selection} evaluation, "
                                                           "in each suite's unit), 95% interval")
     for ax, suite in zip(np.atleast_1d(axes), comparison.suites):
@@ -100,7 +101,7 @@ def plot_paired(comparison: Comparison, baseline: Row, results: list[Paired], se
         ax.set_title(f"{suite}\n({axis_label(comparison.protocols[suite][1])})", fontsize=9)
     np.atleast_1d(axes)[-1].axvline(0.0, color="gray", linewidth=0.8, linestyle="--")
     np.atleast_1d(axes)[-1].set_title("WA\n(points, 0-100)", fontsize=9)
-    fig.text(0.5, -0.32, _wrap(wa_text(comparison), 150), ha="center", va="top", fontsize=9)
+    fig.text(0.5, xlabel_y - 0.28 / len(cells), _wrap(wa_text(comparison), 150), ha="center", va="top", fontsize=9)
     return _save(fig, path)
 
 
