@@ -3,7 +3,7 @@
 # `stp bc` per task, then the gate (`stp calibrate`). Records land in docs/calibration/; work files in
 # runs/calibration/. State and blind need no frames of the rollouts (none are rendered) and read no demo
 # frames, so the demos are rendered at 16 px (`--set image_size=16`): what the controls see is the same.
-# Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [metaworld] [kitchen]   (each part resumes where it stopped;
+# Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [metaworld] [metaworld-image] [kitchen]   (each part resumes where it stopped;
 # DMC_TASKS, MW_TASKS and KITCHEN_TASKS choose the tasks of the dmcontrol, metaworld and kitchen parts)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -61,9 +61,11 @@ dmcontrol-mlp)
       --set num_demos=25 --seed 100 --seed 200 --seed 300 --set episodes=10 --set bc_eval_every=100
   done ;;
 metaworld)
+  # MW_DEMOS=50: the same with 50 demos (label metaworld-50), for tasks whose state row is unstable at 25
+  n=${MW_DEMOS:-25}; label=metaworld; [ $n = 25 ] || label=metaworld-$n
   for task in ${MW_TASKS:-button-press-topdown hammer assembly bin-picking drawer-open}; do
-    $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld --episodes 30 --image-size 16
-    bc_controls metaworld metaworld $task $RUNS/demos/metaworld --set image_size=16 --set num_demos=25 --set episodes=10 \
+    $STP demos --suite metaworld --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16
+    bc_controls $label metaworld $task $RUNS/demos/$label --set image_size=16 --set num_demos=$n --set episodes=10 \
       --set bc_eval_every=100
   done ;;
 kitchen)
@@ -72,6 +74,32 @@ kitchen)
     bc_controls kitchen kitchen $task $RUNS/demos/kitchen --set image_size=16 --set num_demos=25 --set episodes=10 \
       --set bc_epochs=480 --set bc_eval_every=480 --set bc_batch_size=32
   done ;;
+metaworld-image)
+  # The image rows beside the controls, on 112 px demos (the CPU profile's pixels) of MW_IMAGE_TASKS: state, blind,
+  # a random-init ViT-tiny and the positive control (configs/pretrain/cpu_state trained on the same tasks' demos:
+  # demo seeds, never an evaluation seed), all paired on the same demos, episode seeds and protocol.
+  tasks=(${MW_IMAGE_TASKS:-button-press-topdown assembly})
+  sources=()
+  for task in "${tasks[@]}"; do
+    $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld-112 --episodes 30
+    sources+=("{kind: lerobot, path: $RUNS/demos/metaworld-112/$task}")
+  done
+  control=$RUNS/pretrain/state_metaworld
+  resume=(); [ -d $control/checkpoints ] && resume=(--resume)
+  $STP pretrain --config pretrain/cpu_state --out $control "${resume[@]}" --no-progress data.num_workers=1 \
+    "data.sources=[$(IFS=,; echo "${sources[*]}")]"
+  for task in "${tasks[@]}"; do
+    for row in state:state blind:blind random-init:random:vit_tiny_patch16:112 state-supervised:$control; do
+      name=${row%%:*}
+      $STP bc --encoder ${row#*:} --name $name --suite metaworld --task $task --demos $RUNS/demos/metaworld-112 \
+        --out $RUNS/bc/metaworld-112/$name --workers 1 --no-progress --set num_demos=25 --set episodes=10 --set bc_eval_every=100
+    done
+  done
+  for name in state blind random-init state-supervised; do
+    cp $RUNS/bc/metaworld-112/$name/results.jsonl $DOCS/bc_metaworld-112_$name.jsonl
+  done
+  $PY -m stp.cli report $DOCS/bc_metaworld-112_*.jsonl --baseline random-init --out $DOCS/report_metaworld-112 \
+    > $DOCS/report_metaworld-112.log 2>&1 ;;
 esac
 done
 $PY -m stp.cli calibrate $DOCS/bc_*.jsonl --out $DOCS/gate.md --json $DOCS/gate.json
@@ -85,3 +113,11 @@ probe() {  # suite task "overrides..."
 }
 probe dmcontrol reacher-hard --set horizon=250
 probe metaworld button-press-topdown
+probe kitchen light-switch
+# The proxies of the image rows on the 112 px demos (after the metaworld-image part): the same encoders as its BC rows.
+if [ -d $RUNS/pretrain/state_metaworld/checkpoints ] && [ ! -f $DOCS/probe_metaworld-112.json ]; then
+  nice -n 10 $PY -m stp.cli probe --encoder state --encoder blind --encoder random:vit_tiny_patch16:112 \
+    --encoder $RUNS/pretrain/state_metaworld --name state --name blind --name random-init --name state-supervised \
+    --demos $RUNS/demos/metaworld-112 --suite metaworld --task button-press-topdown --task assembly \
+    --json $DOCS/probe_metaworld-112.json > $DOCS/probe_metaworld-112.md
+fi
