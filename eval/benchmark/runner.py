@@ -25,7 +25,7 @@ class Runner:
         self.commands: list[str] = []
 
     def done(self) -> dict[str, dict[str, Any]]:
-        return {r["stage"]: r for r in read_jsonl(self.log_path)} if self.log_path.is_file() else {}
+        return {r["stage"]: r for r in read_jsonl(self.log_path)}  # none yet: no file, no records
 
     def stp(self, *argv: Any) -> None:
         """One `stp` command, in this process; a failure stops the benchmark with its exit status."""
@@ -39,8 +39,9 @@ class Runner:
             raise RuntimeError(f"`stp {shlex.join(argv)}` exited with status {status}")
 
     def stage(self, name: str, body: Callable[[], Any]) -> None:
-        if name in self.done():
-            print(f"[benchmark] {name}: done ({self.done()[name]['seconds']:.0f} s), skipped", flush=True)
+        done = self.done().get(name)
+        if done is not None:
+            print(f"[benchmark] {name}: done ({done['seconds']:.0f} s), skipped", flush=True)
             return
         print(f"\n[benchmark] {name}", flush=True)
         self.commands = []
