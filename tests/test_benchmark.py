@@ -34,24 +34,36 @@ def test_episodes_for_meets_the_half_width_target():
     assert episodes_for(0.0, 5, 3, 10.0) == 1  # a floor with no variance needs one episode
 
 
-def test_sizing_pools_within_tasks_and_a_floor_without_variance_gets_the_cap(tmp_path):
-    """MetaWorld: one task always fails, one succeeds on 2 of 4 episodes -> std sqrt((0 + var(b)) / 2), pooled
-    within tasks (not the spread of the task means). DMControl: a floor scoring 0 everywhere -> the cap, not 1 episode."""
+def test_sizing_takes_the_largest_pooled_std_of_the_pilot_rows(tmp_path):
+    """MetaWorld: the floor fails task a always and solves b on 2 of 4 episodes -> std sqrt((0 + var(b)) / 2), pooled
+    within tasks (not the spread of the task means); the state row (4 of 4, 3 of 4) has a smaller std: the floor's is
+    used. DMControl: a dead floor (0 everywhere) beside a state row with variance -> the state row's std, not the
+    fewest episodes. Kitchen: no row with variance -> the cap."""
     cfg = smoke(tmp_path, "sizing.max_episodes=7", "sizing.min_episodes=1", "sizing.target_half_width=10.0")
+    pilots = {"metaworld": {"random-init": {"a": [0, 0, 0, 0], "b": [1, 0, 1, 0]}, "state": {"a": [1, 1, 1, 1], "b": [1, 1, 1, 0]}},
+              "dmcontrol": {"random-init": {"a": [0, 0, 0, 0]}, "state": {"a": [1, 0, 0, 0]}},
+              "kitchen": {"random-init": {"a": [0, 0, 0, 0]}, "state": {"a": [1, 1, 1, 1]}}}
     paths = {}
     for run in cfg.suites:
-        paths[run.suite] = tmp_path / run.suite / "results.jsonl"
-        outcomes = {"metaworld": {"a": [0, 0, 0, 0], "b": [1, 0, 1, 0]}}.get(run.suite, {"a": [0, 0, 0, 0]})
-        for task, successes in outcomes.items():
-            write_record(paths[run.suite], BCRecord(
-                run_id=task, encoder={"hash": "h"}, suite=run.suite, task=task, seed=100, epoch=1, final=True,
-                value=100.0 * float(np.mean(successes)),
-                episode_results=[Episode(100 + i, bool(x), bool(x), 0.0, 100.0 * x) for i, x in enumerate(successes)]))
+        paths[run.suite] = []
+        for name, outcomes in pilots[run.suite].items():
+            path = tmp_path / run.suite / name / "results.jsonl"
+            for task, successes in outcomes.items():
+                write_record(path, BCRecord(
+                    run_id=f"{name}-{task}", encoder={"hash": name, "name": name}, suite=run.suite, task=task, seed=100,
+                    epoch=1, final=True, value=100.0 * float(np.mean(successes)),
+                    episode_results=[Episode(100 + i, bool(x), bool(x), 0.0, 100.0 * x) for i, x in enumerate(successes)]))
+            paths[run.suite].append(path)
     sized = size_episodes(cfg, paths)
-    expected = math.sqrt((0.0 + np.var([100, 0, 100, 0], ddof=1)) / 2)
-    assert sized["metaworld"]["std"] == pytest.approx(expected) and sized["metaworld"]["measured_tasks"] == 2
-    assert sized["metaworld"]["needed"] == episodes_for(expected, 1, 1, 10.0) and sized["metaworld"]["episodes"] == 7
-    assert sized["dmcontrol"]["std"] == 0.0 and sized["dmcontrol"]["episodes"] == 7 and "cap" in sized["dmcontrol"]["rule"]
+    floor = math.sqrt((0.0 + np.var([100, 0, 100, 0], ddof=1)) / 2)
+    mw = sized["metaworld"]
+    assert mw["rows"]["random-init"]["std"] == pytest.approx(floor) and mw["rows"]["random-init"]["tasks"] == 2
+    assert mw["rows"]["state"]["std"] < floor and mw["std"] == pytest.approx(floor) and "random-init" in mw["rule"]
+    assert mw["needed"] == episodes_for(floor, 1, 1, 10.0) and mw["episodes"] == 7
+    dmc = sized["dmcontrol"]
+    assert dmc["rows"]["random-init"]["std"] == 0.0 and dmc["std"] == pytest.approx(np.std([100, 0, 0, 0], ddof=1))
+    assert "state" in dmc["rule"] and dmc["needed"] == episodes_for(dmc["std"], 1, 1, 10.0)
+    assert sized["kitchen"]["std"] == 0.0 and sized["kitchen"]["episodes"] == 7 and "cap" in sized["kitchen"]["rule"]
 
 
 def test_corpus_rules_reject_evaluation_tasks_and_seeds(tmp_path):
@@ -136,7 +148,8 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     assert [p["suite"] for p in composition["parts"]] == list(suites)
     assert {t["fps"] for p in composition["parts"] for t in p["tasks"].values()} == {40, 25, 12}
     sizing = json.loads((out / "sizing.json").read_text())
-    assert set(sizing) == set(suites) and all(s["measured_episodes"] == 2 for s in sizing.values())
+    assert set(sizing) == set(suites) and all(set(s["rows"]) == {"random-init", "state"} for s in sizing.values())
+    assert all(r["episodes"] == 2 for s in sizing.values() for r in s["rows"].values())
 
     report = (out / "report" / "report.md").read_text()
     for encoder in encoders:  # a row per encoder (labelled `name [hash8]` where checkpoints share a name)

@@ -138,16 +138,18 @@ def sizing_lines(out: Path) -> list[str]:
     if not sizing_path.is_file():
         return []
     lines = ["", "## Sizing (episodes per evaluation from measured variance)", "",
-             "The random-init floor is evaluated on each suite's tasks; its per-episode std (0-100, pooled within tasks) gives "
-             "the episodes per evaluation at which the suite average's paired difference to random init has a 95% "
-             "half-width at most the target (variance of a paired episode difference <= 2 std^2; "
-             "`eval.benchmark.episodes_for`), clipped to the configured range.", "",
-             "| suite | measured tasks, episodes | floor mean | std (pooled within tasks) | rule | needed | chosen | tasks x seeds | half-width | target |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "A pilot of the rows that matter, the random-init floor and the state control, is evaluated on each suite's "
+             "tasks; the larger of their per-episode stds (normalised points, pooled within tasks) gives the episodes per "
+             "evaluation at which the suite average's paired difference has a 95% half-width at most the target (variance "
+             "of a paired episode difference <= 2 std^2; `eval.benchmark.episodes_for`), clipped to the configured range.", "",
+             "| suite | pilot rows: mean, std (tasks, episodes) | rule | needed | chosen | tasks x seeds | half-width | target |",
+             "|---|---|---|---|---|---|---|---|"]
     sizing = json.loads(sizing_path.read_text())
     for suite, s in sizing.items():
-        lines.append(f"| {suite} | {s['measured_tasks']}, {s['measured_episodes']} | {s['floor_mean']:.1f} | "
-                     f"{s['std']:.1f} | {s['rule']} | {s['needed']} | {s['episodes']} | "
+        rows = s.get("rows") or {"floor": {"mean": s.get("floor_mean", 0.0), "std": s["std"],  # a sizing.json of before the pilot
+                                           "tasks": s.get("measured_tasks", 0), "episodes": s.get("measured_episodes", 0)}}
+        pilot = "; ".join(f"{n}: {r['mean']:.1f}, {r['std']:.1f} ({r['tasks']}, {r['episodes']})" for n, r in rows.items())
+        lines.append(f"| {suite} | {pilot} | {s['rule']} | {s['needed']} | {s['episodes']} | "
                      f"{s['tasks']} x {s['seeds']} | {s['half_width']:.1f} | {s['target']} |")
     return lines + ["", *scale_lines(sizing)]
 

@@ -130,12 +130,14 @@ class Chain:
         if cfg.sizing.enabled:
             def sizing() -> None:
                 results = {}
-                for run in cfg.suites:
+                for run in cfg.suites:  # the pilot: the floor and the ceiling (the state control), same tasks and seed
                     protocol = suite_protocol(cfg, run)
-                    folder = self.out / "sizing" / run.suite
-                    self.run_bc(run, cfg.baseline, self.random_init, folder, [f"episodes={cfg.sizing.episodes}"],
-                                list(run.tasks or protocol.tasks)[: cfg.sizing.tasks], list(run.seeds or protocol.seeds)[:1])
-                    results[run.suite] = folder / "results.jsonl"
+                    tasks, seeds = list(run.tasks or protocol.tasks)[: cfg.sizing.tasks], list(run.seeds or protocol.seeds)[:1]
+                    results[run.suite] = []
+                    for name, encoder in ((cfg.baseline, self.random_init), ("state", "state")):
+                        folder = self.out / "sizing" / run.suite / name
+                        self.run_bc(run, name, encoder, folder, [f"episodes={cfg.sizing.episodes}"], tasks, seeds)
+                        results[run.suite].append(folder / "results.jsonl")
                 write_text_atomic(sizing_path, json.dumps(size_episodes(cfg, results), indent=2))
             self.runner.stage("sizing", sizing)
         self.sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
