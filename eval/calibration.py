@@ -158,7 +158,7 @@ def markdown(gates: Sequence[TaskGate]) -> str:
         by_suite.setdefault(g.suite, []).append(g)
     lines.append("")
     for suite, items in by_suite.items():
-        admitted = [g.task for g in items if g.admitted]
+        admitted = [f"{g.task} ({g.demos})" for g in items if g.admitted]
         lines.append(f"- {suite}: {len(admitted)} of {len(items)} task x demo sets admitted"
                      f"{': ' + ', '.join(admitted) if admitted else ''}")
     return "\n".join(lines)

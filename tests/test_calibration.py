@@ -47,7 +47,7 @@ def test_gate_admits_only_tasks_with_a_strong_state_row_and_a_weak_blind_one():
     assert not gates["no-blind"].admitted and gates["no-blind"].reasons == ["no blind row"]
     page = markdown(list(gates.values()))
     assert "| metaworld | easy | d | 100 | 100.0 [100.0, 100.0] | 0.0 [0.0, 0.0] | 50.0 [" in page
-    assert "- metaworld: 1 of 4 task x demo sets admitted: easy" in page
+    assert "- metaworld: 1 of 4 task x demo sets admitted: easy (d)" in page
 
 
 def test_dmcontrol_points_are_percent_of_the_experts_return(tmp_path):
