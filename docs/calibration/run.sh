@@ -84,18 +84,21 @@ metaworld-image)
     $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld-112 --episodes 30
     sources+=("{kind: lerobot, path: $RUNS/demos/metaworld-112/$task}")
   done
-  control=$RUNS/pretrain/state_metaworld
+  # CONTROL_STEPS (default 400, configs/pretrain/cpu_state's): the positive control's steps; another count is another
+  # row (state-supervised-STEPS) beside the same rows, e.g. CONTROL_STEPS=1200 for docs/evaluation.md's longer run
+  steps=${CONTROL_STEPS:-400}; suffix=; [ $steps = 400 ] || suffix=_$steps
+  control=$RUNS/pretrain/state_metaworld$suffix; supervised=state-supervised${suffix/_/-}
   resume=(); [ -d $control/checkpoints ] && resume=(--resume)
-  $STP pretrain --config pretrain/cpu_state --out $control "${resume[@]}" --no-progress data.num_workers=1 \
+  $STP pretrain --config pretrain/cpu_state --out $control "${resume[@]}" --no-progress data.num_workers=1 max_steps=$steps \
     "data.sources=[$(IFS=,; echo "${sources[*]}")]"
   for task in "${tasks[@]}"; do
-    for row in state:state blind:blind random-init:random:vit_tiny_patch16:112 state-supervised:$control; do
+    for row in state:state blind:blind random-init:random:vit_tiny_patch16:112 $supervised:$control; do
       name=${row%%:*}
       $STP bc --encoder ${row#*:} --name $name --suite metaworld --task $task --demos $RUNS/demos/metaworld-112 \
         --out $RUNS/bc/metaworld-112/$name --workers 1 --no-progress --set num_demos=25 --set episodes=10 --set bc_eval_every=100
     done
   done
-  for name in state blind random-init state-supervised; do
+  for name in state blind random-init $supervised; do
     cp $RUNS/bc/metaworld-112/$name/results.jsonl $DOCS/bc_metaworld-112_$name.jsonl
   done
   $PY -m stp.cli report $DOCS/bc_metaworld-112_*.jsonl --baseline random-init --out $DOCS/report_metaworld-112 \
