@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from eval.suites.experts.dmcontrol_costs import TaskReward
+from eval.suites.experts.dmcontrol_costs import DOMAIN_TASKS, TaskReward
 from eval.suites.experts.planner import (
     PlannerConfig,
     PlanningExpert,
@@ -26,6 +26,7 @@ from eval.suites.dmcontrol import (
     ReplayExpert,
     load_env,
     replay_episode,
+    state_vector,
 )
 from stp.config import ConfigError
 from stp.config import load_config
@@ -63,7 +64,7 @@ def test_suite_interface_and_protocols():
     with pytest.raises(ValueError, match="camera 'nope' not found"):
         suite.make_env("walker-walk", cameras=("nope",), image_size=16)
     experts = load_experts_config()
-    assert all(experts.task(task).num_samples >= 2 for task in TASKS)
+    assert all(experts.task(task).num_samples >= 2 for task in DOMAIN_TASKS)  # the planner's tasks (not point_mass)
     with pytest.raises(ConfigError, match="walker_walk: num_knots"):
         load_experts_config(["walker_walk.num_knots=99"])
     with pytest.raises(ConfigError, match="knots"):
@@ -91,7 +92,8 @@ def test_same_seed_same_initial_state(task):
     time_step = fresh.reset()
     np.testing.assert_array_equal(physics_state(fresh.physics), state_7)
     np.testing.assert_array_equal(fresh.physics.model.ptr.geom_pos, model_7)
-    assert first.state.dtype == np.float32 and first.state.size == sum(np.size(v) for v in time_step.observation.values())
+    np.testing.assert_array_equal(first.state, state_vector(task, time_step.observation))
+    assert first.state.dtype == np.float32
     assert first.proprio.size == 0
     image = first.images["0"]
     assert image.shape == (32, 32, 3) and image.dtype == np.uint8 and image.std() > 0
@@ -121,7 +123,7 @@ def random_states(env: DMControlEnv, rng: np.random.Generator, count: int):
         yield physics
 
 
-@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("task", sorted(DOMAIN_TASKS))
 def test_vectorised_reward_equals_env_reward(task):
     """TaskReward on a batch of (qpos, qvel, sensordata) equals dm_control's get_reward per state."""
     rng = np.random.default_rng(0)
@@ -306,3 +308,43 @@ def test_render_flags_applied():
             assert not env._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION]
             images[shadows] = env.reset(0).images["0"]
     assert not np.array_equal(images[False], images[True])
+
+
+def test_reacher_state_is_its_observation_with_angles_as_cos_sin():
+    from eval.suites.dmcontrol import flat_observation
+
+    env = load_env("reacher-hard", seed=5)
+    observation = env.reset().observation
+    for _ in range(30):  # spin the unlimited shoulder past a turn
+        observation = env.step(np.array([1.0, 0.0])).observation
+    state = state_vector("reacher-hard", observation)
+    angles = observation["position"]
+    np.testing.assert_allclose(state[:4], [np.cos(angles[0]), np.sin(angles[0]), np.cos(angles[1]), np.sin(angles[1])], atol=1e-6)
+    np.testing.assert_allclose(state[4:], np.concatenate([observation["to_target"], observation["velocity"]]), atol=1e-6)
+    assert np.abs(state).max() <= max(1.0, np.abs(observation["velocity"]).max()) + 1e-6
+    walker = load_env("walker-stand", seed=5).reset().observation
+    np.testing.assert_array_equal(state_vector("walker-stand", walker), flat_observation(walker))
+
+
+@pytest.mark.parametrize("task", ["reacher-hard", "point_mass-easy"])
+def test_scripted_expert_reaches_the_target_deterministically(task):
+    """The closed-form experts: the same actions from the same state, and the target held at the end."""
+    suite = get_suite("dmcontrol")
+    with suite.make_env(task, cameras=(), image_size=0) as env:
+        expert = suite.make_expert(env, expert="scripted")
+        runs = []
+        for _ in range(2):
+            observation = env.reset(7)
+            expert.reset(7)
+            actions, rewards = [], []
+            for _ in range(150):
+                actions.append(expert.act(observation))
+                observation, reward, _, _ = env.step(actions[-1])
+                rewards.append(reward)
+            runs.append((np.array(actions), np.array(rewards)))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert np.abs(runs[0][0]).max() <= 1.0
+    assert runs[0][1][-10:].min() > 0.95  # at the target for the last 10 steps
+    with pytest.raises(ValueError, match="no scripted dmcontrol expert"):
+        with suite.make_env("walker-stand", cameras=(), image_size=0) as env:
+            suite.make_expert(env, expert="scripted")

@@ -9,5 +9,6 @@ cameras: []            # none: no renderer, the experts' own cost
 image_size: 112
 shadows: false
 action_noise: 0.0
+expert: ""            # the suite's expert option (DMControl: planner | mlp | scripted); "": the protocol's demo_expert
 workers: 1
 json: ""

@@ -3,7 +3,7 @@
 # `stp bc` per task, then the gate (`stp calibrate`). Records land in docs/calibration/; work files in
 # runs/calibration/. State and blind need no frames of the rollouts (none are rendered) and read no demo
 # frames, so the demos are rendered at 16 px (`--set image_size=16`): what the controls see is the same.
-# Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [metaworld] [metaworld-image] [kitchen]   (each part resumes where it stopped;
+# Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [dmcontrol-scripted] [metaworld] [metaworld-image] [kitchen]   (each part resumes where it stopped;
 # DMC_TASKS, MW_TASKS and KITCHEN_TASKS choose the tasks of the dmcontrol, metaworld and kitchen parts)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -59,6 +59,23 @@ dmcontrol-mlp)
       --horizon 250 "${sets[@]}"
     bc_controls dmcontrol-mlp dmcontrol $task $RUNS/demos/dmcontrol-mlp "${sets[@]}" --set image_size=16 \
       --set num_demos=25 --seed 100 --seed 200 --seed 300 --set episodes=10 --set bc_eval_every=100
+  done ;;
+dmcontrol-scripted)
+  # The scripted experts (eval/suites/experts/dmcontrol_scripted.py): their return over 250 steps on seeds 300000+;
+  # demos kept at >= 70% of it (their return depends on the start's distance to the target: 90% would keep only
+  # the near starts; a failed episode scores far below 70%). DMC_DEMOS=100: 100 demos (label dmcontrol-scripted-100).
+  n=${DMC_DEMOS:-25}; label=dmcontrol-scripted; [ $n = 25 ] || label=dmcontrol-scripted-$n
+  for task in ${DMC_SCRIPTED_TASKS:-reacher-easy reacher-hard point_mass-easy}; do
+    json=$DOCS/experts_dmcontrol_scripted_$task.json
+    [ -f $json ] || $STP experts --suite dmcontrol --task $task --episodes 8 --base-seed 300000 --profile gpu horizon=250 \
+      expert=scripted --json $json
+    ret=$($PY -c "import json; print(json.load(open('$json'))[0]['return_mean'])")
+    sets=(--set horizon=250 --set score=expert --set "expert_returns.$task=$ret" --set demo_min_fraction=0.7
+          --set demo_expert=scripted)
+    $STP demos --suite dmcontrol --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16 \
+      --horizon 250 "${sets[@]}"
+    bc_controls $label dmcontrol $task $RUNS/demos/$label "${sets[@]}" --set image_size=16 \
+      --set num_demos=$n --seed 100 --seed 200 --seed 300 --set episodes=10 --set bc_eval_every=100
   done ;;
 metaworld)
   # MW_DEMOS=50: the same with 50 demos (label metaworld-50), for tasks whose state row is unstable at 25

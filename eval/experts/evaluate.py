@@ -40,6 +40,7 @@ class ExpertsConfig:
     image_size: int = 112  # render size of `cameras`
     shadows: bool = False  # render shadows
     action_noise: float = 0.0  # std of Gaussian noise added to the expert actions
+    expert: str = ""  # the suite's expert option (DMControl: planner | mlp | scripted); "" = the protocol's demo_expert
     workers: int = 1  # episode worker processes (eval.collect.run_episodes)
     json: str = ""  # write the records to this JSON file (alias: out)
     progress: bool = True  # a progress bar (never when the output is not a terminal)
@@ -62,8 +63,10 @@ def evaluate_experts(cfg: ExpertsConfig) -> list[dict[str, Any]]:
     tasks = list(cfg.tasks or suite.evaluation_tasks)
     horizon = protocol.horizon if cfg.horizon is None else int(cfg.horizon)
     render = RenderConfig(shadows=cfg.shadows)
+    expert = cfg.expert or protocol.demo_expert
     spec = CollectionSpec(cfg.suite, tuple(cfg.cameras), int(cfg.image_size), render.resolve(cfg.suite),
-                          render.version(cfg.suite), float(cfg.action_noise), horizon, None)
+                          render.version(cfg.suite), float(cfg.action_noise), horizon, None,
+                          expert_options=(("expert", expert),) if expert else ())
     seeds = range(cfg.base_seed, cfg.base_seed + cfg.episodes)
     jobs = iter([(task, seed) for task in tasks for seed in seeds])
     results: dict[tuple[str, int], dict[str, Any]] = {}
@@ -93,6 +96,7 @@ def task_record(cfg: ExpertsConfig, protocol: Any, task: str, horizon: int, info
         "seeds": [cfg.base_seed, cfg.base_seed + cfg.episodes - 1],
         "horizon": horizon,
         "action_noise": cfg.action_noise,
+        "expert": cfg.expert or protocol.demo_expert,
         "cameras": list(cfg.cameras),
         "success_rate": float(np.mean([i["success"] for i in infos])),  # at the last step
         "ever_success_rate": float(np.mean([i["ever_success"] for i in infos])),

@@ -188,7 +188,7 @@ class SuiteProtocol:
     (measured, docs/evaluation.md "Calibration"), so a score is a percentage of the expert at any horizon.
     `demo_min_fraction`: keep only demos whose return reaches this fraction of `expert_returns[task]`
     (0: the suite's success signal decides). `demo_expert`: the suite's expert option for demos ("" = its default;
-    DMControl: "planner" or "mlp", the distilled deterministic expert of eval/experts/distill.py).
+    DMControl: "planner", "mlp" (the distilled expert of eval/experts/distill.py) or "scripted").
     """
 
     suite: str

@@ -1,7 +1,8 @@
 """DeepMind Control suite (dm_control 1.0.28) behind the Suite interface.
 
-Tasks: finger-spin, reacher-hard, cheetah-run, walker-stand, walker-walk (the STP paper's five) and
-reacher-easy (what the CortexBench code actually runs). Protocol (configs/suites/dmcontrol/):
+Tasks: finger-spin, reacher-hard, cheetah-run, walker-stand, walker-walk (the STP paper's five),
+reacher-easy (what the CortexBench code actually runs) and point_mass-easy (a scripted expert's task, for the
+CPU profile's calibrated protocol). Protocol (configs/suites/dmcontrol/):
 camera 0, no proprio, history 3, metric = episode return / 10 (max 100).
 
 - Time: one env step is one dm_control control step, no extra action repeat (walker 25 ms = 10
@@ -11,7 +12,8 @@ camera 0, no proprio, history 3, metric = episode return / 10 (max 100).
   The env is built once and its task's RandomState is replaced by `RandomState(seed)` before each
   reset; a dm_control reset depends on nothing but that RandomState (physics.reset() first), and
   tests/test_dmcontrol.py checks against a fresh env per seed on every task.
-- Observation: `state` is the flat dm_control observation (its OrderedDict concatenated in order);
+- Observation: `state` is the flat dm_control observation (its OrderedDict concatenated in order; the
+  reacher's joint angles as cos/sin, `state_vector`);
   `proprio` is empty. DMControl has no success signal and its metric is the return; `success` is
   "the return so far has reached DEMO_MIN_RETURN[task]" (90% of the return of the state-based
   experts the reference demos came from), so success at the last step, which the generic demo
@@ -33,7 +35,8 @@ import numpy as np
 from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, make_renderer, register_suite
 from stp.errors import ConfigError
 
-TASKS: tuple[str, ...] = ("finger-spin", "reacher-easy", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk")
+TASKS: tuple[str, ...] = ("finger-spin", "reacher-easy", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk",
+                          "point_mass-easy")
 # Returns of the state-based RL experts behind the reference demos (shared/reference/bc-protocols.md).
 REFERENCE_EXPERT_RETURN = {
     "finger-spin": 743.0, "reacher-easy": 963.0, "reacher-hard": 963.0,
@@ -60,6 +63,20 @@ def _domain_task(task: str) -> tuple[str, str]:
 def flat_observation(observation: dict[str, Any]) -> np.ndarray:
     """dm_control's observation dict, concatenated in its order, as float32."""
     return np.concatenate([np.asarray(value, dtype=np.float32).ravel() for value in observation.values()])
+
+
+def state_vector(task: str, observation: dict[str, Any]) -> np.ndarray:
+    """The task's state (`Observation.state`): its observation, flat, with the reacher's joint angles as (cos, sin).
+
+    dm_control's reacher reports raw qpos: the shoulder is unlimited, so its angle grows past any range a demo
+    covered and a state policy must learn trigonometry from 25 demos (state-BC fell from 75% to 15-25% of a
+    scripted expert's return, docs/evaluation.md "Calibration"). Every other task's observation is bounded
+    already (finger and cartpole give cos/sin, walker orientations)."""
+    if task.startswith("reacher"):
+        angles = np.asarray(observation["position"], dtype=np.float64)
+        trig = np.stack([np.cos(angles), np.sin(angles)], axis=1).ravel()  # [cos s, sin s, cos w, sin w]
+        observation = {"position": trig, **{k: v for k, v in observation.items() if k != "position"}}
+    return flat_observation(observation)
 
 
 def load_env(task: str, seed: int = 0):
@@ -122,7 +139,7 @@ class DMControlEnv(TaskEnv):
         return Observation(
             images=self.render(),
             proprio=np.zeros(0, dtype=np.float32),
-            state=flat_observation(time_step.observation),
+            state=state_vector(self.task, time_step.observation),
             success=self.episode_return >= self.success_return,
         )
 
@@ -212,15 +229,20 @@ class DMControlSuite(Suite):
     def make_expert(self, env: TaskEnv, action_noise: float = 0.0, replay_from: str | None = None,
                     expert: str = "planner") -> Expert:
         """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml
-        (`expert="planner"`), or the planner distilled into a deterministic state MLP (`expert="mlp"`,
-        eval/experts/distill.py, weights in eval/suites/experts/distilled/{task}); with `replay_from` (a demo
-        dataset, `rerender_dataset`), one that plays that dataset's actions."""
+        (`expert="planner"`), the planner distilled into a deterministic state MLP (`expert="mlp"`,
+        eval/experts/distill.py, weights in eval/suites/experts/distilled/{task}), or a closed-form controller
+        (`expert="scripted"`, eval/suites/experts/dmcontrol_scripted.py: reacher, point_mass); with `replay_from`
+        (a demo dataset, `rerender_dataset`), one that plays that dataset's actions."""
         from eval.suites.experts.planner import PlanningExpert
 
         if not isinstance(env, DMControlEnv):
             raise TypeError(f"the dmcontrol expert needs a DMControlEnv, got {type(env).__name__}")
-        if expert not in ("planner", "mlp"):
-            raise ValueError(f"dmcontrol expert must be 'planner' or 'mlp', got {expert!r}")
+        if expert not in ("planner", "mlp", "scripted"):
+            raise ValueError(f"dmcontrol expert must be 'planner', 'mlp' or 'scripted', got {expert!r}")
+        if expert == "scripted" and not replay_from:
+            from eval.suites.experts.dmcontrol_scripted import ScriptedDMControlExpert
+
+            return ScriptedDMControlExpert(env.task, action_noise=action_noise)
         if expert == "mlp" and not replay_from:
             from eval.suites.experts.mlp import MLPExpert, distilled_folder, load_mlp
 

@@ -44,7 +44,11 @@ class MLPExpert(Expert):
 
     @torch.inference_mode()
     def act(self, observation: Observation) -> np.ndarray:
-        action = self.model(torch.from_numpy(np.asarray(observation.state, np.float32))[None])[0].numpy().astype(np.float64)
+        state = np.asarray(observation.state, np.float32)
+        if state.shape != self.model.mean.shape:  # e.g. weights distilled before the reacher's state became cos/sin
+            raise DataError(f"distilled expert takes a {self.model.mean.shape[0]}-D state, the env gives {state.shape[0]}-D; "
+                            "distil it again (`python -m eval.experts.distill --task TASK`)")
+        action = self.model(torch.from_numpy(state)[None])[0].numpy().astype(np.float64)
         if self.action_noise:
             action = action + self.action_noise * self.rng.standard_normal(action.shape)
         return np.clip(action, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,70 @@
+"""Scripted DMControl experts: closed-form controllers of the observation, for the tasks that have one.
+
+Why: the sampling planner's action depends on its random samples and its warm-started plan, so its labels
+are noise a cloned policy cannot fit (docs/evaluation.md "Calibration"). These experts are deterministic
+functions of dm_control's observation vector (the `state` BC's state row sees), near the planner's return,
+and cost microseconds per step instead of ~0.3 s.
+
+- reacher-easy / reacher-hard: closed-form inverse kinematics of the two-link arm (links 0.12 m, dm_control
+  reacher.xml) to the target, always the same elbow (wrist angle >= 0), then a joint-space PD law. One elbow
+  keeps the law continuous in the state (choosing the nearer elbow jumps between solutions, which a cloned
+  policy averages into a stall): 220.8 mean return over 250 steps on 16 seeds, none stuck.
+- point_mass-easy: a PD law to the target at the origin.
+
+`DMControlSuite.make_expert(expert="scripted")`; `SCRIPTED_TASKS` names the tasks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from eval.suites.base import Expert, Observation
+
+_ARM, _HAND = 0.12, 0.12  # reacher.xml: hand body at 0.12 m along the arm, finger at 0.12 m along the hand
+
+
+def _wrap(angle: float) -> float:
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+def reacher_action(state: np.ndarray, kp: float = 10.0, kd: float = 0.5) -> np.ndarray:
+    """Torques in [-1, 1] from the reacher state [cos s, sin s, cos w, sin w, to_target x, y, velocities x 2]
+    (eval.suites.dmcontrol.state_vector)."""
+    shoulder, wrist = np.arctan2(state[1], state[0]), np.arctan2(state[3], state[2])
+    to_target, velocity = state[4:6], state[6:8]
+    finger = np.array([_ARM * np.cos(shoulder) + _HAND * np.cos(shoulder + wrist),
+                       _ARM * np.sin(shoulder) + _HAND * np.sin(shoulder + wrist)])
+    target = finger + to_target
+    cos_goal = np.clip((target @ target - _ARM**2 - _HAND**2) / (2 * _ARM * _HAND), -1.0, 1.0)
+    wrist_goal = float(np.arccos(cos_goal))
+    shoulder_goal = np.arctan2(target[1], target[0]) - np.arctan2(_HAND * np.sin(wrist_goal), _ARM + _HAND * np.cos(wrist_goal))
+    error = np.array([_wrap(shoulder_goal - shoulder), wrist_goal - wrist])  # the wrist is limited (+-2.79 rad): no wrap
+    return np.clip(kp * error - kd * velocity, -1.0, 1.0)
+
+
+def point_mass_action(state: np.ndarray, kp: float = 30.0, kd: float = 5.0) -> np.ndarray:
+    """Forces in [-1, 1] from the point_mass observation [x, y, vx, vy]: PD to the target at the origin."""
+    return np.clip(-kp * state[0:2] - kd * state[2:4], -1.0, 1.0)
+
+
+SCRIPTED_TASKS = {"reacher-easy": reacher_action, "reacher-hard": reacher_action, "point_mass-easy": point_mass_action}
+
+
+class ScriptedDMControlExpert(Expert):
+    """A scripted controller of the task's observation; `action_noise` adds seeded Gaussian noise."""
+
+    def __init__(self, task: str, action_noise: float = 0.0):
+        if task not in SCRIPTED_TASKS:
+            raise ValueError(f"no scripted dmcontrol expert for {task!r}; expected one of {sorted(SCRIPTED_TASKS)}")
+        self.controller = SCRIPTED_TASKS[task]
+        self.action_noise = float(action_noise)
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed + 1_000_003)
+
+    def act(self, observation: Observation) -> np.ndarray:
+        action = self.controller(np.asarray(observation.state, dtype=np.float64))
+        if self.action_noise:
+            action = action + self.action_noise * self.rng.standard_normal(action.shape)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
