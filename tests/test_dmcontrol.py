@@ -326,7 +326,7 @@ def test_reacher_state_is_its_observation_with_angles_as_cos_sin():
     np.testing.assert_array_equal(state_vector("walker-stand", walker), flat_observation(walker))
 
 
-@pytest.mark.parametrize("task", ["reacher-hard", "point_mass-easy"])
+@pytest.mark.parametrize("task", ["reacher-hard", "point_mass-easy", "cartpole-balance_sparse"])
 def test_scripted_expert_reaches_the_target_deterministically(task):
     """The closed-form experts: the same actions from the same state, and the target held at the end."""
     suite = get_suite("dmcontrol")

@@ -1,8 +1,8 @@
 """DeepMind Control suite (dm_control 1.0.28) behind the Suite interface.
 
 Tasks: finger-spin, reacher-hard, cheetah-run, walker-stand, walker-walk (the STP paper's five),
-reacher-easy (what the CortexBench code actually runs) and point_mass-easy (a scripted expert's task, for the
-CPU profile's calibrated protocol). Protocol (configs/suites/dmcontrol/):
+reacher-easy (what the CortexBench code actually runs), point_mass-easy and cartpole-balance_sparse (tasks with
+scripted experts, for the CPU profile's calibrated protocol). Protocol (configs/suites/dmcontrol/):
 camera 0, no proprio, history 3, metric = episode return / 10 (max 100).
 
 - Time: one env step is one dm_control control step, no extra action repeat (walker 25 ms = 10
@@ -36,7 +36,7 @@ from eval.suites.base import Expert, Observation, RenderConfig, Suite, TaskEnv, 
 from stp.errors import ConfigError
 
 TASKS: tuple[str, ...] = ("finger-spin", "reacher-easy", "reacher-hard", "cheetah-run", "walker-stand", "walker-walk",
-                          "point_mass-easy")
+                          "point_mass-easy", "cartpole-balance_sparse")
 # Returns of the state-based RL experts behind the reference demos (shared/reference/bc-protocols.md).
 REFERENCE_EXPERT_RETURN = {
     "finger-spin": 743.0, "reacher-easy": 963.0, "reacher-hard": 963.0,
@@ -231,7 +231,7 @@ class DMControlSuite(Suite):
         """The sampling-based MPC expert with the task's settings from configs/experts/dmcontrol.yaml
         (`expert="planner"`), the planner distilled into a deterministic state MLP (`expert="mlp"`,
         eval/experts/distill.py, weights in eval/suites/experts/distilled/{task}), or a closed-form controller
-        (`expert="scripted"`, eval/suites/experts/dmcontrol_scripted.py: reacher, point_mass); with `replay_from`
+        (`expert="scripted"`, eval/suites/experts/dmcontrol_scripted.py: reacher, point_mass, cartpole); with `replay_from`
         (a demo dataset, `rerender_dataset`), one that plays that dataset's actions."""
         from eval.suites.experts.planner import PlanningExpert
 
@@ -242,7 +242,7 @@ class DMControlSuite(Suite):
         if expert == "scripted" and not replay_from:
             from eval.suites.experts.dmcontrol_scripted import ScriptedDMControlExpert
 
-            return ScriptedDMControlExpert(env.task, action_noise=action_noise)
+            return ScriptedDMControlExpert(env, action_noise=action_noise)
         if expert == "mlp" and not replay_from:
             from eval.suites.experts.mlp import MLPExpert, distilled_folder, load_mlp
 

@@ -10,6 +10,9 @@ and cost microseconds per step instead of ~0.3 s.
   keeps the law continuous in the state (choosing the nearer elbow jumps between solutions, which a cloned
   policy averages into a stall): 220.8 mean return over 250 steps on 16 seeds, none stuck.
 - point_mass-easy: a PD law to the target at the origin.
+- cartpole-balance_sparse: LQR on the model linearised at the upright pole (finite differences of one
+  control step, scipy's discrete Riccati solution); the task's sparse reward (pole within ~6 degrees, cart
+  centred) leaves a blind policy ~34% of the return, where the dense balance reward leaves it 71%.
 
 `DMControlSuite.make_expert(expert="scripted")`; `SCRIPTED_TASKS` names the tasks.
 """
@@ -47,16 +50,51 @@ def point_mass_action(state: np.ndarray, kp: float = 30.0, kd: float = 5.0) -> n
     return np.clip(-kp * state[0:2] - kd * state[2:4], -1.0, 1.0)
 
 
-SCRIPTED_TASKS = {"reacher-easy": reacher_action, "reacher-hard": reacher_action, "point_mass-easy": point_mass_action}
+def cartpole_lqr_gain(model, state_cost=(1.0, 10.0, 0.1, 0.1), action_cost: float = 0.1) -> np.ndarray:
+    """(1, 4) LQR gain on [cart x, pole angle, their velocities] of the cartpole linearised at rest upright."""
+    import mujoco
+    import scipy.linalg
+
+    data = mujoco.MjData(model)  # its own data: the env's is untouched
+    size = model.nq + model.nv
+
+    def step(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        mujoco.mj_resetData(model, data)
+        data.qpos[:], data.qvel[:], data.ctrl[:] = x[:model.nq], x[model.nq:], u
+        mujoco.mj_step(model, data)  # one control step (cartpole: one physics step of 10 ms)
+        return np.concatenate([data.qpos, data.qvel])
+
+    x0, u0, eps = np.zeros(size), np.zeros(model.nu), 1e-5
+    a = np.stack([(step(x0 + eps * e, u0) - step(x0 - eps * e, u0)) / (2 * eps) for e in np.eye(size)], axis=1)
+    b = np.stack([(step(x0, u0 + eps * e) - step(x0, u0 - eps * e)) / (2 * eps) for e in np.eye(model.nu)], axis=1)
+    q, r = np.diag(state_cost), action_cost * np.eye(model.nu)
+    p = scipy.linalg.solve_discrete_are(a, b, q, r)
+    return np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
+
+
+def cartpole_controller(env):
+    """Forces in [-1, 1] from the cartpole state [x, cos, sin, x velocity, angular velocity]."""
+    gain = cartpole_lqr_gain(env.physics.model.ptr)
+
+    def action(state: np.ndarray) -> np.ndarray:
+        angle = np.arctan2(state[2], state[1])
+        return np.clip(-gain @ np.array([state[0], angle, state[3], state[4]]), -1.0, 1.0)
+
+    return action
+
+
+# task -> controller factory (env -> state -> action)
+SCRIPTED_TASKS = {"reacher-easy": lambda env: reacher_action, "reacher-hard": lambda env: reacher_action,
+                  "point_mass-easy": lambda env: point_mass_action, "cartpole-balance_sparse": cartpole_controller}
 
 
 class ScriptedDMControlExpert(Expert):
     """A scripted controller of the task's observation; `action_noise` adds seeded Gaussian noise."""
 
-    def __init__(self, task: str, action_noise: float = 0.0):
-        if task not in SCRIPTED_TASKS:
-            raise ValueError(f"no scripted dmcontrol expert for {task!r}; expected one of {sorted(SCRIPTED_TASKS)}")
-        self.controller = SCRIPTED_TASKS[task]
+    def __init__(self, env, action_noise: float = 0.0):
+        if env.task not in SCRIPTED_TASKS:
+            raise ValueError(f"no scripted dmcontrol expert for {env.task!r}; expected one of {sorted(SCRIPTED_TASKS)}")
+        self.controller = SCRIPTED_TASKS[env.task](env)
         self.action_noise = float(action_noise)
         self.rng = np.random.default_rng(0)
 
