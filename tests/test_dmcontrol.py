@@ -46,9 +46,16 @@ def test_suite_interface_and_protocols():
     suite = get_suite("dmcontrol")
     assert set(suite.evaluation_tasks) <= set(suite.available_tasks())
     assert "reacher-easy" in suite.available_tasks()
+    # gpu: the paper's five; cpu: the three that pass the calibration gate, with scripted experts' demos
+    assert suite.protocol("gpu").tasks == suite.evaluation_tasks
+    cpu = suite.protocol("cpu")
+    assert cpu.tasks == ("reacher-easy", "point_mass-easy", "cartpole-balance_sparse") and cpu.demo_expert == "scripted"
+    assert set(cpu.tasks) <= set(cpu.expert_returns) and (cpu.seeds, cpu.episodes, cpu.num_demos) == ((100, 200, 300), 10, 100)
+    held = suite.held_out_tasks()  # what a corpus leaves out: every task of an evaluated domain
+    assert {"reacher-easy", "reacher-hard", "cartpole-swingup", "point_mass-hard", "walker-run"} <= held
+    assert not {"pendulum-swingup", "hopper-hop", "fish-swim"} & held
     for profile in ("cpu", "gpu"):
         protocol = suite.protocol(profile)
-        assert protocol.tasks == suite.evaluation_tasks
         assert protocol.cameras == ("0",) and not protocol.use_proprio and protocol.metric == "score"
         assert protocol.history_window == 3
     # GPU: the paper's 1000-step episodes scored return / 10; CPU: 250 steps scored against the expert's return

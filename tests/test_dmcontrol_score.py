@@ -79,4 +79,4 @@ def test_scores_are_a_percentage_of_the_experts_return(filtered, tmp_path):
     paper = load_config(SuiteProtocol, "suites/dmcontrol/gpu")
     assert paper.score == "return/10" and paper.normalised_score(TASK, 918.0) == pytest.approx(91.8)
     cpu = load_config(SuiteProtocol, "suites/dmcontrol/cpu")  # the CPU profile: % of the expert over 250 steps
-    assert (cpu.score, cpu.horizon, cpu.demo_min_fraction) == ("expert", 250, 0.9) and set(cpu.expert_returns) >= set(cpu.tasks)
+    assert (cpu.score, cpu.horizon, cpu.demo_min_fraction) == ("expert", 250, 0.7) and set(cpu.expert_returns) >= set(cpu.tasks)

@@ -145,6 +145,22 @@ def test_other_protocols_and_demo_sets_are_never_pooled(tmp_path):
         comparisons(collect_runs([five, other_demos])[0])
 
 
+def test_each_task_is_scored_against_its_own_expert_return(tmp_path):
+    """Tasks run with their own `--set expert_returns.TASK=...` are one comparison; one task's runs under two
+    expert returns for it are not paired."""
+    def scored(encoder, task, returns, outcomes):
+        return record(encoder, task, 100, 100, 0.0, True, outcomes=outcomes,
+                      protocol=dict(PROTOCOL, score="expert", expert_returns=returns))
+    runs, _ = collect_runs([scored("A", "t1", {"t1": 200.0}, [1, 0]), scored("A", "t2", {"t2": 50.0}, [1, 1]),
+                            scored("B", "t1", {"t1": 200.0}, [0, 0]), scored("B", "t2", {"t2": 50.0, "t1": 9.0}, [0, 1])])
+    found = comparisons(runs)
+    assert len(found) == 1 and sorted(found[0].suites["metaworld"]) == ["t1", "t2"]
+    other = collect_runs([scored("A", "t1", {"t1": 200.0}, [1, 0]), scored("B", "t1", {"t1": 150.0}, [0, 0])])[0]
+    from eval.report.tables import pairing_failures
+    a, b = sorted(other, key=lambda r: r.name)
+    assert pairing_failures(a, b, "last") == ["metaworld/t1 seed 100: protocol differs (expert_returns {'t1': 200.0} vs {'t1': 150.0})"]
+
+
 def test_intervals_resample_episodes_not_only_seed_means():
     # Three seeds with 4 of 10 successes each: the seed means are all 40, so resampling seeds alone gives the
     # zero-width interval [40, 40]; resampling the 30 episodes gives 100 K / 30 with K ~ Binomial(30, 0.4).

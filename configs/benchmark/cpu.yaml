@@ -7,8 +7,8 @@ out: runs/benchmark_cpu
 profile: cpu
 image_size: 112
 # Corpus: every episode kept; MetaWorld tasks that share no object with the evaluation tasks (eval/corpus.py's
-# twelve), dm_control domains the DMControl suite does not evaluate plus reacher-easy (the planner's only
-# non-evaluation task with a vectorised reward; it shares the reacher domain with reacher-hard), the kitchen's
+# twelve), random motions in dm_control domains that no DMControl protocol evaluates (DMControlSuite.held_out_tasks:
+# not reacher, point_mass or cartpole, the cpu protocol's, nor finger, cheetah, walker, the paper's), the kitchen's
 # top burner (approaches and turns by the noisy IK expert) and random joint motions in the kitchen scene.
 # Seeds 10000+ / 20000+ / 30000+: far from every evaluation seed (100-424) and the demos (5000+).
 # horizon = recorded frames (40 / 25 / 12.5 frames per simulated second, eval/suites/motions.py).
@@ -24,8 +24,8 @@ corpus:
     action_noise: 0.3
     stop_after_success: 10
   - suite: dmcontrol
-    tasks: ["reacher-easy:expert", "reacher-easy:random", "cartpole-swingup:random", "pendulum-swingup:random",
-            "acrobot-swingup:random", "hopper-stand:random", "ball_in_cup-catch:random", "point_mass-easy:random"]
+    tasks: ["pendulum-swingup:random", "acrobot-swingup:random", "hopper-stand:random", "hopper-hop:random",
+            "ball_in_cup-catch:random", "fish-swim:random", "swimmer-swimmer6:random", "manipulator-bring_ball:random"]
     episodes: 4
     horizon: 100           # 4 s of simulated time
     base_seed: 20000

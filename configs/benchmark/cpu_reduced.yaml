@@ -18,8 +18,8 @@ corpus:
     action_noise: 0.3
     stop_after_success: 10
   - suite: dmcontrol
-    tasks: ["reacher-easy:expert", "reacher-easy:random", "cartpole-swingup:random", "pendulum-swingup:random",
-            "acrobot-swingup:random", "hopper-stand:random", "ball_in_cup-catch:random", "point_mass-easy:random"]
+    tasks: ["pendulum-swingup:random", "acrobot-swingup:random", "hopper-stand:random", "hopper-hop:random",
+            "ball_in_cup-catch:random", "fish-swim:random", "swimmer-swimmer6:random", "manipulator-bring_ball:random"]
     episodes: 2
     horizon: 100
     base_seed: 20000
@@ -43,7 +43,7 @@ suites:
   - suite: dmcontrol
     seeds: [100, 200, 300]
     demo_base_seed: 5000
-    protocol_overrides: [num_demos=5, bc_eval_every=100]   # 250-step episodes, demos >= 90% of the expert (cpu.yaml)
+    protocol_overrides: [num_demos=5, bc_eval_every=100]   # 250-step episodes, demos >= 70% of the expert (cpu.yaml)
     post_pretrain_overrides: [data.frame_interval=4]
     attention_frames: [0, 60, 120, 180]
     max_episodes: 6

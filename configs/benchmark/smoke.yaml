@@ -5,7 +5,7 @@ profile: cpu
 image_size: 32
 corpus:
   - {suite: metaworld, tasks: ["push:expert", "window-open:random"], episodes: 1, horizon: 6, base_seed: 10000, action_noise: 0.3}
-  - {suite: dmcontrol, tasks: ["reacher-easy:expert", "cartpole-swingup:random"], episodes: 1, horizon: 6, base_seed: 20000, action_noise: 0.3}
+  - {suite: dmcontrol, tasks: ["pendulum-swingup:random", "acrobot-swingup:random"], episodes: 1, horizon: 6, base_seed: 20000, action_noise: 0.3}
   - {suite: kitchen, tasks: ["top-burner:expert"], episodes: 1, horizon: 6, base_seed: 30000, action_noise: 0.1}
 images_per_step: 4
 pretrain_overrides: [max_steps=2, data.num_workers=0, log_every=1, checkpoint_every=2, preview_every=2, optim.warmup_steps=1, data.frame_interval=2, data.frames_per_sample=2]

@@ -3,8 +3,9 @@
 # `stp bc` per task, then the gate (`stp calibrate`). Records land in docs/calibration/; work files in
 # runs/calibration/. State and blind need no frames of the rollouts (none are rendered) and read no demo
 # frames, so the demos are rendered at 16 px (`--set image_size=16`): what the controls see is the same.
-# Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [dmcontrol-scripted] [metaworld] [metaworld-image] [kitchen]   (each part resumes where it stopped;
-# DMC_TASKS, MW_TASKS and KITCHEN_TASKS choose the tasks of the dmcontrol, metaworld and kitchen parts)
+# Usage: docs/calibration/run.sh [experts] [dmcontrol] [dmcontrol-mlp] [dmcontrol-scripted] [dmcontrol-image] [metaworld]
+#        [metaworld-image] [kitchen]   (each part resumes where it stopped; DMC_TASKS, DMC_SCRIPTED_TASKS, MW_TASKS and
+# KITCHEN_TASKS choose the tasks of the dmcontrol, dmcontrol-scripted, metaworld and kitchen parts)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export PYTHONPATH=$PWD MUJOCO_GL=egl PYOPENGL_PLATFORM=egl HF_HUB_OFFLINE=1 OMP_NUM_THREADS=1
@@ -23,6 +24,42 @@ bc_controls() {  # label suite task demos "overrides..."
       --workers 1 --no-progress "$@"
     cp $RUNS/bc/$label/$row/results.jsonl $DOCS/bc_${label}_${row}.jsonl
   done
+}
+
+scripted_sets() {  # task: the scripted expert's 250-step return (measured once) and the protocol settings using it -> sets
+  local json=$DOCS/experts_dmcontrol_scripted_$1.json
+  [ -f $json ] || $STP experts --suite dmcontrol --task $1 --episodes 8 --base-seed 300000 --profile gpu horizon=250 \
+    expert=scripted --json $json
+  local ret=$($PY -c "import json; print(json.load(open('$json'))[0]['return_mean'])")
+  sets=(--set horizon=250 --set score=expert --set "expert_returns.$1=$ret" --set demo_min_fraction=0.7
+        --set demo_expert=scripted)
+}
+
+image_rows() {  # label suite control_steps task...: state, blind, random init and the positive control on 112 px demos
+  # (RUNS/demos/LABEL, recorded by the caller) of the tasks, with the protocol settings in `sets`; the positive control
+  # (configs/pretrain/cpu_state) trains on those demos (demo seeds, never an evaluation seed); a report beside them
+  local label=$1 suite=$2 steps=$3; shift 3
+  local tasks=("$@") sources=() task row name
+  for task in "${tasks[@]}"; do sources+=("{kind: lerobot, path: $RUNS/demos/$label/$task}"); done
+  local state_dim=$($PY -c "import json; print(json.load(open('$RUNS/demos/$label/${tasks[0]}/meta/info.json'))['features']['observation.environment_state']['shape'][0])")
+  # another step count than 400 (configs/pretrain/cpu_state's) is another row (state-supervised-STEPS) beside the same rows
+  local suffix=; [ $steps = 400 ] || suffix=_$steps
+  local control=$RUNS/pretrain/state_$suite$suffix supervised=state-supervised${suffix/_/-}
+  local resume=(); [ -d $control/checkpoints ] && resume=(--resume)
+  $STP pretrain --config pretrain/cpu_state --out $control "${resume[@]}" --no-progress data.num_workers=1 max_steps=$steps \
+    model.kwargs.state_dim=$state_dim "data.sources=[$(IFS=,; echo "${sources[*]}")]"
+  for task in "${tasks[@]}"; do
+    for row in state:state blind:blind random-init:random:vit_tiny_patch16:112 $supervised:$control; do
+      name=${row%%:*}
+      $STP bc --encoder ${row#*:} --name $name --suite $suite --task $task --demos $RUNS/demos/$label \
+        --out $RUNS/bc/$label/$name --workers 1 --no-progress "${sets[@]}" --set num_demos=25 --set episodes=10 \
+        --set bc_eval_every=100
+    done
+  done
+  for name in state blind random-init $supervised; do
+    cp $RUNS/bc/$label/$name/results.jsonl $DOCS/bc_${label}_$name.jsonl
+  done
+  $PY -m stp.cli report $DOCS/bc_${label}_*.jsonl --baseline random-init --out $DOCS/report_$label > $DOCS/report_$label.log 2>&1
 }
 
 parts=("$@")
@@ -65,13 +102,8 @@ dmcontrol-scripted)
   # demos kept at >= 70% of it (their return depends on the start's distance to the target: 90% would keep only
   # the near starts; a failed episode scores far below 70%). DMC_DEMOS=100: 100 demos (label dmcontrol-scripted-100).
   n=${DMC_DEMOS:-25}; label=dmcontrol-scripted; [ $n = 25 ] || label=dmcontrol-scripted-$n
-  for task in ${DMC_SCRIPTED_TASKS:-reacher-easy reacher-hard point_mass-easy}; do
-    json=$DOCS/experts_dmcontrol_scripted_$task.json
-    [ -f $json ] || $STP experts --suite dmcontrol --task $task --episodes 8 --base-seed 300000 --profile gpu horizon=250 \
-      expert=scripted --json $json
-    ret=$($PY -c "import json; print(json.load(open('$json'))[0]['return_mean'])")
-    sets=(--set horizon=250 --set score=expert --set "expert_returns.$task=$ret" --set demo_min_fraction=0.7
-          --set demo_expert=scripted)
+  for task in ${DMC_SCRIPTED_TASKS:-reacher-easy reacher-hard point_mass-easy cartpole-balance_sparse}; do
+    scripted_sets $task
     $STP demos --suite dmcontrol --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16 \
       --horizon 250 "${sets[@]}"
     bc_controls $label dmcontrol $task $RUNS/demos/$label "${sets[@]}" --set image_size=16 \
@@ -86,40 +118,28 @@ metaworld)
       --set bc_eval_every=100
   done ;;
 kitchen)
+  # KITCHEN_DEMOS=50: 50 demos (label kitchen-50)
+  n=${KITCHEN_DEMOS:-25}; label=kitchen; [ $n = 25 ] || label=kitchen-$n
   for task in ${KITCHEN_TASKS:-slide-cabinet microwave}; do
-    $STP demos --suite kitchen --task $task --root $RUNS/demos/kitchen --episodes 30 --image-size 16
-    bc_controls kitchen kitchen $task $RUNS/demos/kitchen --set image_size=16 --set num_demos=25 --set episodes=10 \
+    $STP demos --suite kitchen --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16
+    bc_controls $label kitchen $task $RUNS/demos/$label --set image_size=16 --set num_demos=$n --set episodes=10 \
       --set bc_epochs=480 --set bc_eval_every=480 --set bc_batch_size=32
   done ;;
 metaworld-image)
-  # The image rows beside the controls, on 112 px demos (the CPU profile's pixels) of MW_IMAGE_TASKS: state, blind,
-  # a random-init ViT-tiny and the positive control (configs/pretrain/cpu_state trained on the same tasks' demos:
-  # demo seeds, never an evaluation seed), all paired on the same demos, episode seeds and protocol.
+  # The image rows beside the controls on 112 px demos (the CPU profile's pixels) of MW_IMAGE_TASKS, all paired on
+  # the same demos, episode seeds and protocol; CONTROL_STEPS (default 400): the positive control's steps, e.g.
+  # CONTROL_STEPS=1200 for docs/evaluation.md's longer run
   tasks=(${MW_IMAGE_TASKS:-button-press-topdown assembly})
-  sources=()
   for task in "${tasks[@]}"; do
     $STP demos --suite metaworld --task $task --root $RUNS/demos/metaworld-112 --episodes 30
-    sources+=("{kind: lerobot, path: $RUNS/demos/metaworld-112/$task}")
   done
-  # CONTROL_STEPS (default 400, configs/pretrain/cpu_state's): the positive control's steps; another count is another
-  # row (state-supervised-STEPS) beside the same rows, e.g. CONTROL_STEPS=1200 for docs/evaluation.md's longer run
-  steps=${CONTROL_STEPS:-400}; suffix=; [ $steps = 400 ] || suffix=_$steps
-  control=$RUNS/pretrain/state_metaworld$suffix; supervised=state-supervised${suffix/_/-}
-  resume=(); [ -d $control/checkpoints ] && resume=(--resume)
-  $STP pretrain --config pretrain/cpu_state --out $control "${resume[@]}" --no-progress data.num_workers=1 max_steps=$steps \
-    "data.sources=[$(IFS=,; echo "${sources[*]}")]"
-  for task in "${tasks[@]}"; do
-    for row in state:state blind:blind random-init:random:vit_tiny_patch16:112 $supervised:$control; do
-      name=${row%%:*}
-      $STP bc --encoder ${row#*:} --name $name --suite metaworld --task $task --demos $RUNS/demos/metaworld-112 \
-        --out $RUNS/bc/metaworld-112/$name --workers 1 --no-progress --set num_demos=25 --set episodes=10 --set bc_eval_every=100
-    done
-  done
-  for name in state blind random-init $supervised; do
-    cp $RUNS/bc/metaworld-112/$name/results.jsonl $DOCS/bc_metaworld-112_$name.jsonl
-  done
-  $PY -m stp.cli report $DOCS/bc_metaworld-112_*.jsonl --baseline random-init --out $DOCS/report_metaworld-112 \
-    > $DOCS/report_metaworld-112.log 2>&1 ;;
+  sets=(); image_rows metaworld-112 metaworld ${CONTROL_STEPS:-400} "${tasks[@]}" ;;
+dmcontrol-image)
+  # The same on DMControl (DMC_IMAGE_TASK, one task: the positive control regresses one state layout), scripted demos
+  task=${DMC_IMAGE_TASK:-point_mass-easy}
+  scripted_sets $task
+  $STP demos --suite dmcontrol --task $task --root $RUNS/demos/dmcontrol-112 --episodes 30 --horizon 250 "${sets[@]}"
+  sets+=(--seed 100 --seed 200 --seed 300); image_rows dmcontrol-112 dmcontrol ${CONTROL_STEPS:-400} $task ;;
 esac
 done
 $PY -m stp.cli calibrate $DOCS/bc_*.jsonl --out $DOCS/gate.md --json $DOCS/gate.json

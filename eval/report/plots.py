@@ -87,8 +87,9 @@ def plot_paired(comparison: Comparison, baseline: Row, results: list[Paired], se
     if not shown:
         return None
     baseline_label = comparison.labels[baseline]
-    metrics_ = [*comparison.suites, "WA"]  # each suite in its own unit; WA over the suites on a 0-100 scale
-    cells = {p.label: [*(p.suites.get(s) for s in comparison.suites), p.weighted] for p in shown}
+    with_wa = len(comparison.suites) > 1  # one suite: its panel is the WA already
+    metrics_ = [*comparison.suites, *(["WA"] if with_wa else [])]  # each suite in its own unit; WA over the 0-100 suites
+    cells = {p.label: [*(p.suites.get(s) for s in comparison.suites), *([p.weighted] if with_wa else [])] for p in shown}
     points = {k: np.array([c.mean if c else np.nan for c in v]) for k, v in cells.items()}
     intervals = {k: np.array([[c.low if c else np.nan for c in v], [c.high if c else np.nan for c in v]]) for k, v in cells.items()}
     xlabel_y = -1.0 / len(cells)  # figure fraction: rliable's x label sits one row height below the axes
@@ -99,9 +100,10 @@ def plot_paired(comparison: Comparison, baseline: Row, results: list[Paired], se
     for ax, suite in zip(np.atleast_1d(axes), comparison.suites):
         ax.axvline(0.0, color="gray", linewidth=0.8, linestyle="--")
         ax.set_title(f"{suite}\n({axis_label(comparison.protocols[suite][1])})", fontsize=9)
-    np.atleast_1d(axes)[-1].axvline(0.0, color="gray", linewidth=0.8, linestyle="--")
-    np.atleast_1d(axes)[-1].set_title("WA\n(points, 0-100)", fontsize=9)
-    fig.text(0.5, xlabel_y - 0.28 / len(cells), _wrap(wa_text(comparison), 150), ha="center", va="top", fontsize=9)
+    if with_wa:
+        np.atleast_1d(axes)[-1].axvline(0.0, color="gray", linewidth=0.8, linestyle="--")
+        np.atleast_1d(axes)[-1].set_title("WA\n(points, 0-100)", fontsize=9)
+        fig.text(0.5, xlabel_y - 0.28 / len(cells), _wrap(wa_text(comparison), 150), ha="center", va="top", fontsize=9)
     return _save(fig, path)
 
 

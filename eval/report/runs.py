@@ -49,7 +49,7 @@ class Run:
         self.name = str(first.encoder.get("name") or first.encoder["hash"])
         self.suite, self.task, self.seed = first.suite, first.task, int(first.seed)
         self.profile = first.profile
-        self.protocol = first.protocol
+        self.protocol = task_protocol(first.protocol, first.task)
         self.demos = demos_id(first)
         self.input = encoder_input(first)
 
@@ -136,6 +136,15 @@ def row_labels(runs: Sequence[Run]) -> dict[Row, str]:
     return labels
 
 
+def task_protocol(protocol: dict[str, Any], task: str) -> dict[str, Any]:
+    """A record's protocol as it applies to its task: of `expert_returns` only the task's own entry (the one its
+    score divides by), so that tasks run with their own `--set expert_returns.TASK=...` share one protocol."""
+    if not isinstance(protocol.get("expert_returns"), dict):
+        return protocol
+    own = {k: v for k, v in protocol["expert_returns"].items() if k == task}
+    return {**protocol, "expert_returns": own}
+
+
 def protocol_difference(a: dict[str, Any], b: dict[str, Any]) -> str:
     """`key a vs b` for every protocol field that differs."""
     keys = sorted(set(a) | set(b), key=str)
@@ -170,7 +179,8 @@ def comparisons(runs: Sequence[Run]) -> list[Comparison]:
     labels = row_labels(runs)
     groups: dict[tuple[str, str, str], list[Run]] = defaultdict(list)
     for run in runs:
-        groups[(run.suite, run.profile, json.dumps(run.protocol, sort_keys=True))].append(run)
+        shared = {k: v for k, v in run.protocol.items() if k != "expert_returns"}  # per task: checked when paired
+        groups[(run.suite, run.profile, json.dumps(shared, sort_keys=True))].append(run)
     for (suite, profile, _), members in groups.items():
         demos: dict[str, dict[str, Run]] = defaultdict(dict)
         for run in members:

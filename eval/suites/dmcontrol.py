@@ -215,6 +215,15 @@ class DMControlSuite(Suite):
     def available_tasks(self) -> tuple[str, ...]:
         return TASKS
 
+    def held_out_tasks(self) -> set[str]:
+        """Every dm_control task of a domain that an evaluation task or a profile's protocol task uses (reacher-easy
+        shares reacher-hard's arm and target): what a pre-training corpus leaves out."""
+        from dm_control import suite
+
+        tasks = set(self.evaluation_tasks).union(*(self.protocol(profile).tasks for profile in ("cpu", "gpu")))
+        domains = {_domain_task(task)[0] for task in tasks}
+        return tasks | {f"{domain}-{name}" for domain, name in suite.ALL_TASKS if domain in domains}
+
     def make_env(
         self,
         task: str,
