@@ -31,8 +31,11 @@ system-deps:
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri libglib2.0-0; \
 	fi
 
+# Two pytest-xdist workers (one per core; tests/conftest.py starts the longest tests first and hands
+# out a test or two at a time, so both finish together). TEST_WORKERS=0 runs in one process.
+TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -q --timeout=1800
+	$(PY) -m pytest -q --timeout=1800 -n $(TEST_WORKERS) --dist load --maxschedchunk 2
 
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow"

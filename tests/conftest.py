@@ -103,3 +103,18 @@ def video_folder(tmp_path_factory) -> Path:
     for k in range(3):
         write_toy_video(folder / f"clip{k}.mp4", offset=7 * k)
     return folder
+
+
+# The three longest tests (minutes each), in the order they start.
+LONGEST = ("test_every_readme_command_runs", "test_gpu_profile_runs_every_stage", "test_benchmark_smoke_end_to_end")
+
+
+def pytest_collection_modifyitems(config, items):
+    """The longest tests first, then the other `slow` ones, then the rest (a stable sort: file order within each),
+    so that under pytest-xdist (`make test` runs two workers, handing out a test or two at a time) the long ones
+    start early and the workers finish together on the short ones."""
+    def rank(item) -> tuple[int, int]:
+        name = item.originalname or item.name
+        return (0, LONGEST.index(name)) if name in LONGEST else (1 if item.get_closest_marker("slow") else 2, 0)
+
+    items.sort(key=rank)
