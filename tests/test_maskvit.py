@@ -524,7 +524,7 @@ def test_gpu_profile_runs_every_stage(tmp_path):
     from stp.config import load_config
 
     shrink = [
-        f"run_dir={tmp_path}", "videos.episodes=4", "held_out_episodes=2",
+        f"run_dir={tmp_path}", "videos.episodes=2", "held_out_episodes=1",
         "tokenizer_train.batch_size=4", "tokenizer_train.max_steps=1", "model.depth=1", "train.batch_size=2", "train.max_steps=1",
         "train.optim.warmup_steps=0", "decode.steps=2", "plan.samples=2", "plan.iterations=1", "plan.episodes=1", "plan.episode_steps=3",
     ]

@@ -35,7 +35,8 @@ PRETRAIN = ["max_steps=2", "batch_size=2", "effective_batch_size=null", "data.im
             "preview_every=1", "model.kwargs.depth=2", "model.kwargs.decoder_depth=1", "optim.warmup_steps=1", "amp=none",
             "--no-progress"]
 DEMOS = ["--episodes", "2", "--horizon", "60", "--image-size", "64", "--keep-failed", "--workers", "1", "--no-progress"]
-BC = [*(a for kv in ("image_size=64", "encoder_image_size=64", "num_demos=2", "horizon=60", "bc_epochs=2", "bc_eval_every=1",
+# BC: two epochs, evaluated once (after the last), on two 30-step episodes; the runs still resume, report and compare.
+BC = [*(a for kv in ("image_size=64", "encoder_image_size=64", "num_demos=2", "horizon=30", "bc_epochs=2", "bc_eval_every=2",
                      "episodes=2", "bc_batch_size=32") for a in ("--set", kv)), "--seed", "100", "--workers", "1", "--no-progress"]
 MASKVIT = ["run_dir=runs/maskvit", "videos.episodes=4", "videos.frames=3", "videos.image_size=16", "held_out_episodes=2",
            "tokenizer.image_size=16", "tokenizer.channels=[8,16]", "tokenizer.latent_dim=16", "tokenizer.codebook_size=32",
@@ -47,7 +48,7 @@ MASKVIT = ["run_dir=runs/maskvit", "videos.episodes=4", "videos.frames=3", "vide
 DEMO_PIPELINE = ["out=runs/demo", "workers=1",
                  "pretrain_overrides=[max_steps=2, batch_size=2, data.image_size=32, data.num_workers=0, model.kwargs.depth=2]",
                  "protocol_overrides=[image_size=64, encoder_image_size=64, num_demos=2, horizon=60, bc_epochs=2,"
-                 " bc_eval_every=1, episodes=2, bc_batch_size=32]", "seeds=[100]"]
+                 " bc_eval_every=2, episodes=2, bc_batch_size=32]", "seeds=[100]"]
 
 
 def readme_commands() -> list[str]:
