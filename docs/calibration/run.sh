@@ -118,10 +118,13 @@ metaworld)
       --set bc_eval_every=100
   done ;;
 kitchen)
-  # KITCHEN_DEMOS=50: 50 demos (label kitchen-50)
+  # KITCHEN_DEMOS=50: 50 demos (label kitchen-50); KITCHEN_NOISE=0.1: demos recorded with that action noise (the
+  # expert corrects it, so the demos show recoveries; label kitchen-50-noise)
   n=${KITCHEN_DEMOS:-25}; label=kitchen; [ $n = 25 ] || label=kitchen-$n
+  noise=${KITCHEN_NOISE:-0}; [ $noise = 0 ] || label=$label-noise
   for task in ${KITCHEN_TASKS:-slide-cabinet microwave}; do
-    $STP demos --suite kitchen --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16
+    $STP demos --suite kitchen --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16 \
+      action_noise=$noise
     bc_controls $label kitchen $task $RUNS/demos/$label --set image_size=16 --set num_demos=$n --set episodes=10 \
       --set bc_epochs=480 --set bc_eval_every=480 --set bc_batch_size=32
   done ;;
