@@ -37,8 +37,14 @@ FOLDS = 5
 
 def _ridge_path(x: np.ndarray, y: np.ndarray, alphas: Sequence[float]) -> list[tuple[np.ndarray, np.ndarray]]:
     """[(weights (F, S), intercept (S,))] of ridge regression on standardised x for each alpha (one SVD)."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)  # float32 SVDs failed to converge (gesdd)
     mean, std = x.mean(0), x.std(0) + 1e-8
-    u, s, vt = np.linalg.svd((x - mean) / std, full_matrices=False)
+    try:
+        u, s, vt = np.linalg.svd((x - mean) / std, full_matrices=False)
+    except np.linalg.LinAlgError:  # LAPACK's divide-and-conquer can fail where the slower QR iteration does not
+        import scipy.linalg
+
+        u, s, vt = scipy.linalg.svd((x - mean) / std, full_matrices=False, lapack_driver="gesvd")
     y_mean = y.mean(0)
     uty = u.T @ (y - y_mean)
     fits = []
