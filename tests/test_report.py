@@ -161,6 +161,17 @@ def test_each_task_is_scored_against_its_own_expert_return(tmp_path):
     assert pairing_failures(a, b, "last") == ["metaworld/t1 seed 100: protocol differs (expert_returns {'t1': 200.0} vs {'t1': 150.0})"]
 
 
+def test_a_report_rewritten_in_its_folder_leaves_no_stale_plots(tmp_path):
+    five = record("A", "t", 100, 100, 40.0, True)
+    two = record("A", "t", 200, 100, 100.0, True, protocol=dict(PROTOCOL, episodes=2, horizon=20))
+    out = tmp_path / "report"
+    write_report([write(tmp_path / "two.jsonl", [five, two])], out=out, reps=50)
+    assert {"c1-best.png", "c2-last.png", "c2-profile.png"} <= {p.name for p in out.iterdir()}
+    (out / "notes.png").write_bytes(b"not the report's")  # a file the report did not write stays
+    write_report([write(tmp_path / "one.jsonl", [five])], out=out, reps=50)
+    assert sorted(p.name for p in out.iterdir()) == ["best.png", "last.png", "notes.png", "profile.png", "report.md"]
+
+
 def test_intervals_resample_episodes_not_only_seed_means():
     # Three seeds with 4 of 10 successes each: the seed means are all 40, so resampling seeds alone gives the
     # zero-width interval [40, 40]; resampling the 30 episodes gives 100 K / 30 with K ~ Binomial(30, 0.4).

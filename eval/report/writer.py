@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections import defaultdict
 from pathlib import Path
@@ -47,6 +48,8 @@ STATISTICS = ("Cells: mean over the selected evaluation's episodes of all seeds 
               "\"best\" is the max over a run's evaluations and so biased upwards; \"last\" is not.")
 
 
+# The plots a report writes into its folder (prefixed c{k}- with several comparisons): another report's are stale there.
+REPORT_PLOT = re.compile(r"(c\d+-)?(best|last|profile|paired_best|paired_last)\.png")
 MIN_EPISODES = 10  # fewer resampled episodes per task than this make a 95% bootstrap interval mean little
 
 
@@ -104,8 +107,10 @@ def write_report(paths: Sequence[str | Path], out: str | Path | None = None, bas
     text += videos_markdown(paths, out)
     if out is not None:
         write_text_atomic(out / "report.md", text)
-        for name, draw in plots:
-            draw(out / name)
+        written = {name for name, draw in plots if draw(out / name) is not None}
+        for stale in out.iterdir():  # an earlier report's plots this one does not redraw (e.g. c2-best.png)
+            if REPORT_PLOT.fullmatch(stale.name) and stale.name not in written:
+                stale.unlink()
     return text
 
 
