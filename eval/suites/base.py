@@ -11,7 +11,7 @@ from __future__ import annotations
 import abc
 import functools
 from dataclasses import dataclass, field, fields
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -331,6 +331,25 @@ class Expert(abc.ABC):
     @abc.abstractmethod
     def act(self, observation: Observation) -> np.ndarray:
         """The action for the current step (may read the env's simulator state)."""
+
+
+class StateFeedbackExpert(Expert):
+    """An expert that is a function of `Observation.state` alone (no hidden plan), plus Gaussian `action_noise`
+    seeded by `reset`, clipped to [-1, 1]: DMControl's scripted and distilled experts."""
+
+    def __init__(self, policy: Callable[[np.ndarray], np.ndarray], action_noise: float = 0.0):
+        self.policy = policy
+        self.action_noise = float(action_noise)
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed: int) -> None:
+        self.rng = np.random.default_rng(seed + 1_000_003)
+
+    def act(self, observation: Observation) -> np.ndarray:
+        action = np.asarray(self.policy(observation.state), dtype=np.float64)
+        if self.action_noise:
+            action = action + self.action_noise * self.rng.standard_normal(action.shape)
+        return np.clip(action, -1.0, 1.0).astype(np.float32)
 
 
 class Suite(abc.ABC):

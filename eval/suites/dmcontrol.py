@@ -69,9 +69,9 @@ def state_vector(task: str, observation: dict[str, Any]) -> np.ndarray:
     """The task's state (`Observation.state`): its observation, flat, with the reacher's joint angles as (cos, sin).
 
     dm_control's reacher reports raw qpos: the shoulder is unlimited, so its angle grows past any range a demo
-    covered and a state policy must learn trigonometry from 25 demos (state-BC fell from 75% to 15-25% of a
-    scripted expert's return, docs/evaluation.md "Calibration"). Every other task's observation is bounded
-    already (finger and cartpole give cos/sin, walker orientations)."""
+    covered and a state policy would have to learn trigonometry from a few demos (docs/evaluation.md
+    "Calibration"). Every other task's observation is bounded already (finger and cartpole give cos/sin, walker
+    orientations)."""
     if task.startswith("reacher"):
         angles = np.asarray(observation["position"], dtype=np.float64)
         trig = np.stack([np.cos(angles), np.sin(angles)], axis=1).ravel()  # [cos s, sin s, cos w, sin w]

@@ -3,16 +3,16 @@
 Why: the sampling planner's action depends on its random samples and its warm-started plan, so its labels
 are noise a cloned policy cannot fit (docs/evaluation.md "Calibration"). These experts are deterministic
 functions of dm_control's observation vector (the `state` BC's state row sees), near the planner's return,
-and cost microseconds per step instead of ~0.3 s.
+and cost well under a millisecond per step (`seconds_per_episode` in docs/calibration/experts_dmcontrol_scripted_*.json).
 
 - reacher-easy / reacher-hard: closed-form inverse kinematics of the two-link arm (links 0.12 m, dm_control
   reacher.xml) to the target, always the same elbow (wrist angle >= 0), then a joint-space PD law. One elbow
   keeps the law continuous in the state (choosing the nearer elbow jumps between solutions, which a cloned
-  policy averages into a stall): 220.8 mean return over 250 steps on 16 seeds, none stuck.
+  policy averages into a stall).
 - point_mass-easy: a PD law to the target at the origin.
 - cartpole-balance_sparse: LQR on the model linearised at the upright pole (finite differences of one
-  control step, scipy's discrete Riccati solution); the task's sparse reward (pole within ~6 degrees, cart
-  centred) leaves a blind policy ~34% of the return, where the dense balance reward leaves it 71%.
+  control step, scipy's discrete Riccati solution); the task's sparse reward pays only an upright, centred pole,
+  where the dense balance reward pays a falling one too, so a blind policy keeps little of it.
 
 `DMControlSuite.make_expert(expert="scripted")`; `SCRIPTED_TASKS` names the tasks.
 """
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eval.suites.base import Expert, Observation
+from eval.suites.base import StateFeedbackExpert
 
 _ARM, _HAND = 0.12, 0.12  # reacher.xml: hand body at 0.12 m along the arm, finger at 0.12 m along the hand
 
@@ -88,21 +88,11 @@ SCRIPTED_TASKS = {"reacher-easy": lambda env: reacher_action, "reacher-hard": la
                   "point_mass-easy": lambda env: point_mass_action, "cartpole-balance_sparse": cartpole_controller}
 
 
-class ScriptedDMControlExpert(Expert):
+class ScriptedDMControlExpert(StateFeedbackExpert):
     """A scripted controller of the task's observation; `action_noise` adds seeded Gaussian noise."""
 
     def __init__(self, env, action_noise: float = 0.0):
         if env.task not in SCRIPTED_TASKS:
             raise ValueError(f"no scripted dmcontrol expert for {env.task!r}; expected one of {sorted(SCRIPTED_TASKS)}")
-        self.controller = SCRIPTED_TASKS[env.task](env)
-        self.action_noise = float(action_noise)
-        self.rng = np.random.default_rng(0)
-
-    def reset(self, seed: int) -> None:
-        self.rng = np.random.default_rng(seed + 1_000_003)
-
-    def act(self, observation: Observation) -> np.ndarray:
-        action = self.controller(np.asarray(observation.state, dtype=np.float64))
-        if self.action_noise:
-            action = action + self.action_noise * self.rng.standard_normal(action.shape)
-        return np.clip(action, -1.0, 1.0).astype(np.float32)
+        controller = SCRIPTED_TASKS[env.task](env)
+        super().__init__(lambda state: controller(np.asarray(state, dtype=np.float64)), action_noise)

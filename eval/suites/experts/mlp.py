@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from eval.suites.base import Expert, Observation
+from eval.suites.base import StateFeedbackExpert
 from stp.errors import DataError
 from stp.io import atomic_write, write_text_atomic
 
@@ -31,27 +31,20 @@ class StateMLP(torch.nn.Module):
         return torch.tanh(self.net((state - self.mean) / self.std))
 
 
-class MLPExpert(Expert):
+class MLPExpert(StateFeedbackExpert):
     """The distilled expert: a deterministic function of the observation's state (no hidden plan, no noise)."""
 
     def __init__(self, model: StateMLP, action_noise: float = 0.0):
         self.model = model.eval()
-        self.action_noise = float(action_noise)
-        self.rng = np.random.default_rng(0)
-
-    def reset(self, seed: int) -> None:
-        self.rng = np.random.default_rng(seed + 1_000_003)
+        super().__init__(self._action, action_noise)
 
     @torch.inference_mode()
-    def act(self, observation: Observation) -> np.ndarray:
-        state = np.asarray(observation.state, np.float32)
+    def _action(self, state: np.ndarray) -> np.ndarray:
+        state = np.asarray(state, np.float32)
         if state.shape != self.model.mean.shape:  # e.g. weights distilled before the reacher's state became cos/sin
             raise DataError(f"distilled expert takes a {self.model.mean.shape[0]}-D state, the env gives {state.shape[0]}-D; "
                             "distil it again (`python -m eval.experts.distill --task TASK`)")
-        action = self.model(torch.from_numpy(state)[None])[0].numpy().astype(np.float64)
-        if self.action_noise:
-            action = action + self.action_noise * self.rng.standard_normal(action.shape)
-        return np.clip(action, -1.0, 1.0).astype(np.float32)
+        return self.model(torch.from_numpy(state)[None])[0].numpy()
 
 
 def save_mlp(model: StateMLP, folder: Path, summary: dict[str, Any]) -> None:
