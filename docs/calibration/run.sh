@@ -18,11 +18,14 @@ DOCS=docs/calibration
 mkdir -p $RUNS $DOCS
 
 bc_controls() {  # label suite task demos "overrides..."
+  # one run folder per task (RUNS/bc/LABEL/TASK/ROW), so that two run.sh processes can take a label's tasks at once;
+  # the record is every task's results so far
   local label=$1 suite=$2 task=$3 demos=$4; shift 4
   for row in state blind; do
-    $STP bc --encoder $row --suite $suite --task $task --demos $demos --out $RUNS/bc/$label/$row \
+    $STP bc --encoder $row --suite $suite --task $task --demos $demos --out $RUNS/bc/$label/$task/$row \
       --workers 1 --no-progress "$@"
-    cp $RUNS/bc/$label/$row/results.jsonl $DOCS/bc_${label}_${row}.jsonl
+    cat $RUNS/bc/$label/*/$row/results.jsonl > $DOCS/bc_${label}_${row}.jsonl.tmp
+    mv $DOCS/bc_${label}_${row}.jsonl.tmp $DOCS/bc_${label}_${row}.jsonl
   done
 }
 
@@ -119,14 +122,17 @@ metaworld)
   done ;;
 kitchen)
   # KITCHEN_DEMOS=50: 50 demos (label kitchen-50); KITCHEN_NOISE=0.1: demos recorded with that action noise (the
-  # expert corrects it, so the demos show recoveries; label kitchen-50-noise)
+  # expert corrects it, so the demos show recoveries; label kitchen-50-noise); KITCHEN_EPOCHS: BC epochs (default the
+  # paper's 480; e.g. 240 at 100 demos: the gradient steps of 480 epochs at 50); KITCHEN_EPISODES: episodes per seed
   n=${KITCHEN_DEMOS:-25}; label=kitchen; [ $n = 25 ] || label=kitchen-$n
   noise=${KITCHEN_NOISE:-0}; [ $noise = 0 ] || label=$label-noise
+  epochs=${KITCHEN_EPOCHS:-480}; [ $epochs = 480 ] || label=$label-e$epochs
+  episodes=${KITCHEN_EPISODES:-10}  # per seed; state and blind render nothing, so 20 (a narrower interval) is cheap
   for task in ${KITCHEN_TASKS:-slide-cabinet microwave}; do
     $STP demos --suite kitchen --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16 \
       action_noise=$noise
-    bc_controls $label kitchen $task $RUNS/demos/$label --set image_size=16 --set num_demos=$n --set episodes=10 \
-      --set bc_epochs=480 --set bc_eval_every=480 --set bc_batch_size=32
+    bc_controls $label kitchen $task $RUNS/demos/$label --set image_size=16 --set num_demos=$n --set episodes=$episodes \
+      --set bc_epochs=$epochs --set bc_eval_every=$epochs --set bc_batch_size=32
   done ;;
 metaworld-image)
   # The image rows beside the controls on 112 px demos (the CPU profile's pixels) of MW_IMAGE_TASKS, all paired on
