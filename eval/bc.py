@@ -36,6 +36,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from eval.collect import expert_success_rate
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
 from eval.policy import action_error, make_policy
 from eval.records import BCRecord, Episode, load_records, write_record
@@ -284,6 +285,7 @@ class BCRun:
     results: Path
     device: torch.device
     demos_hash: str = ""
+    expert_success_rate: float | None = None  # the expert's, in the demo collection (meta/stp_demos.json)
     demos: DemoData | None = None
     heldout: DemoData | None = None  # the demo episodes after num_demos (for heldout_action_error)
     frames: dict[str, np.ndarray] | None = None  # fine-tuning: the demo frames per camera
@@ -350,6 +352,7 @@ def load_run_demos(run: BCRun, root: Path) -> None:
     config, protocol, task = run.config, run.protocol, run.task
     check_demos(root, protocol)
     check_demo_seeds(root, task, protocol, run.seeds)
+    run.expert_success_rate = expert_success_rate(root, task)
     if protocol.metric == "score" and protocol.score == "expert":
         protocol.expert_return(task)  # fail before any work when the protocol lacks it
     cache_dir = Path(config.cache_dir) if config.cache_dir else default_cache_dir()
@@ -433,7 +436,8 @@ def build_record(run: BCRun, seed: int, epoch: int, evaluations: dict[str, Evalu
         heldout_action_error=float(np.mean(errors)) if errors else None,
         heldout_episodes=run.heldout.num_episodes if run.heldout is not None else 0, wall_time=wall_time,
         eval_time=float(sum(e.seconds for e in done)), profile=run.config.profile,
-        demos={"root": str(demos.root), "hash": run.demos_hash, "episodes": demos.num_episodes, "frames": int(len(demos.actions))},
+        demos={"root": str(demos.root), "hash": run.demos_hash, "episodes": demos.num_episodes, "frames": int(len(demos.actions)),
+               **({} if run.expert_success_rate is None else {"expert_success_rate": run.expert_success_rate})},
         lr=done[-1].lr, batch_size=done[-1].batch_size, workers=run.config.workers, threads=run.config.threads,
         protocol=run.proto, render=run.pool.spec.render_version, rollout_schedule=run.pool.schedule(protocol.episodes),
         time=timestamp, episode_results=episode_means([e.summary for e in done]))

@@ -11,8 +11,8 @@ eval/report/ computes its cells):
 Normalised points are success in % (MetaWorld, kitchen) or the DMControl score as a % of the
 expert's return (`score=expert`; a record with the paper's return / 10 is refused here, its scale
 is not the expert's). The expert's score is 100 for a normalised score; for success it is the
-expert's success rate in the demo collection (meta/stp_demos.json) when the record's demos have
-it, else 100. The random-init row (`random:ARCH`) is listed beside them when present.
+expert's success rate in the demo collection, which the record carries (`demos.expert_success_rate`,
+from the demos' meta/stp_demos.json; for older records the file itself, while it exists), else 100. The random-init row (`random:ARCH`) is listed beside them when present.
 Every task is listed, admitted or not, with the reason.
 """
 
@@ -26,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from eval.collect import expert_success_rate
 from eval.records import BCRecord, as_record
 from eval.report import Run, collect_runs, estimate, read_records
 from eval.report.runs import demos_id
@@ -74,12 +75,11 @@ def expert_score(record: BCRecord) -> float:
             raise ConfigError(f"{record.suite}/{record.task}: score {record.score_kind or 'return/10'!r} is not "
                              "normalised by the expert's return; calibrate with the protocol's score=expert")
         return 100.0
-    summary = Path((record.demos or {}).get("root", "")) / "meta" / "stp_demos.json"
-    if summary.is_file():
-        tasks = json.loads(summary.read_text()).get("tasks", {})
-        if record.task in tasks and tasks[record.task].get("expert_success_rate") is not None:
-            return 100.0 * float(tasks[record.task]["expert_success_rate"])
-    return 100.0
+    demos = record.demos or {}
+    rate = demos.get("expert_success_rate")
+    if rate is None and demos.get("root"):  # a record from before stp bc kept it: the demo folder, if still there
+        rate = expert_success_rate(Path(demos["root"]), record.task)
+    return 100.0 if rate is None else 100.0 * float(rate)
 
 
 def _pooled(runs: Sequence[Run]) -> dict[tuple[int, int], float]:

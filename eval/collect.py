@@ -418,6 +418,16 @@ def run_episodes(
             pool.join()
 
 
+def expert_success_rate(root: Path, task: str) -> float | None:
+    """The expert's success rate in the collection of `task`'s demos at `root` (meta/stp_demos.json), or None
+    when the dataset was not written by `stp demos`."""
+    path = Path(root) / "meta" / "stp_demos.json"
+    if not path.is_file():
+        return None
+    rate = json.loads(path.read_text()).get("tasks", {}).get(task, {}).get("expert_success_rate")
+    return None if rate is None else float(rate)
+
+
 def _same_collection(root: Path, spec: CollectionSpec, tasks: Sequence[str], num_episodes: int, base_seed: int,
                      max_attempts: int, video: bool) -> dict[str, Any] | None:
     """The stored summary (meta/stp_demos.json) when the dataset at `root` is what these arguments would

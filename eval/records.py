@@ -93,7 +93,7 @@ class BCRecord:
     wall_time: float | None = None
     eval_time: float | None = None
     profile: str = "?"
-    demos: dict[str, Any] = field(default_factory=dict)  # {"root", "hash", "episodes", "frames"}
+    demos: dict[str, Any] = field(default_factory=dict)  # {"root", "hash", "episodes", "frames"[, "expert_success_rate"]}
     lr: float | None = None
     batch_size: int | None = None
     workers: int | None = None

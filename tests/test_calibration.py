@@ -65,3 +65,7 @@ def test_dmcontrol_points_are_percent_of_the_experts_return(tmp_path):
     hammer = BCRecord(run_id="r", encoder={"hash": "h"}, suite="metaworld", task="hammer", seed=100, epoch=1, value=0.0,
                       metric="success", demos={"root": str(tmp_path)})
     assert expert_score(hammer) == pytest.approx(80)
+    # the record's own copy wins, and needs no demo folder
+    carried = BCRecord(run_id="r", encoder={"hash": "h"}, suite="metaworld", task="hammer", seed=100, epoch=1, value=0.0,
+                       metric="success", demos={"root": str(tmp_path / "gone"), "expert_success_rate": 0.9})
+    assert expert_score(carried) == pytest.approx(90)

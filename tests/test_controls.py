@@ -63,6 +63,9 @@ def test_state_and_blind_through_stp_bc(demos, tmp_path):
         # The second demo episode is held out: the policy's action error on it is recorded at every evaluation.
         assert all(r["heldout_episodes"] == 1 and r["heldout_action_error"] > 0 for r in records)
         assert records[-1]["demos"]["episodes"] == 1
+        # the expert's success rate in the demo collection travels with the record (the gate's expert score)
+        summary = json.loads((demos / "drawer-open" / "meta" / "stp_demos.json").read_text())
+        assert records[-1]["demos"]["expert_success_rate"] == summary["tasks"]["drawer-open"]["expert_success_rate"]
         policy = load_file(out / "policies" / "drawer-open" / f"seed100-{records[-1]['run_id']}.safetensors")
         inputs[kind] = policy["input_batchnorm.weight"].shape[0]
     assert inputs == {"state": 3 * 39 + 4, "blind": 3 * 1 + 4}  # flare history of 3 + MetaWorld's 4-D proprio

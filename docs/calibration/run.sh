@@ -123,10 +123,12 @@ metaworld)
 kitchen)
   # KITCHEN_DEMOS=50: 50 demos (label kitchen-50); KITCHEN_NOISE=0.1: demos recorded with that action noise (the
   # expert corrects it, so the demos show recoveries; label kitchen-50-noise); KITCHEN_EPOCHS: BC epochs (default the
-  # paper's 480; e.g. 240 at 100 demos: the gradient steps of 480 epochs at 50); KITCHEN_EPISODES: episodes per seed
+  # paper's 480; e.g. 240 at 100 demos: the gradient steps of 480 epochs at 50); KITCHEN_EPISODES: episodes per seed;
+  # KITCHEN_LABEL: the label instead
   n=${KITCHEN_DEMOS:-25}; label=kitchen; [ $n = 25 ] || label=kitchen-$n
   noise=${KITCHEN_NOISE:-0}; [ $noise = 0 ] || label=$label-noise
   epochs=${KITCHEN_EPOCHS:-480}; [ $epochs = 480 ] || label=$label-e$epochs
+  label=${KITCHEN_LABEL:-$label}  # e.g. kitchen-sites-50-noise: the 92-D state (with the end effector and handle sites)
   episodes=${KITCHEN_EPISODES:-10}  # per seed; state and blind render nothing, so 20 (a narrower interval) is cheap
   for task in ${KITCHEN_TASKS:-slide-cabinet microwave}; do
     $STP demos --suite kitchen --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16 \
