@@ -8,7 +8,7 @@ from eval.collect import collect_demos
 from eval.episode import rollout_expert
 from stp.data.lerobot import open_dataset
 from eval.suites import RenderConfig, get_suite
-from eval.suites.kitchen import CAMERAS, DESK_SHIFT, EVALUATION_TASKS, HOLD_STEPS, JOINT_JITTER, TASKS, KitchenTaskEnv
+from eval.suites.kitchen import CAMERAS, DESK_SHIFT, EVALUATION_TASKS, HOLD_STEPS, JOINT_JITTER, STATE_SITES, TASKS, KitchenTaskEnv
 from stp.config import load_config
 from stp.train import TrainConfig
 
@@ -61,10 +61,18 @@ def test_same_seed_same_scene_different_seeds_differ(suite):
 def test_observation_layout_and_success_rule(suite):
     with suite.make_env("slide-cabinet", cameras=()) as env:
         obs = env.reset(0)
-        assert obs.images == {} and obs.proprio.shape == (9,) and obs.state.shape == (62,)
+        assert obs.images == {} and obs.proprio.shape == (9,) and obs.state.shape == (92,)
         assert obs.proprio.dtype == np.float32 and not obs.success
-        # The desk offset closes the state vector; the kettle moved with the desk.
-        np.testing.assert_allclose(obs.state[59:], env.desk_offset, atol=1e-6)
+        # The desk offset follows the env's 59-D observation; the kettle moved with the desk.
+        np.testing.assert_allclose(obs.state[59:62], env.desk_offset, atol=1e-6)
+        # Then the world positions of the end effector and the handle / knob sites, which move with the desk.
+        sites = obs.state[62:].reshape(len(STATE_SITES), 3)
+        np.testing.assert_allclose(sites[0], env.data.site("end_effector").xpos, atol=1e-6)
+        np.testing.assert_allclose(sites[STATE_SITES.index("slide_site")], env.data.site("slide_site").xpos, atol=1e-6)
+        assert env.desk_offset[0] != 0.0
+        env.reset(1)
+        moved = env._observation().state[62:].reshape(len(STATE_SITES), 3) - sites
+        np.testing.assert_allclose(moved[1:], np.broadcast_to(env.desk_offset - obs.state[59:62], moved[1:].shape), atol=1e-6)
         np.testing.assert_allclose(env.data.qpos[23:26], env.init_qpos[23:26] + env.desk_offset)
         # Open the slide door by hand: success per step, `done` once it has held HOLD_STEPS steps.
         env.data.qpos[env.goal_indices] = 0.3
@@ -135,7 +143,7 @@ def test_demo_dataset_round_trips_through_lerobot(tmp_path):
         assert features[f"observation.images.{camera}"]["dtype"] == "image"
         assert tuple(features[f"observation.images.{camera}"]["shape"]) == (32, 32, 3)
     assert tuple(features["observation.state"]["shape"]) == (9,)
-    assert tuple(features["observation.environment_state"]["shape"]) == (62,)
+    assert tuple(features["observation.environment_state"]["shape"]) == (92,)
     assert tuple(features["action"]["shape"]) == (9,)
     assert sorted(set(table["episode_seed"].ravel().tolist())) == [123, 124]
     episodes = table["episode_index"].ravel()

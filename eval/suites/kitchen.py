@@ -29,7 +29,10 @@ not run here; `FrankaKitchen-v1` ships the same kitchen model. Differences that 
 Observations: images of `left_cap` / `right_cap` rendered by one `mujoco.Renderer` per env
 (shadows and reflections off unless `RenderConfig` turns them on); proprio = the 9 robot joint
 positions as the env observes them (with its small observation noise); state = the env's 59-D
-observation followed by the 3-D desk offset (62-D).
+observation, the 3-D desk offset and the world positions of the end effector and of the handle, switch and
+knob sites (`STATE_SITES`, 30-D): 92-D. The env's observation is joint space only, so a policy fed it alone
+has to learn the arm's forward kinematics to find a handle; with 50 demos it stopped centimetres short
+(docs/evaluation.md, "Calibration measured").
 """
 
 from __future__ import annotations
@@ -67,6 +70,9 @@ CAMERA_FOVY = 60.0
 JOINT_JITTER = 0.03  # fraction of each arm joint's range
 DESK_SHIFT = 0.1  # metres, x and y
 HOLD_STEPS = 6  # success held for more than 5 steps ends the episode
+# Sites whose world positions close the state vector: the end effector, then every task's handle or knob.
+STATE_SITES = ("end_effector", "slide_site", "light_site", "hinge_site1", "hinge_site2", "microhandle_site",
+               "knob1_site", "knob2_site", "knob3_site", "knob4_site")
 HORIZON = 150
 
 
@@ -193,7 +199,8 @@ class KitchenTaskEnv(TaskEnv):
         return float(np.linalg.norm(self.data.qpos[self.goal_indices] - self.goal))
 
     def _observation(self) -> Observation:
-        state = np.concatenate([self._env_obs, self.desk_offset]).astype(np.float32)
+        sites = [self.data.site(name).xpos for name in STATE_SITES]
+        state = np.concatenate([self._env_obs, self.desk_offset, *sites]).astype(np.float32)
         return Observation(
             images=self.render(),
             proprio=self._env_obs[:9].astype(np.float32),
