@@ -119,8 +119,7 @@ class BackendEncoder:
 
 def rollout(made: dict, encoder, steps: int, rounds: int) -> dict:
     """Steps/s of the reference-style loop (toolkit render, 1 env) per backend, best of `rounds` interleaved rounds."""
-    import eval  # noqa: F401  (headless rendering)
-    from rollout import reference_loop  # benchmarks/rollout.py (this folder is on sys.path)
+    from rollout import reference_loop  # benchmarks/rollout.py (on sys.path; it sets up headless rendering)
     from eval.policy import make_policy
     from eval.rollout import EnvSpec, episode_seeds
     from eval.suites.base import RenderConfig, get_suite
