@@ -1,11 +1,11 @@
 """Why does the kitchen's state-BC fail? Replays `stp bc`'s saved state-control policies of one task.
 
 For each policy (runs/calibration/bc/LABEL/TASK/state/policies/TASK/seed*.safetensors) and its BC seed's
-episode seeds, three rollouts per episode seed:
-- `policy`: the policy alone (it reproduces the record's success: same env, seeds and deterministic policy);
-- `expert arm + policy gripper`: the scripted expert's 7 arm actions, the policy's 2 finger actions;
-- the policy alone again, logging the closest approach of the end effector to the expert's grasp point and
-  whether the fingers closed, for the failed episodes.
+episode seeds, two rollouts per episode seed (`eval.episode.rollout_expert`, success at the last step as in `stp bc`):
+- `policy`: the policy alone, logging for the failed episodes the closest approach of the end effector to the
+  expert's grasp point and whether the fingers closed (it does not reproduce every episode of the record: a
+  marginal episode can flip between the rollout pool and this plain loop; the cause is not traced);
+- `expert arm + policy gripper`: the scripted expert's 7 arm actions, the policy's 2 finger actions.
 Usage: PYTHONPATH=. python docs/calibration/kitchen_arm_or_gripper.py RUN_FOLDER TASK EPISODES > LOG
 (microwave and hinge-cabinet: the tasks with a handle grasp). kitchen_arm_or_gripper_microwave.log: the policies of
 `KITCHEN_DEMOS=100 KITCHEN_NOISE=0.1 KITCHEN_EPOCHS=240 KITCHEN_EPISODES=20 docs/calibration/run.sh kitchen` (62-D state).
@@ -23,8 +23,10 @@ from safetensors import safe_open
 from safetensors.torch import load_file
 
 from eval.policy import make_policy
+from eval.episode import rollout_expert
 from eval.rollout import episode_seeds
 from eval.suites import get_suite
+from eval.suites.base import Expert
 from eval.suites.experts.kitchen import HINGE_DROP
 
 GRASP_POINT = {  # the expert's grasp point (eval/suites/experts/kitchen.py)
@@ -44,24 +46,35 @@ def load(path: Path) -> torch.nn.Module:
     return policy.eval()
 
 
-def rollout(env, expert, policy, seed: int, mix: bool, horizon: int) -> dict:
-    # the policy's state dims (input = state + 9 proprio): 62 for policies trained before the state had its sites
-    dims = policy.input_dim - 9
-    obs = env.reset(seed)
-    expert.reset(seed)
-    closest, closed, done = np.inf, False, False
-    for _ in range(horizon):
+class PolicyAgent(Expert):
+    """The policy's actions (its arm's replaced by the shadowing expert's with `mix`); it tracks the hand's closest
+    approach to the grasp point and whether the fingers closed, for `eval.episode.rollout_expert` to drive."""
+
+    def __init__(self, env, expert, policy: torch.nn.Module, mix: bool):
+        self.env, self.expert, self.policy, self.mix = env, expert, policy, mix
+        # the policy's state dims (input = state + 9 proprio): 62 for policies trained before the state had its sites
+        self.dims = policy.input_dim - 9
+
+    def reset(self, seed: int) -> None:
+        self.expert.reset(seed)
+        self.closest, self.closed = np.inf, False
+
+    def act(self, observation) -> np.ndarray:
+        inputs = np.concatenate([observation.state[: self.dims], observation.proprio])[None].astype(np.float32)
         with torch.no_grad():
-            action = policy(torch.from_numpy(np.concatenate([obs.state[:dims], obs.proprio])[None].astype(np.float32)))[0].numpy()
-        expert_action = expert.act(obs)
-        if mix:
+            action = self.policy(torch.from_numpy(inputs))[0].numpy()
+        expert_action = self.expert.act(observation)  # every step: its phase machine follows the episode
+        if self.mix:
             action[:7] = expert_action[:7]
-        closest = min(closest, float(np.linalg.norm(expert.ee_pos - GRASP_POINT[env.task](env))))
-        closed |= bool(env.data.qpos[7:9].mean() < OPEN_FINGERS - 0.005)
-        obs, _, done, _ = env.step(np.clip(action, -1.0, 1.0))
-        if done:
-            break
-    return {"success": bool(done), "closest_cm": round(100 * closest, 1), "fingers_closed": closed}
+        grasp = GRASP_POINT[self.env.task](self.env)
+        self.closest = min(self.closest, float(np.linalg.norm(self.expert.ee_pos - grasp)))
+        self.closed |= bool(self.env.data.qpos[7:9].mean() < OPEN_FINGERS - 0.005)
+        return np.clip(action, -1.0, 1.0)
+
+
+def rollout(env, agent: PolicyAgent, seed: int) -> dict:
+    _, info = rollout_expert(env, agent, seed, env.horizon, record=False)
+    return {"success": info["success"], "closest_cm": round(100 * agent.closest, 1), "fingers_closed": agent.closed}
 
 
 def main(run: str, task: str, episodes: int) -> None:
@@ -72,8 +85,8 @@ def main(run: str, task: str, episodes: int) -> None:
     for path in sorted((Path(run) / "policies" / task).glob("seed*.safetensors")):
         seed = int(path.name[4:].split("-")[0])
         policy = load(path)
-        alone = [rollout(env, expert, policy, s, False, env.horizon) for s in episode_seeds(seed, episodes)]
-        mixed = [rollout(env, expert, policy, s, True, env.horizon) for s in episode_seeds(seed, episodes)]
+        alone = [rollout(env, PolicyAgent(env, expert, policy, False), s) for s in episode_seeds(seed, episodes)]
+        mixed = [rollout(env, PolicyAgent(env, expert, policy, True), s) for s in episode_seeds(seed, episodes)]
         failed = [r for r in alone if not r["success"]]
         print(json.dumps({
             "bc_seed": seed, "episodes": episodes,
