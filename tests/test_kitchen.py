@@ -70,8 +70,7 @@ def test_observation_layout_and_success_rule(suite):
         np.testing.assert_allclose(sites[0], env.data.site("end_effector").xpos, atol=1e-6)
         np.testing.assert_allclose(sites[STATE_SITES.index("slide_site")], env.data.site("slide_site").xpos, atol=1e-6)
         assert env.desk_offset[0] != 0.0
-        env.reset(1)
-        moved = env._observation().state[62:].reshape(len(STATE_SITES), 3) - sites
+        moved = env.reset(1).state[62:].reshape(len(STATE_SITES), 3) - sites
         np.testing.assert_allclose(moved[1:], np.broadcast_to(env.desk_offset - obs.state[59:62], moved[1:].shape), atol=1e-6)
         np.testing.assert_allclose(env.data.qpos[23:26], env.init_qpos[23:26] + env.desk_offset)
         # Open the slide door by hand: success per step, `done` once it has held HOLD_STEPS steps.

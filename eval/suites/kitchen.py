@@ -140,6 +140,7 @@ class KitchenTaskEnv(TaskEnv):
         self.init_qpos = self.env.robot_env.init_qpos.copy()
         self.arm_range = self.model.jnt_range[:7].copy()
         self.desk_offset = np.zeros(3)
+        self.state_site_ids = [self.model.site(name).id for name in STATE_SITES]
         for camera, (pos, target) in CAMERA_POSES.items():
             cam = self.model.cam(camera)
             cam.pos[:], cam.quat[:] = pos, look_at_quat(np.array(pos), np.array(target))
@@ -199,8 +200,8 @@ class KitchenTaskEnv(TaskEnv):
         return float(np.linalg.norm(self.data.qpos[self.goal_indices] - self.goal))
 
     def _observation(self) -> Observation:
-        sites = [self.data.site(name).xpos for name in STATE_SITES]
-        state = np.concatenate([self._env_obs, self.desk_offset, *sites]).astype(np.float32)
+        sites = self.data.site_xpos[self.state_site_ids].ravel()
+        state = np.concatenate([self._env_obs, self.desk_offset, sites]).astype(np.float32)
         return Observation(
             images=self.render(),
             proprio=self._env_obs[:9].astype(np.float32),
