@@ -76,12 +76,15 @@ class CollectionSpec:
     # (task, return): an episode succeeds when its return reaches it (the protocol's demo_min_fraction x the
     # expert's return over the horizon), instead of the suite's success signal
     min_returns: tuple[tuple[str, float], ...] = ()
+    noise_free_labels: bool = False  # the recorded action is the expert's before action_noise (DART)
 
     def as_dict(self) -> dict[str, Any]:
-        """The stored form; without min_returns when there are none (datasets written before it still match)."""
+        """The stored form; without min_returns / noise_free_labels at their defaults (datasets written before
+        them still match)."""
         data = dataclasses.asdict(self)
-        if not self.min_returns:
-            data.pop("min_returns")
+        for key in ("min_returns", "noise_free_labels"):
+            if not data[key]:
+                data.pop(key)
         return data
 
 
@@ -107,7 +110,7 @@ class _Worker:
         env, expert = self._env(task)
         start = time.perf_counter()
         frames, info = rollout_expert(env, expert, seed, self.spec.horizon, self.spec.stop_after_success,
-                                      record=self.episodes_dir is not None)
+                                      record=self.episodes_dir is not None, noise_free_labels=self.spec.noise_free_labels)
         info.update(task=task, seed=int(seed), seconds=time.perf_counter() - start, fps=int(getattr(env, "fps", 30)))
         min_return = dict(self.spec.min_returns).get(task)
         if min_return is not None:  # demo filtering by return (SuiteProtocol.demo_min_fraction)
@@ -222,6 +225,7 @@ class DemoOptions:
     image_size: int | None = None
     render: RenderConfig | None = None
     action_noise: float = 0.0  # std of Gaussian noise added to the expert's actions
+    noise_free_labels: bool = False  # record the expert's action before the noise as the label (DART); the noisy one runs
     horizon: int | None = None
     stop_after_success: int | None = None  # end an episode this many steps after its first success
     workers: int = 1
@@ -284,6 +288,7 @@ def plan_collection(suite_name: str, tasks: str | Sequence[str], options: DemoOp
         render=render.resolve(suite_name), render_version=render.version(suite_name),
         action_noise=float(options.action_noise), horizon=horizon, stop_after_success=options.stop_after_success,
         expert_options=tuple(sorted(expert_options.items())), min_returns=min_returns,
+        noise_free_labels=bool(options.noise_free_labels),
     )
     if not spec.cameras:
         raise ConfigError("a demo dataset needs at least one camera")

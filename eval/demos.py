@@ -41,6 +41,7 @@ class DemosConfig:
     shadows: bool | None = None  # None (both): the protocol's render settings; use the same for evaluation
     reflections: bool | None = None  # render reflections (None: the protocol's render settings)
     action_noise: float = 0.0  # std of Gaussian noise added to expert actions
+    noise_free_labels: bool = False  # label = the expert's action before the noise (DART); the noisy action is executed
     stop_after_success: int | None = None  # end an episode this many steps after the first success
     keep_failed: bool = False  # keep unsuccessful episodes too
     video: bool = False  # store frames as lossy AV1 video instead of lossless PNG (docs/evaluation.md)
@@ -126,6 +127,7 @@ def run_demos(cfg: DemosConfig) -> list[dict]:
         summary = collect_demos(
             cfg.suite, group, root, num_episodes=cfg.episodes, base_seed=cfg.base_seed,
             cameras=cfg.cameras or None, image_size=cfg.image_size, render=render, action_noise=cfg.action_noise,
+            noise_free_labels=cfg.noise_free_labels,
             horizon=cfg.horizon, stop_after_success=cfg.stop_after_success, workers=cfg.workers,
             keep_failed=cfg.keep_failed, profile=cfg.profile, overwrite=cfg.overwrite, video=cfg.video, progress=cfg.progress,
             protocol=protocol,
@@ -157,6 +159,9 @@ def rerender_dataset(
     if summary["suite"] != "dmcontrol":
         raise ValueError(f"{source}: a {summary['suite']!r} dataset, expected a dmcontrol one")
     spec = summary["spec"]
+    if spec.get("noise_free_labels"):
+        raise ValueError(f"{source}: its actions are noise-free labels, not the executed actions, so replaying them "
+                         "does not reproduce its episodes")
     tasks = list(summary["tasks"])
     episodes = recorded_actions(source)
     seeds = [seed for _, seed in episodes]

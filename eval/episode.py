@@ -6,7 +6,8 @@ import numpy as np
 
 
 def rollout_expert(
-    env, expert, seed: int, horizon: int, stop_after_success: int | None = None, record: bool = True, keep_last: bool = False
+    env, expert, seed: int, horizon: int, stop_after_success: int | None = None, record: bool = True, keep_last: bool = False,
+    noise_free_labels: bool = False,
 ):
     """Roll the expert out from `env.reset(seed)` for up to `horizon` steps.
 
@@ -15,6 +16,8 @@ def rollout_expert(
     length and return. `stop_after_success=k` ends the episode k steps after the first success.
     `keep_last=True` adds info["last_observation"], the Observation after the last step (frames hold
     the observations before each action), e.g. a goal image: `stop_after_success=0, keep_last=True`.
+    `noise_free_labels=True` records the expert's `label` (its action before action noise) as the action, while
+    the noisy one is executed (DART).
     """
     obs = env.reset(seed)
     expert.reset(seed)
@@ -27,7 +30,8 @@ def rollout_expert(
             buffers["images"].append(obs.images)
             buffers["proprio"].append(obs.proprio)
             buffers["state"].append(obs.state)
-            buffers["action"].append(action)
+            label = expert.label if noise_free_labels and expert.label is not None else action
+            buffers["action"].append(np.asarray(label, dtype=np.float32))
         obs, reward, done, _ = env.step(action)
         steps = t + 1
         total += float(reward)

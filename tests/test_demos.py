@@ -301,3 +301,25 @@ def test_first_use_announces_the_corpus_build_with_its_path_and_time(tmp_path, m
     assert corpus.ensure_corpus(root) == root.resolve()
     err = capsys.readouterr().err
     assert f"building the default pre-training corpus in {root.resolve()}" in err and "min on 2 CPU cores" in err
+
+
+def test_noise_free_labels_record_the_expert_action_while_the_noisy_one_runs(tmp_path):
+    """DART: with noise_free_labels the same noisy episode is executed, and its label is the expert's action
+    before the noise: label + the seeded noise gives back the plain dataset's executed action."""
+    noise, seed = 0.3, 5000
+    kwargs = dict(num_episodes=1, base_seed=seed, image_size=16, horizon=15, keep_failed=True, action_noise=noise,
+                  progress=False)
+    collect_demos("metaworld", ["reach"], tmp_path / "executed", **kwargs)
+    collect_demos("metaworld", ["reach"], tmp_path / "labels", noise_free_labels=True, **kwargs)
+    _, executed = read(tmp_path / "executed")
+    dataset, labels = read(tmp_path / "labels")
+    np.testing.assert_array_equal(executed["observation.environment_state"], labels["observation.environment_state"])
+    assert not np.allclose(executed["action"], labels["action"])
+    rng = np.random.default_rng(seed)  # MetaWorldExpert.reset's noise stream
+    draws = np.stack([rng.normal(0.0, noise, size=4).astype(np.float32) for _ in range(len(labels["action"]))])
+    inside = np.abs(labels["action"]) < 1.0  # the label is clipped; the noise is added to the unclipped action
+    assert inside.mean() > 0.5
+    np.testing.assert_allclose(executed["action"][inside], np.clip(labels["action"] + draws, -1.0, 1.0)[inside], atol=1e-6)
+    spec = json.loads((tmp_path / "labels" / "meta" / "stp_demos.json").read_text())["spec"]
+    assert spec["noise_free_labels"] is True
+    assert "noise_free_labels" not in json.loads((tmp_path / "executed" / "meta" / "stp_demos.json").read_text())["spec"]

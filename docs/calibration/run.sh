@@ -128,11 +128,12 @@ kitchen)
   n=${KITCHEN_DEMOS:-25}; label=kitchen; [ $n = 25 ] || label=kitchen-$n
   noise=${KITCHEN_NOISE:-0}; [ $noise = 0 ] || label=$label-noise
   epochs=${KITCHEN_EPOCHS:-480}; [ $epochs = 480 ] || label=$label-e$epochs
+  dart=${KITCHEN_DART:-false}; [ $dart = false ] || label=$label-dart  # KITCHEN_DART=true: noise-free labels (DART)
   label=${KITCHEN_LABEL:-$label}  # e.g. kitchen-sites-50-noise: the 92-D state (with the end effector and handle sites)
   episodes=${KITCHEN_EPISODES:-10}  # per seed; state and blind render nothing, so 20 (a narrower interval) is cheap
   for task in ${KITCHEN_TASKS:-slide-cabinet microwave}; do
     $STP demos --suite kitchen --task $task --root $RUNS/demos/$label --episodes $((n + 5)) --image-size 16 \
-      action_noise=$noise
+      action_noise=$noise noise_free_labels=$dart
     bc_controls $label kitchen $task $RUNS/demos/$label --set image_size=16 --set num_demos=$n --set episodes=$episodes \
       --set bc_epochs=$epochs --set bc_eval_every=$epochs --set bc_batch_size=32
   done ;;

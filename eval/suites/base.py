@@ -324,6 +324,10 @@ class TaskEnv(abc.ABC):
 class Expert(abc.ABC):
     """A demonstrator bound to one env; closed-loop on the simulator state."""
 
+    # The last `act`'s action before its `action_noise` (clipped like it): what demos record as the label with
+    # noise_free_labels (DART, Laskey et al. 2017: execute the noisy action, imitate the expert's). None: the executed one.
+    label: np.ndarray | None = None
+
     @abc.abstractmethod
     def reset(self, seed: int) -> None:
         """Called after `env.reset(seed)`; seeds the expert's own noise."""
@@ -347,6 +351,7 @@ class StateFeedbackExpert(Expert):
 
     def act(self, observation: Observation) -> np.ndarray:
         action = np.asarray(self.policy(observation.state), dtype=np.float64)
+        self.label = np.clip(action, -1.0, 1.0).astype(np.float32)
         if self.action_noise:
             action = action + self.action_noise * self.rng.standard_normal(action.shape)
         return np.clip(action, -1.0, 1.0).astype(np.float32)

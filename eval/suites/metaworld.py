@@ -203,6 +203,7 @@ class MetaWorldExpert(Expert):
         with warnings.catch_warnings():  # the policies warn when their gains exceed the [-1, 1] clip
             warnings.filterwarnings("ignore", message="Constant\\(s\\) may be too high")
             action = np.asarray(self.policy.get_action(self.env.raw_observation), dtype=np.float32)
+        self.label = np.clip(action, self.env.action_low, self.env.action_high)
         if self.action_noise > 0:
             action = action + self.rng.normal(0.0, self.action_noise, size=action.shape).astype(np.float32)
         return np.clip(action, self.env.action_low, self.env.action_high)

@@ -142,6 +142,7 @@ class KitchenExpert(Expert):
             self.target = self.plan()
             action = self.track(self.target)
         self.timer += 1
+        self.label = np.clip(action, -1.0, 1.0).astype(np.float32)
         if self.action_noise > 0:
             action[:7] = action[:7] + self.rng.normal(0.0, self.action_noise, 7)
         return np.clip(action, -1.0, 1.0).astype(np.float32)

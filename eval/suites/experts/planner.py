@@ -253,6 +253,7 @@ class PlanningExpert(Expert):
             raise RuntimeError("PlanningExpert.reset(seed) must be called after env.reset(seed)")
         warmstart = self.env.physics.data.ptr.qacc_warmstart.copy()
         action = self.planner.action(self.env.physics_state(), warmstart)
+        self.label = np.clip(action, self.env.action_low, self.env.action_high).astype(np.float32)
         if self.action_noise:
             action = action + self.action_noise * self.rng.standard_normal(action.shape)
         return np.clip(action, self.env.action_low, self.env.action_high).astype(np.float32)
