@@ -12,7 +12,8 @@ Normalised points are success in % (MetaWorld, kitchen) or the DMControl score a
 expert's return (`score=expert`; a record with the paper's return / 10 is refused here, its scale
 is not the expert's). The expert's score is 100 for a normalised score; for success it is the
 expert's success rate in the demo collection, which the record carries (`demos.expert_success_rate`,
-from the demos' meta/stp_demos.json; for older records the file itself, while it exists), else 100. The random-init row (`random:ARCH`) is listed beside them when present.
+from the demos' meta/stp_demos.json; for older records the file itself, while it exists), else 100,
+marked assumed on the page. The random-init row (`random:ARCH`) is listed beside them when present.
 Every task is listed, admitted or not, with the reason.
 """
 
@@ -53,6 +54,7 @@ class TaskGate:
     suite: str
     task: str
     expert: float  # the expert's score in normalised points
+    expert_assumed: bool = False  # no success rate recorded (nor its demo folder left): 100 assumed, and said
     demos: str = ""  # the demo set (its folder): rows are compared on one demo set only
     rows: dict[str, Estimate] = field(default_factory=dict)  # state / blind / random
     gap: Estimate | None = None  # state - blind, paired
@@ -68,8 +70,8 @@ def row_kind(run: Run) -> str | None:
     return "random" if encoder.get("path") is None and not encoder.get("control") and run.row[1] == "frozen" else None
 
 
-def expert_score(record: BCRecord) -> float:
-    """The expert's score in the record's normalised points (see the module docstring)."""
+def expert_score(record: BCRecord) -> float | None:
+    """The expert's score in the record's normalised points (see the module docstring); None when unknown."""
     if record.metric == "score":
         if record.score_kind != "expert":
             raise ConfigError(f"{record.suite}/{record.task}: score {record.score_kind or 'return/10'!r} is not "
@@ -79,7 +81,7 @@ def expert_score(record: BCRecord) -> float:
     rate = demos.get("expert_success_rate")
     if rate is None and demos.get("root"):  # a record from before stp bc kept it: the demo folder, if still there
         rate = expert_success_rate(Path(demos["root"]), record.task)
-    return 100.0 if rate is None else 100.0 * float(rate)
+    return None if rate is None else 100.0 * float(rate)
 
 
 def _pooled(runs: Sequence[Run]) -> dict[tuple[int, int], float]:
@@ -91,25 +93,28 @@ def _pooled(runs: Sequence[Run]) -> dict[tuple[int, int], float]:
     return out
 
 
-def gate_task(suite: str, task: str, runs: dict[str, list[Run]], expert: float, demos: str = "") -> TaskGate:
-    gate = TaskGate(suite, task, expert, demos)
+def gate_task(suite: str, task: str, runs: dict[str, list[Run]], expert: float | None, demos: str = "") -> TaskGate:
+    """The gate of one task and demo set; `expert` None (its success rate unknown) assumes 100 and says so."""
+    gate = TaskGate(suite, task, 100.0 if expert is None else expert, demos=demos, expert_assumed=expert is None)
     pooled = {kind: _pooled(runs.get(kind, [])) for kind in ROWS}
     for kind in ROWS:
         if pooled[kind]:
             values = np.array(list(pooled[kind].values()))
             gate.rows[kind] = Estimate(*estimate([values], lambda c: float(np.mean(c[0]))), len(values))
-    for kind in ("state", "blind"):
-        if kind not in gate.rows:
-            gate.reasons.append(f"no {kind} row")
-    if gate.reasons:
+    missing = [f"no {kind} row" for kind in ("state", "blind") if kind not in gate.rows]
+    if missing:
+        gate.reasons += missing
         return gate
+    if expert is None:
+        gate.reasons.append("the expert's success rate is not recorded (demos.expert_success_rate) and its demo "
+                            "folder is gone: 100 assumed")
     pairs = sorted(set(pooled["state"]) & set(pooled["blind"]))
     if not pairs:
         gate.reasons.append("state and blind share no (BC seed, episode seed) pair")
         return gate
     differences = np.array([pooled["state"][p] - pooled["blind"][p] for p in pairs])
     gate.gap = Estimate(*estimate([differences], lambda c: float(np.mean(c[0]))), len(pairs))
-    state, need = gate.rows["state"], STATE_SHARE * expert
+    state, need = gate.rows["state"], STATE_SHARE * gate.expert
     state_ok, gap_ok = state.low >= need, gate.gap.low >= MIN_GAP
     gate.reasons.append(f"state {'reaches' if state_ok else 'misses'} {STATE_SHARE:.0%} of the expert ({need:.1f}): "
                         f"lower end {state.low:.1f}")
@@ -123,7 +128,7 @@ def calibrate(records: Sequence[BCRecord | dict[str, Any]]) -> list[TaskGate]:
     records = [as_record(r) for r in records]
     runs, _ = collect_runs(records)
     grouped: dict[tuple[str, str, str], dict[str, list[Run]]] = {}
-    experts: dict[tuple[str, str, str], float] = {}
+    experts: dict[tuple[str, str, str], float | None] = {}
     for run in runs:
         kind = row_kind(run)
         key = (run.suite, run.task, run.demos)  # the dataset's fingerprint (eval.report.demos_id), as the report pairs
@@ -134,7 +139,7 @@ def calibrate(records: Sequence[BCRecord | dict[str, Any]]) -> list[TaskGate]:
                 experts[key] = expert_score(run.evaluations[-1])
     labels = {(r.suite, r.task, demos_id(r)): _demo_label(r) for r in records}
     order = list(dict.fromkeys((r.suite, r.task, demos_id(r)) for r in records))
-    return [gate_task(key[0], key[1], grouped[key], experts.get(key, 100.0), demos=labels[key]) for key in order if key in grouped]
+    return [gate_task(key[0], key[1], grouped[key], experts.get(key), demos=labels[key]) for key in order if key in grouped]
 
 
 def _demo_label(record: BCRecord) -> str:
@@ -151,7 +156,7 @@ def markdown(gates: Sequence[TaskGate]) -> str:
              "|---|---|---|---|---|---|---|---|---|---|"]
     for g in gates:
         cells = [g.rows[k].text() if k in g.rows else "-" for k in ROWS]
-        lines.append(f"| {g.suite} | {g.task} | {g.demos} | {g.expert:.0f} | {' | '.join(cells)} | {g.gap.text() if g.gap else '-'} | "
+        lines.append(f"| {g.suite} | {g.task} | {g.demos} | {g.expert:.0f}{' (assumed)' if g.expert_assumed else ''} | {' | '.join(cells)} | {g.gap.text() if g.gap else '-'} | "
                      f"{'yes' if g.admitted else 'no'} | {'; '.join(g.reasons)} |")
     by_suite: dict[str, list[TaskGate]] = {}
     for g in gates:

@@ -9,7 +9,7 @@ from eval.records import BCRecord
 from stp.errors import ConfigError
 
 
-def _records(kind, task, outcomes, suite="metaworld", seeds=(100, 200)):
+def _records(kind, task, outcomes, suite="metaworld", seeds=(100, 200), expert_rate=1.0):
     """Final BC records of one row as `stp bc` writes them: one per BC seed, per-episode outcomes."""
     encoder = {"state": {"name": "state (control)", "hash": "s" * 16, "path": None, "control": "state"},
                "blind": {"name": "blind (control)", "hash": "b" * 16, "path": None, "control": "blind"},
@@ -20,7 +20,8 @@ def _records(kind, task, outcomes, suite="metaworld", seeds=(100, 200)):
         episodes = [[seed + i, float(v), float(v), 0.0] if suite != "dmcontrol" else [seed + i, 0.0, 0.0, float(v)]
                     for i, v in enumerate(outcomes)]
         record = {"run_id": f"{kind}-{task}-{seed}", "encoder": encoder, "mode": "frozen", "suite": suite, "task": task,
-                  "seed": seed, "epoch": 10, "final": True, "profile": "cpu", "protocol": {}, "demos": {"hash": "d"},
+                  "seed": seed, "epoch": 10, "final": True, "profile": "cpu", "protocol": {},
+                  "demos": {"hash": "d"} if expert_rate is None else {"hash": "d", "expert_success_rate": expert_rate},
                   "episode_results": episodes, "metric": "score" if suite == "dmcontrol" else "success"}
         if suite == "dmcontrol":
             record.update(score_kind="expert", expert_return=200.0)
@@ -69,3 +70,13 @@ def test_dmcontrol_points_are_percent_of_the_experts_return(tmp_path):
     carried = BCRecord(run_id="r", encoder={"hash": "h"}, suite="metaworld", task="hammer", seed=100, epoch=1, value=0.0,
                        metric="success", demos={"root": str(tmp_path / "gone"), "expert_success_rate": 0.9})
     assert expert_score(carried) == pytest.approx(90)
+
+
+def test_an_unknown_expert_success_rate_is_assumed_100_and_said():
+    records = _records("state", "t", [1] * 10, expert_rate=None) + _records("blind", "t", [0] * 10, expert_rate=None)
+    (gate,) = calibrate(records)
+    assert gate.expert == 100 and gate.expert_assumed and gate.admitted
+    assert "success rate is not recorded" in gate.reasons[0]
+    assert "| metaworld | t | d | 100 (assumed) |" in markdown([gate])
+    (known,) = calibrate(_records("state", "t", [1] * 10, expert_rate=0.5) + _records("blind", "t", [0] * 10, expert_rate=0.5))
+    assert known.expert == 50 and not known.expert_assumed

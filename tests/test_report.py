@@ -306,3 +306,17 @@ def test_paired_report_on_real_bc_records(demos, tmp_path, capsys):
     assert "not paired" not in md
     for name in ("best.png", "last.png", "profile.png", "paired_best.png", "paired_last.png"):
         assert (tmp_path / "report" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_control_rows_are_labelled_controls_whatever_their_name(tmp_path):
+    """A control row renamed by `stp bc --name` is still labelled a control, and --baseline finds it by either name."""
+    rng = np.random.default_rng(2)
+    base = [list(rng.integers(0, 2, 10)) for _ in range(3)]
+    records = paired_records(base, base)
+    for r in records:
+        if r["encoder"]["name"] == "B":
+            r["encoder"]["control"] = "blind"
+    path = write(tmp_path / "c.jsonl", records)
+    for baseline in ("B", "B (control)"):
+        md = write_report([path], baseline=baseline, reps=200)
+        assert "| B (control) |" in md and "Paired difference to `B (control)`" in md

@@ -47,6 +47,8 @@ class Run:
         self.checkpoint = str(first.encoder["hash"])  # this run's encoder weights
         self.row: Row = (self.checkpoint, first.mode)  # a family's runs share one row (merge_families)
         self.name = str(first.encoder.get("name") or first.encoder["hash"])
+        if first.encoder.get("control") and "(control)" not in self.name:  # `stp bc --encoder state --name state`
+            self.name += " (control)"
         self.suite, self.task, self.seed = first.suite, first.task, int(first.seed)
         self.profile = first.profile
         self.protocol = task_protocol(first.protocol, first.task)

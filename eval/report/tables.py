@@ -187,7 +187,7 @@ def find_baseline(comparisons_: Sequence[Comparison], name: str) -> Row:
     if not matches:
         runs = [run for c in comparisons_ for run in c.runs() if run.row[1] == "frozen"]
         # a name, else a checkpoint hash prefix (a family member's hash finds the family's row)
-        matches = {run.row for run in runs if run.name == name} or \
+        matches = {run.row for run in runs if run.name in (name, f"{name} (control)")} or \
                   {run.row for run in runs if len(name) >= 4 and run.checkpoint.startswith(name)}
     if len(matches) != 1:
         shown = ", ".join(repr(labels[r]) for r in sorted(matches or labels, key=lambda r: labels[r]))
