@@ -36,7 +36,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from eval.collect import expert_success_rate
+from eval.collect import demo_summary, expert_success_rate
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
 from eval.policy import action_error, make_policy
 from eval.records import BCRecord, Episode, load_records, write_record
@@ -136,9 +136,8 @@ def check_demos(root: Path, protocol: SuiteProtocol) -> None:
     the same renderer settings (the render version `stp demos` records in meta/stp_demos.json)."""
     from eval.features import image_key, read_info
 
-    summary = Path(root) / "meta" / "stp_demos.json"
     expected = protocol.render.version(protocol.suite)
-    recorded = json.loads(summary.read_text()).get("spec", {}).get("render_version") if summary.is_file() else None
+    recorded = (demo_summary(root) or {}).get("spec", {}).get("render_version")
     if recorded is None:
         log.warning("%s: no render version recorded (not collected by this version of `stp demos`); the rollouts use %s",
                     root, expected)

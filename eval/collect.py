@@ -47,6 +47,7 @@ from stp.data.lerobot import is_dataset, write_dataset
 from stp.errors import ConfigError, DataError
 from stp.io import atomic_write, file_lock, write_text_atomic
 
+SUMMARY_FILE = "meta/stp_demos.json"  # a demo dataset's collection summary (demo_summary)
 log = logging.getLogger("stp.demos")
 
 
@@ -373,7 +374,7 @@ def _collect_into(root: Path, plan: CollectionPlan, options: DemoOptions) -> dic
                                  options.video)
         summary.update(root=str(root), collect_seconds=collect_seconds, workers=options.workers, resumed_episodes=resumed)
         log.info("wrote %s: %s", root, json.dumps(summary["tasks"]))
-        write_text_atomic(target / "meta" / "stp_demos.json", json.dumps(summary, indent=2))
+        write_text_atomic(target / SUMMARY_FILE, json.dumps(summary, indent=2))
         shutil.copy(partial / "collect.log", target / "meta" / "collect.log")
         _move_into_place(target, root, options.overwrite)
     finally:
@@ -423,13 +424,25 @@ def run_episodes(
             pool.join()
 
 
-def expert_success_rate(root: Path, task: str) -> float | None:
-    """The expert's success rate in the collection of `task`'s demos at `root` (meta/stp_demos.json), or None
-    when the dataset was not written by `stp demos`."""
-    path = Path(root) / "meta" / "stp_demos.json"
+def demo_summary(root: str | Path) -> dict[str, Any] | None:
+    """The collection summary `stp demos` keeps in a dataset (SUMMARY_FILE: settings, per-task attempts, expert
+    success rate, kept seeds), or None for a dataset another tool wrote; DataError for an unreadable one."""
+    path = Path(root) / SUMMARY_FILE
     if not path.is_file():
         return None
-    rate = json.loads(path.read_text()).get("tasks", {}).get(task, {}).get("expert_success_rate")
+    try:
+        summary = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise DataError(f"{path}: unreadable collection summary ({error})") from None
+    if not isinstance(summary, dict):
+        raise DataError(f"{path}: the collection summary is not a JSON object")
+    return summary
+
+
+def expert_success_rate(root: Path, task: str) -> float | None:
+    """The expert's success rate in the collection of `task`'s demos at `root` (SUMMARY_FILE), or None
+    when the dataset was not written by `stp demos`."""
+    rate = (demo_summary(root) or {}).get("tasks", {}).get(task, {}).get("expert_success_rate")
     return None if rate is None else float(rate)
 
 
@@ -437,10 +450,9 @@ def _same_collection(root: Path, spec: CollectionSpec, tasks: Sequence[str], num
                      max_attempts: int, video: bool) -> dict[str, Any] | None:
     """The stored summary (meta/stp_demos.json) when the dataset at `root` is what these arguments would
     collect (same spec, tasks, episode counts, seeds within the range, storage), else None."""
-    path = root / "meta" / "stp_demos.json"
-    if not path.is_file():
+    summary = demo_summary(root)
+    if summary is None:
         return None
-    summary = json.loads(path.read_text())
     same = (summary.get("spec") == json.loads(json.dumps(spec.as_dict()))
             and list(summary.get("tasks", {})) == list(tasks)
             and summary.get("storage", "png") == ("video" if video else "png")

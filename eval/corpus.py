@@ -7,13 +7,12 @@ is stp/data/corpus.py (the data layer); this module is registered there as the c
 
 from __future__ import annotations
 
-import json
 import logging
 import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from eval.collect import collect_demos
+from eval.collect import collect_demos, demo_summary
 from eval.suites.base import RenderConfig
 from stp.data.corpus import default_corpus_root
 from stp.data.lerobot import is_dataset
@@ -77,9 +76,9 @@ def build_corpus(
 def ensure_corpus(root: str | Path | None = None, workers: int = 2) -> Path:
     """The default corpus' root, rendered on first use (a few minutes on 2 cores) and cached."""
     root = (default_corpus_root() if root is None else Path(root)).expanduser().resolve()
-    summary = root / "meta" / "stp_demos.json"
-    if summary.is_file():
-        spec = json.loads(summary.read_text()).get("spec", {})
+    summary = demo_summary(root)
+    if summary is not None:
+        spec = summary.get("spec", {})
         if spec.get("action_noise") != CORPUS_NOISE or spec.get("horizon") != CORPUS_HORIZON:
             log.warning("%s was rendered with other corpus settings (%s); `stp demos --corpus --overwrite` rebuilds it",
                         root, spec)

@@ -14,7 +14,7 @@ from typing import ClassVar
 from pathlib import Path
 from typing import Any
 
-from eval.collect import collect_demos
+from eval.collect import SUMMARY_FILE, collect_demos, demo_summary
 from eval.corpus import build_corpus
 from eval.suites.base import RenderConfig, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args
@@ -152,10 +152,9 @@ def rerender_dataset(
     from eval.suites.dmcontrol import recorded_actions
 
     source = Path(source).expanduser().resolve()
-    meta = source / "meta" / "stp_demos.json"
-    if not meta.is_file():
-        raise FileNotFoundError(f"{source}: {meta} is missing (not a dataset written by `stp demos`)")
-    summary = json.loads(meta.read_text())
+    summary = demo_summary(source)
+    if summary is None:
+        raise FileNotFoundError(f"{source}: {SUMMARY_FILE} is missing (not a dataset written by `stp demos`)")
     if summary["suite"] != "dmcontrol":
         raise ValueError(f"{source}: a {summary['suite']!r} dataset, expected a dmcontrol one")
     spec = summary["spec"]

@@ -14,6 +14,8 @@ from eval.benchmark.page import report_jobs, write_page
 from eval.benchmark.runner import Runner
 from eval.benchmark.seeds import check_corpus, evaluation_seeds
 from eval.benchmark.sizing import size_episodes
+from eval.collect import SUMMARY_FILE, demo_summary
+from stp.errors import DataError
 from stp.io import write_text_atomic
 
 
@@ -34,7 +36,9 @@ def composition(cfg: BenchmarkConfig) -> dict[str, Any]:
     for part in cfg.corpus:
         tasks = {}
         for task in part.tasks:
-            summary = json.loads((corpus_root(cfg, part, task) / "meta" / "stp_demos.json").read_text())
+            summary = demo_summary(corpus_root(cfg, part, task))
+            if summary is None:
+                raise DataError(f"{corpus_root(cfg, part, task)}: no {SUMMARY_FILE} (not a corpus part written by `stp demos`)")
             info = summary["tasks"][task]
             tasks[task] = {"root": str(corpus_root(cfg, part, task)), "episodes": info["kept"], "seeds": info["seeds"],
                            "frames": summary["frames"], "fps": summary["fps"]}
