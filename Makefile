@@ -32,10 +32,10 @@ system-deps:
 	fi
 
 # Two pytest-xdist workers (one per core; tests/conftest.py starts the longest tests first and hands
-# out a test or two at a time, so both finish together). TEST_WORKERS=0 runs in one process.
+# out a test or two at a time, so both finish together; the 20 longest are listed). TEST_WORKERS=0 runs in one process.
 TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -q --timeout=1800 -n $(TEST_WORKERS) --dist load --maxschedchunk 2
+	$(PY) -m pytest -q --timeout=1800 -n $(TEST_WORKERS) --dist load --maxschedchunk 2 --durations=20
 
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow"

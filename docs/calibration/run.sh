@@ -124,7 +124,8 @@ kitchen)
   # KITCHEN_DEMOS=50: 50 demos (label kitchen-50); KITCHEN_NOISE=0.1: demos recorded with that action noise (the
   # expert corrects it, so the demos show recoveries; label kitchen-50-noise); KITCHEN_EPOCHS: BC epochs (default the
   # paper's 480; e.g. 240 at 100 demos: the gradient steps of 480 epochs at 50); KITCHEN_EPISODES: episodes per seed;
-  # KITCHEN_LABEL: the label instead
+  # KITCHEN_DART=true: the demos' labels are the expert's actions before the noise (noise_free_labels, DART; label
+  # suffix -dart); KITCHEN_LABEL: the label instead
   n=${KITCHEN_DEMOS:-25}; label=kitchen; [ $n = 25 ] || label=kitchen-$n
   noise=${KITCHEN_NOISE:-0}; [ $noise = 0 ] || label=$label-noise
   epochs=${KITCHEN_EPOCHS:-480}; [ $epochs = 480 ] || label=$label-e$epochs
