@@ -128,6 +128,17 @@ def test_expert_with_action_noise_is_seeded_and_still_succeeds(suite):
         np.testing.assert_array_equal(runs[0], runs[1])
         _, info = rollout_expert(env, expert, 8, env.horizon, record=False)
         assert info["success"]
+        # DART's label: the action before the noise, which touches the 7 arm joints only (the fingers keep theirs)
+        obs = env.reset(9)
+        expert.reset(9)
+        rng = np.random.default_rng(9 + 7919)  # KitchenExpert.reset's noise stream
+        for _ in range(10):
+            action = expert.act(obs)
+            noise = rng.normal(0.0, 0.1, 7)
+            np.testing.assert_array_equal(action[7:], expert.label[7:])
+            inside = np.abs(expert.label[:7] + noise) < 1.0
+            np.testing.assert_allclose(action[:7][inside], (expert.label[:7] + noise)[inside], atol=1e-6)
+            obs, *_ = env.step(action)
 
 
 @pytest.mark.slow
