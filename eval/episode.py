@@ -30,7 +30,12 @@ def rollout_expert(
             buffers["images"].append(obs.images)
             buffers["proprio"].append(obs.proprio)
             buffers["state"].append(obs.state)
-            label = expert.label if noise_free_labels and expert.label is not None else action
+            label = action
+            if noise_free_labels:
+                if expert.label is None:
+                    raise ValueError(f"{type(expert).__name__} sets no `label` (its action before the noise), which "
+                                     "noise_free_labels records")
+                label = expert.label
             buffers["action"].append(np.asarray(label, dtype=np.float32))
         obs, reward, done, _ = env.step(action)
         steps = t + 1

@@ -323,3 +323,21 @@ def test_noise_free_labels_record_the_expert_action_while_the_noisy_one_runs(tmp
     spec = json.loads((tmp_path / "labels" / "meta" / "stp_demos.json").read_text())["spec"]
     assert spec["noise_free_labels"] is True
     assert "noise_free_labels" not in json.loads((tmp_path / "executed" / "meta" / "stp_demos.json").read_text())["spec"]
+
+
+def test_noise_free_labels_refuse_an_expert_without_a_label():
+    from eval.suites.base import Expert
+
+    class Unlabelled(Expert):  # acts, but never says what it would do without its noise
+        def reset(self, seed):
+            pass
+
+        def act(self, observation):
+            return np.zeros(4, dtype=np.float32)
+
+    suite = get_suite("metaworld")
+    with suite.make_env("reach", cameras=()) as env:
+        with pytest.raises(ValueError, match="Unlabelled sets no `label`"):
+            rollout_expert(env, Unlabelled(), 0, 3, noise_free_labels=True)
+        _, info = rollout_expert(env, Unlabelled(), 0, 3)  # the executed action needs no label
+        assert info["length"] == 3

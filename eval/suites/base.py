@@ -325,7 +325,8 @@ class Expert(abc.ABC):
     """A demonstrator bound to one env; closed-loop on the simulator state."""
 
     # The last `act`'s action before its `action_noise` (clipped like it): what demos record as the label with
-    # noise_free_labels (DART, Laskey et al. 2017: execute the noisy action, imitate the expert's). None: the executed one.
+    # noise_free_labels (DART, Laskey et al. 2017: execute the noisy action, imitate the expert's); an expert that
+    # never sets it cannot record such demos (rollout_expert says so).
     label: np.ndarray | None = None
 
     @abc.abstractmethod
