@@ -45,14 +45,18 @@ demo: setup
 
 # The CPU-profile figures of docs/evaluation.md and docs/attention.md (about 1 h on 2 cores):
 # tiny STP on the default corpus, demos of the five MetaWorld tasks, BC for it and a random init, report, attention maps.
+# They keep the protocol they were measured with (10 demos, 5 episodes, epochs 50 and 100, the five tasks); the
+# calibrated cpu profile (configs/suites/metaworld/cpu.yaml) has 50 demos, 10 episodes and four tasks.
 RESULTS := runs/results_cpu
+RESULTS_PROTOCOL := --set num_demos=10 --set episodes=5 --set bc_eval_every=50 \
+	--task assembly --task bin-picking --task button-press-topdown --task drawer-open --task hammer
 results-cpu: setup
 	$(VENV)/bin/stp pretrain --config pretrain/cpu_stp --run-dir $(RESULTS)/pretrain --resume
-	$(VENV)/bin/stp demos --suite metaworld --root $(RESULTS)/demos --workers 2
+	$(VENV)/bin/stp demos --suite metaworld --root $(RESULTS)/demos --workers 2 --episodes 10
 	$(VENV)/bin/stp bc --encoder $(RESULTS)/pretrain/checkpoints/step_00000400 --name stp-tiny-corpus \
-		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/stp --no-progress
+		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/stp --no-progress $(RESULTS_PROTOCOL)
 	$(VENV)/bin/stp bc --encoder random:vit_tiny_patch16 --name random-init \
-		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/random --no-progress
+		--demos $(RESULTS)/demos --suite metaworld --profile cpu --out $(RESULTS)/bc/random --no-progress $(RESULTS_PROTOCOL)
 	$(VENV)/bin/stp report $(RESULTS)/bc/stp/results.jsonl $(RESULTS)/bc/random/results.jsonl --baseline random-init --out $(RESULTS)/report
 	$(VENV)/bin/stp attention --encoder random:vit_tiny_patch16 --encoder $(RESULTS)/pretrain/checkpoints/step_00000400 \
 		--labels random-init stp-tiny-corpus --dataset $(RESULTS)/demos/hammer --frames 0 60 120 180 \

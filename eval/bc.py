@@ -37,6 +37,7 @@ import torch
 import torch.nn.functional as F
 
 from eval.collect import demo_summary, expert_success_rate
+from eval.controls import CONTROLS
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
 from eval.policy import action_error, make_policy
 from eval.records import BCRecord, Episode, load_records, write_record
@@ -97,7 +98,7 @@ def build_encoder(spec: str, image_size: int, name: str = "", precision: str = "
     encoder_image_size), whatever the size a checkpoint was trained at, so every encoder of a comparison sees the
     same pixels and tokens. Formats with a fixed input (MaskViT's tokenizer) and an explicit `random:ARCH:SIZE`
     keep theirs; the record says what each encoder saw. `settings`: format, pooling, architecture of foreign encoders."""
-    from eval.controls import control_encoder, is_control
+    from eval.controls import POSITIVE, control_encoder, is_control
     from stp.formats import load_encoder, split_spec
 
     if is_control(spec):  # state / blind / pixels rows (eval/controls.py)
@@ -115,10 +116,22 @@ def build_encoder(spec: str, image_size: int, name: str = "", precision: str = "
             "num_tokens": grid[0] * grid[1] or None}
     if getattr(encoder, "settings", None):
         info["settings"] = encoder.settings
+    if is_positive_control(encoder.name):
+        info["control"] = POSITIVE
     if encoder.image_size != image_size:
         log.warning("encoder %s takes %d px, not the protocol's encoder_image_size %d: its results are not comparable "
                     "pixel for pixel with encoders at %d px", info["name"], encoder.image_size, image_size, image_size)
     return encoder, info
+
+
+def is_positive_control(encoder_name: str) -> bool:
+    """A checkpoint of the supervised `state` objective (its name MODEL@STEP, e.g. state_vit_tiny_patch16@400)."""
+    from stp.models import parse_model_name
+
+    try:
+        return parse_model_name(encoder_name.split("@")[0])[0] == "state"
+    except ConfigError:  # foreign encoders' names are no model names
+        return False
 
 
 def demo_root(demos: str | Path, task: str) -> Path:
@@ -590,7 +603,7 @@ def run_bc(config: BCConfig) -> list[dict[str, Any]]:
     device = resolve_device(config.device)
     encoder, info = build_encoder(config.encoder, protocol.encoder_image_size, config.name,
                                   resolve_precision(config.amp, device), config.encoder_options)
-    if config.finetune and info.get("control"):
+    if config.finetune and info.get("control") in CONTROLS:  # the positive control is an image encoder: it may train
         raise ConfigError(f"--finetune needs an image encoder; {config.encoder!r} is a control row with nothing to train")
     check_tasks(config, tasks)
     out = writable_folder(config.out, "--out")

@@ -225,8 +225,8 @@ class DemoOptions:
     cameras: Sequence[str] | None = None
     image_size: int | None = None
     render: RenderConfig | None = None
-    action_noise: float = 0.0  # std of Gaussian noise added to the expert's actions
-    noise_free_labels: bool = False  # record the expert's action before the noise as the label (DART); the noisy one runs
+    action_noise: float | None = None  # std of Gaussian noise added to the expert's actions
+    noise_free_labels: bool | None = None  # record the expert's action before the noise as the label (DART); the noisy one runs
     horizon: int | None = None
     stop_after_success: int | None = None  # end an episode this many steps after its first success
     workers: int = 1
@@ -244,7 +244,7 @@ class DemoOptions:
             raise ConfigError(f"num_episodes must be >= 1, got {self.num_episodes}")
         if self.workers < 1:
             raise ConfigError(f"workers must be >= 1, got {self.workers}")
-        if self.action_noise < 0:
+        if self.action_noise is not None and self.action_noise < 0:
             raise ConfigError(f"action_noise must be >= 0, got {self.action_noise}")
         if self.max_attempts is not None and int(self.max_attempts) < 1:
             raise ConfigError(f"max_attempts must be >= 1, got {self.max_attempts}")
@@ -287,9 +287,9 @@ def plan_collection(suite_name: str, tasks: str | Sequence[str], options: DemoOp
         suite=suite_name, cameras=tuple(protocol.cameras if options.cameras is None else options.cameras),
         image_size=int(protocol.image_size if options.image_size is None else options.image_size),
         render=render.resolve(suite_name), render_version=render.version(suite_name),
-        action_noise=float(options.action_noise), horizon=horizon, stop_after_success=options.stop_after_success,
+        action_noise=float(protocol.demo_action_noise if options.action_noise is None else options.action_noise), horizon=horizon, stop_after_success=options.stop_after_success,
         expert_options=tuple(sorted(expert_options.items())), min_returns=min_returns,
-        noise_free_labels=bool(options.noise_free_labels),
+        noise_free_labels=bool(protocol.demo_noise_free_labels if options.noise_free_labels is None else options.noise_free_labels),
     )
     if not spec.cameras:
         raise ConfigError("a demo dataset needs at least one camera")

@@ -12,6 +12,9 @@ They go through the same `stp bc` path as every image encoder (demos, seeds, his
 policy, training, rollouts, records); only where the vector comes from differs. A state or blind
 vector does not depend on the camera, so they get one view (`views`), whatever the protocol's
 cameras. Records carry `encoder.control` (the kind), and reports label them as controls.
+
+The positive control is an image encoder (a checkpoint of the `state` objective, stp/models/state.py, trained to
+regress the privileged state from frames); `stp bc` records it with `encoder.control: "positive"`.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import torch
 from stp.data.sources import STATE_KEY  # the privileged state column every demo records
 
 CONTROLS = ("state", "blind", "pixels")
+POSITIVE = "positive"  # encoder.control of a checkpoint of the supervised `state` objective (the positive control)
 PIXELS_SIZE = 16
 
 

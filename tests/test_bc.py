@@ -242,4 +242,4 @@ def test_default_demo_seeds_are_far_from_every_evaluation_seed():
             assert min(demos) > max(protocol.evaluation_seeds()), (suite, profile)
             assert not demos & corpus and not demos & maskvit, (suite, profile)
     with pytest.raises(ConfigError, match="demo_base_seed 100: demo seeds 100..139 include evaluation seeds"):
-        load_config(SuiteProtocol, "suites/metaworld/cpu", ["demo_base_seed=100"])
+        load_config(SuiteProtocol, "suites/metaworld/cpu", ["demo_base_seed=100", "num_demos=10"])

@@ -132,11 +132,14 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     stages = [r["stage"] for r in read_jsonl(out / STAGE_LOG)]
     suites = ("metaworld", "dmcontrol", "kitchen")
     encoders = ("random-init", "mae", "stp", "mae-post", "stp-post", "maskvit-trunk")
+    controls = ("state-supervised", "state", "blind")
     expected = (
         [f"corpus-{p.suite}-{t}" for p in cfg.corpus for t in p.tasks]
-        + ["corpus-composition"] + [f"demos-{s}" for s in suites] + ["sizing", "pretrain-mae", "pretrain-stp"]
-        + [f"post-pretrain-{s}-{o}" for s in suites for o in ("mae", "stp")] + ["maskvit-trunk"]
-        + [f"bc-{s}-{e}" for s in suites for e in encoders] + ["report"] + [f"attention-{s}" for s in suites]
+        + ["corpus-composition"] + [f"demos-{s}" for s in suites] + [f"proxy-demos-{s}" for s in suites]
+        + ["sizing", "pretrain-mae", "pretrain-stp"] + [f"proxy-curves-{s}" for s in suites]
+        + [f"post-pretrain-{s}-{o}" for s in suites for o in ("mae", "stp")] + [f"positive-control-{s}" for s in suites]
+        + ["maskvit-trunk"] + [f"proxies-{s}" for s in suites]
+        + [f"bc-{s}-{e}" for s in suites for e in encoders + controls] + ["report"] + [f"attention-{s}" for s in suites]
         + ["results-page"]
     )
     assert stages == expected
@@ -152,6 +155,8 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     assert all(r["episodes"] == 2 for s in sizing.values() for r in s["rows"].values())
 
     report = (out / "report" / "report.md").read_text()
+    for control in controls:  # the control rows are labelled as controls in the report
+        assert re.search(rf"\| {control} \(control\)( \[[0-9a-f]{{8}}\])? \|", report), control
     for encoder in encoders:  # a row per encoder (labelled `name [hash8]` where checkpoints share a name)
         assert re.search(rf"\| {re.escape(encoder)}( \[[0-9a-f]{{8}}\])? \|", report), encoder
     for suite, task in (("metaworld", "drawer-open"), ("dmcontrol", "reacher-hard"), ("kitchen", "microwave")):
@@ -169,6 +174,15 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     assert "## Verdict" in text and "Target (a pre-trained encoder's interval" in text
     for suite in suites:
         assert re.search(rf"\| {suite} \| stp \| mae \| ", text) and re.search(rf"\| {suite} \| mae-post \| random-init \| ", text)
+    # The proxies: every encoder and control, the MAE / STP checkpoints as curves (steps 1 and 2), and the plot.
+    for suite in suites:
+        rows = json.loads((out / "proxies" / f"curves_{suite}.json").read_text()) + json.loads((out / "proxies" / f"{suite}.json").read_text())
+        names = {r["encoder"] for r in rows}
+        assert {"random-init", "mae@1", "mae@2", "stp@1", "stp@2", "pixels (control)", *controls, "mae-post", "stp-post"} <= names, names
+        assert all(r["episodes"] == 2 and np.isfinite(r["probe_r2"]) and r["heldout_action_error"] >= 0 for r in rows)
+        assert re.search(rf"\| state-supervised \| -?[0-9.]+ \| [0-9.]+ \| [0-9.]+ \|", text)
+    assert "Spearman with success" in text and (out / "proxies" / "curves.png").is_file()
+    assert re.search(rf"\| metaworld \| state-supervised \| random-init \| ", text) and re.search(r"\| kitchen \| state \| blind \| ", text)
     # Every linked file is published next to the page, so its links work wherever the page is committed.
     links = re.findall(r"\]\(([^)]+)\)", text)
     assert links and all((page.parent / link).is_file() for link in links), [l for l in links if not (page.parent / l).is_file()]

@@ -18,6 +18,7 @@ from eval.suites import get_suite
 from eval.suites.base import DEMO_BASE_SEED
 from eval.suites.metaworld import EVALUATION_TASKS
 from stp.data.corpus import default_corpus_root
+from stp.config import load_config
 from stp.data.lerobot import open_dataset
 from stp.errors import DataError
 
@@ -341,3 +342,20 @@ def test_noise_free_labels_refuse_an_expert_without_a_label():
             rollout_expert(env, Unlabelled(), 0, 3, noise_free_labels=True)
         _, info = rollout_expert(env, Unlabelled(), 0, 3)  # the executed action needs no label
         assert info["length"] == 3
+
+
+def test_demo_noise_defaults_to_the_protocol():
+    """A profile's demo recipe (e.g. the kitchen's DART demos) is the default of `stp demos`; options override it."""
+    from eval.collect import DemoOptions, plan_collection
+    from eval.suites.base import SuiteProtocol
+
+    protocol = load_config(SuiteProtocol, get_suite("metaworld").protocol_source("cpu"),
+                           ["demo_action_noise=0.1", "demo_noise_free_labels=true"])
+    spec = plan_collection("metaworld", "reach", DemoOptions(protocol=protocol)).spec
+    assert (spec.action_noise, spec.noise_free_labels) == (0.1, True)
+    spec = plan_collection("metaworld", "reach", DemoOptions(protocol=protocol, action_noise=0.0, noise_free_labels=False)).spec
+    assert (spec.action_noise, spec.noise_free_labels) == (0.0, False)
+    plain = plan_collection("metaworld", "reach", DemoOptions()).spec  # MetaWorld's cpu profile: noise-free demos
+    assert (plain.action_noise, plain.noise_free_labels) == (0.0, False)
+    with pytest.raises(ValueError, match="demo_action_noise must be >= 0"):
+        load_config(SuiteProtocol, get_suite("metaworld").protocol_source("cpu"), ["demo_action_noise=-1"])

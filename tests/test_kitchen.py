@@ -29,6 +29,11 @@ def test_suite_interface(suite):
     post = load_config(TrainConfig, "post_pretrain/kitchen_gpu")  # STP paper Table 5
     assert (post.epochs, post.effective_batch_size, post.data.frame_interval) == (100, 128, 4)
     suite.protocol("cpu").validate()
+    # The calibrated cpu profile records DART demos by default (arm noise 0.1, labels before the noise).
+    from eval.collect import DemoOptions, plan_collection
+
+    spec = plan_collection("kitchen", "microwave", DemoOptions()).spec
+    assert spec.action_noise == suite.protocol("cpu").demo_action_noise > 0 and spec.noise_free_labels
     with pytest.raises(ValueError, match="unknown kitchen task 'kettle-boil'"):
         suite.make_env("kettle-boil", cameras=())
     with pytest.raises(ValueError, match="unknown kitchen camera 'top'"):

@@ -175,7 +175,8 @@ def test_protocols(suite):
     assert (post.epochs, post.effective_batch_size, post.data.frame_interval) == (50, 1024, 4)
     assert gpu.metric == "success" and gpu.render == RenderConfig()
     cpu = suite.protocol("cpu")
-    assert cpu.tasks == EVALUATION_TASKS and cpu.image_size <= 128 and cpu.horizon < gpu.horizon
+    # the calibrated cpu profile: the paper's tasks that pass the gate (docs/calibration/gate.md), not bin-picking
+    assert set(cpu.tasks) == set(EVALUATION_TASKS) - {"bin-picking"} and cpu.image_size <= 128 and cpu.horizon < gpu.horizon
     assert cpu.render == gpu.render  # identical rendering for demos and evaluation
     # Every encoder of a comparison at one input size: 224 px (the paper's ViT input), 112 px on the CPU.
     assert (gpu.encoder_image_size, cpu.encoder_image_size) == (224, 112)

@@ -10,6 +10,7 @@ from eval.bc import BCConfig, run_bc
 from stp.cli import main
 from stp.config import load_config
 from stp.data.config import build_dataset
+from stp.errors import DataError
 from stp.formats import load_encoder
 from stp.train_config import TrainConfig
 from test_features import shared_demos
@@ -35,6 +36,20 @@ def test_state_samples_are_the_standardised_privileged_state(demos, tmp_path):
     assert abs(states[:, moving].mean()) < 1.5  # standardised by the dataset's own statistics
 
 
+def test_states_are_zero_padded_to_data_state_dim(demos, tmp_path):
+    """A suite whose tasks differ in state size trains one head: every state is padded to data.state_dim."""
+    plain = build_dataset(load_config(TrainConfig, "pretrain/cpu_state", _overrides(demos, tmp_path / "a", 5)).data, seed=0)
+    padded = build_dataset(load_config(TrainConfig, "pretrain/cpu_state", _overrides(demos, tmp_path / "b", 5)
+                                       + ["data.state_dim=45"]).data, seed=0)
+    assert padded[0]["states"].shape == (1, 45)
+    np.testing.assert_array_equal(padded[0]["states"][:, :39].numpy(), plain[0]["states"].numpy())
+    assert not padded[0]["states"][:, 39:].any()
+    short = build_dataset(load_config(TrainConfig, "pretrain/cpu_state", _overrides(demos, tmp_path / "c", 5)
+                                      + ["data.state_dim=20"]).data, seed=0)
+    with pytest.raises(DataError, match="39 dims, more than data.state_dim=20"):
+        short[0]
+
+
 def test_positive_control_trains_and_goes_through_stp_bc(demos, tmp_path):
     run_dir = tmp_path / "state"
     assert main(["pretrain", "--config", "pretrain/cpu_state", *_overrides(demos, run_dir, 30), "--no-progress"]) == 0
@@ -49,4 +64,5 @@ def test_positive_control_trains_and_goes_through_stp_bc(demos, tmp_path):
                     protocol_overrides=("image_size=64", "encoder_image_size=32", "episodes=1", "horizon=5", "bc_epochs=1",
                                         "num_demos=2"), workers=0, cache_dir=str(tmp_path / "cache"), progress=False))
     record = json.loads((out / "results.jsonl").read_text().splitlines()[-1])
-    assert record["final"] and record["encoder"]["path"] == str(checkpoint.resolve()) and "control" not in record["encoder"]
+    assert record["final"] and record["encoder"]["path"] == str(checkpoint.resolve())
+    assert record["encoder"]["control"] == "positive"  # reports label it "(control)"

@@ -15,7 +15,7 @@ optim:
   base_lr: 1.5e-3
   warmup_steps: 50
 max_steps: 1200
-amp: none
+amp: auto            # bf16 on CPUs with AMX / AVX512-BF16, fp32 elsewhere; the page's pre-training table records which
 threads: 1
 checkpoint_every: 200
 keep_last: 2

@@ -10,6 +10,7 @@ from stp.errors import ConfigError
 # The MaskViT trunk's label (stage, run folder, encoder name). eval/ imports nothing of maskvit/ (tests/test_layering.py):
 # its stages run the `stp maskvit` command by name and BC loads the checkpoint through the encoder-format registry.
 MASKVIT = "maskvit-trunk"
+POSITIVE = "state-supervised"  # the supervised positive control's row (Controls.positive: state regression)
 
 
 @dataclass
@@ -56,6 +57,26 @@ class Sizing:
 
 
 @dataclass
+class Controls:
+    """The control rows of every suite, through the same `stp bc` (docs/evaluation.md, "Control rows")."""
+
+    rows: list[str] = field(default_factory=lambda: ["state", "blind"])  # the privileged state; proprio only
+    positive: str = "pretrain/cpu_state"  # the supervised positive control's pre-training config ("": none)
+    positive_overrides: list[str] = field(default_factory=list)  # e.g. max_steps=1200
+
+
+@dataclass
+class Proxies:
+    """The low-noise proxies (`stp probe`) of every encoder, and their curves over the pre-training checkpoints, on
+    a small demo set per suite recorded for them (its own seeds: no encoder post-pre-trained on these frames)."""
+
+    enabled: bool = True
+    tasks: int = 2  # the first tasks of each suite
+    episodes: int = 10  # probe demos per task
+    base_seed: int = 7000  # their episode seeds (demos 5000+, corpus 10000+, evaluation 100-424)
+
+
+@dataclass
 class BenchmarkConfig:
     out: str = "runs/benchmark_cpu"
     profile: str = "cpu"
@@ -71,6 +92,8 @@ class BenchmarkConfig:
     bootstrap_reps: int = 5000  # resamples of the report's and the verdict's intervals (eval.report.stats.BOOTSTRAP_REPS)
     suites: list[SuiteRun] = field(default_factory=list)
     sizing: Sizing = field(default_factory=Sizing)
+    controls: Controls = field(default_factory=Controls)
+    proxies: Proxies = field(default_factory=Proxies)
     maskvit: bool = True
     maskvit_config: str = "maskvit/cpu"
     maskvit_overrides: list[str] = field(default_factory=list)
@@ -89,6 +112,11 @@ class BenchmarkConfig:
                 raise ValueError(f"corpus part {part.suite}: episodes and horizon must be >= 1")
         if set(self.pretrain) != {"mae", "stp"} or set(self.post_pretrain) != {"mae", "stp"}:
             raise ValueError("pretrain and post_pretrain name exactly the objectives mae and stp")
+        unknown = set(self.controls.rows) - {"state", "blind"}
+        if unknown:
+            raise ValueError(f"controls.rows: {sorted(unknown)} unknown; expected state and / or blind")
+        if self.proxies.tasks < 1 or self.proxies.episodes < 2:
+            raise ValueError("proxies: tasks must be >= 1 and episodes >= 2 (the probes cross-validate over episodes)")
         if self.bootstrap_reps < 100:
             raise ValueError(f"bootstrap_reps {self.bootstrap_reps}: at least 100 resamples are needed for a 95% interval")
 

@@ -43,9 +43,14 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
         rows.append((f"pretrain-{objective}", steps * costs[f"pretrain_step_{objective}"]))
         post = load_config(TrainConfig, cfg.post_pretrain[objective], cfg.pretrain_overrides + cfg.post_pretrain_overrides).max_steps
         rows.append((f"post-pretrain-{objective} (x{len(cfg.suites)} suites)", len(cfg.suites) * post * costs[f"pretrain_step_{objective}"]))
+    if cfg.controls.positive:
+        positive = load_config(TrainConfig, cfg.controls.positive, cfg.controls.positive_overrides)
+        share = positive.batch_size / cfg.images_per_step  # a full-token image vs MAE's (a quarter of the tokens): an underestimate
+        rows.append((f"positive-control (x{len(cfg.suites)} suites)",
+                     len(cfg.suites) * positive.max_steps * share * costs["pretrain_step_mae"]))
     if cfg.maskvit:
         rows.append((MASKVIT, costs[MASKVIT]))
-    encoders = 5 + int(cfg.maskvit)
+    encoders = 5 + int(cfg.maskvit) + int(bool(cfg.controls.positive))
     for run in cfg.suites:
         p = suite_protocol(cfg, run)
         frames = len(run.tasks or p.tasks) * p.num_demos * p.horizon * len(p.cameras)
@@ -55,8 +60,22 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
         p = suite_protocol(cfg, run)
         evaluations = len(evaluation_epochs(p.bc_epochs, p.bc_eval_every))
         episodes = run.episode_cap(cfg.sizing) if cfg.sizing.enabled else p.episodes
-        steps = encoders * len(run.tasks or p.tasks) * len(run.seeds or p.seeds) * evaluations * episodes * p.horizon
-        rows.append((f"bc-{run.suite} ({encoders} encoders, <= {episodes} episodes)", steps * costs[f"{run.suite}_eval_step"]))
+        steps = len(run.tasks or p.tasks) * len(run.seeds or p.seeds) * evaluations * episodes * p.horizon
+        render_only = costs[f"{run.suite}_eval_step"] - len(p.cameras) * costs["encode_image"]  # state / blind: no encoder
+        rows.append((f"bc-{run.suite} ({encoders} encoders + {len(cfg.controls.rows)} controls, <= {episodes} episodes)",
+                     steps * (encoders * costs[f"{run.suite}_eval_step"] + len(cfg.controls.rows) * max(0.0, render_only))))
+    if cfg.proxies.enabled:
+        checkpoints = sum(load_config(TrainConfig, cfg.pretrain[o], cfg.pretrain_overrides).max_steps
+                          // load_config(TrainConfig, cfg.pretrain[o], cfg.pretrain_overrides).checkpoint_every
+                          for o in ("mae", "stp"))
+        for run in cfg.suites:
+            p = suite_protocol(cfg, run)
+            tasks = min(cfg.proxies.tasks, len(run.tasks or p.tasks))
+            demo_steps = tasks * cfg.proxies.episodes * p.horizon
+            rows.append((f"proxy-demos-{run.suite}", demo_steps * costs[f"{run.suite}_demo_step"] / cfg.workers))
+            probed = checkpoints + encoders - 2  # the curves' checkpoints include the final MAE and STP
+            rows.append((f"proxies-{run.suite} ({probed} encoders x <= {demo_steps * len(p.cameras)} frames)",
+                         probed * demo_steps * len(p.cameras) * costs["encode_image"] / cfg.workers))
     return rows
 
 

@@ -14,8 +14,9 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from eval.benchmark.config import MASKVIT, BenchmarkConfig
+from eval.benchmark.config import MASKVIT, POSITIVE, BenchmarkConfig
 from eval.benchmark.costs import estimate_section
+from eval.benchmark.proxies import proxy_lines
 from eval.benchmark.runner import STAGE_LOG
 from eval.benchmark.sizing import episodes_for
 from stp.errors import ConfigError
@@ -43,8 +44,8 @@ def machine() -> str:
 
 def _pretrain_rows(out: Path, rel: Callable[[Path], str]) -> list[str]:
     """The pre-training table; `rel` publishes a run file next to the page and returns its link."""
-    rows = ["| run | objective | steps | images seen | final loss | mean samples/s | loss curve, last preview |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| run | objective | steps | images seen | final loss | mean samples/s | precision | loss curve, last preview |",
+            "|---|---|---|---|---|---|---|---|"]
     for metrics in sorted(out.glob("**/metrics.jsonl")):
         if MASKVIT in metrics.parts or "bc" in metrics.parts:
             continue
@@ -62,7 +63,7 @@ def _pretrain_rows(out: Path, rel: Callable[[Path], str]) -> list[str]:
         previews = sorted((metrics.parent / "previews").glob("*.png"))
         links = f"[metrics.jsonl]({rel(metrics)})" + (f", [{previews[-1].name}]({rel(previews[-1])})" if previews else "")
         rows.append(f"| {metrics.parent.relative_to(out)} | {train.model.name} | {records[-1]['step']} | {images} | "
-                    f"{records[-1]['loss']:.4f} | {speed:.1f} | {links} |")
+                    f"{records[-1]['loss']:.4f} | {speed:.1f} | {records[-1].get('precision', '?')} (amp {train.amp}) | {links} |")
     return rows
 
 
@@ -103,6 +104,7 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
               "the samples/s and the stage wall times.", "", *_pretrain_rows(out, rel)]
     lines += sizing_lines(out)
     lines += report_lines(cfg, out, rel)
+    lines += proxy_lines(out, rel)
     try:
         lines += ["", *estimate_section([(f"this run's config (`{cfg.out}/config.yaml`)", cfg)])]
     except (KeyError, ConfigError, FileNotFoundError) as error:  # no unit costs for this config's suites
@@ -226,7 +228,13 @@ PAPER_GAP_HALF_WIDTH = 4.0  # the half-width that resolves a gap of about that s
 
 def scale_lines(sizing: dict[str, Any]) -> list[str]:
     """Markdown: this run's scale against the paper's, and the episodes a paper-sized gap would need."""
-    lines = ["## This scale and the paper's", "",
+    lines = ["## What this scale can and cannot say", "",
+             "It can say whether a pre-trained encoder's frozen features beat random init of the same architecture on "
+             "these tasks at this budget, where the controls show that the protocol could tell (state beats blind; "
+             "the positive control beats random init), and when pre-training moves the proxies (the curves above). "
+             "It cannot reproduce or refute the paper's Table 1: another scale of model, data, steps and evaluation "
+             "(below), so a null here says that this budget does not reach the effect, not that there is none; and "
+             "a paper-sized STP - MAE gap is below what these episodes resolve.", "",
              "The STP paper pre-trains ViT-B/16 at 224 px on 3.8M EgoClip clips for 50 epochs at batch 4096 (its Table 4), "
              "and evaluates with 25-50 episodes x 3 seeds per task. Here: ViT-tiny, 112 px, a sim-rendered corpus and the "
              "steps in the pre-training table. The paper's STP - MAE gaps are small: "
@@ -255,10 +263,14 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
     found = comparisons(runs)
     pairs = [(name, cfg.baseline) for name in ("mae", "stp", "mae-post", "stp-post", MASKVIT)]
     pairs += [("stp", "mae"), ("stp-post", "mae-post")]
+    pairs += [(POSITIVE, cfg.baseline), ("state", "blind")]  # the controls: the protocol's power, not counted below
     lines = ["## Verdict (last evaluation, paired on identical episode seeds)", "",
              "Suite averages of the paired difference (points, 0-100; DMControl: score), 95% stratified-bootstrap "
              "interval over episodes within tasks (rliable), and P(improvement): the numbers of the paired tables "
-             "below. \"decides\": the interval excludes zero.",
+             "below. \"decides\": the interval excludes zero. The last two rows per suite are the controls: the "
+             f"positive control ({POSITIVE}) against {cfg.baseline} shows that the evaluation detects a better "
+             "representation, state against blind that the task needs what the frames show; they do not count for "
+             "the target.",
              "", "| suite | encoder | vs | difference [95%] | decides | P(improvement) [95%] |", "|---|---|---|---|---|---|"]
     decided: dict[str, list[str]] = {}
     done: dict[tuple[int, Any, Any], Any] = {}  # one paired bootstrap per (comparison, baseline row, row): all its suites
@@ -270,7 +282,8 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
             lines.append(f"| {run.suite} | - | - | {len(holding)} protocols among its results: not compared | - | - |")
             continue
         comparison = holding[0]
-        rows = {r.name: r.row for r in comparison.runs() if r.suite == run.suite}  # one checkpoint per name and suite
+        # one checkpoint per name and suite; a control row is found by its name with or without " (control)"
+        rows = {r.name.removesuffix(" (control)"): r.row for r in comparison.runs() if r.suite == run.suite}
         for name, base in pairs:
             if name not in rows or base not in rows:
                 continue
@@ -281,7 +294,7 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
                 lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(result.failures) or 'no shared seeds'} | - | - |")
                 continue
             decides = cell.low > 0 or cell.high < 0
-            if decides and base == cfg.baseline:
+            if decides and base == cfg.baseline and name != POSITIVE:
                 decided.setdefault(run.suite, []).append(name)
             poi = result.poi.get(run.suite)
             lines.append(f"| {run.suite} | {name} | {base} | {cell.mean:+.1f} [{cell.low:+.1f}, {cell.high:+.1f}] | "

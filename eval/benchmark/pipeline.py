@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from eval.bc import demo_root  # `stp demos` writes one dataset per task, root/{task}
-from eval.benchmark.config import MASKVIT, BenchmarkConfig, CorpusPart, SuiteRun, protocol_overrides, same_images, suite_protocol
+from eval.benchmark.config import MASKVIT, POSITIVE, BenchmarkConfig, CorpusPart, SuiteRun, protocol_overrides, same_images, suite_protocol
 from eval.benchmark.page import report_jobs, write_page
 from eval.benchmark.runner import Runner
 from eval.benchmark.seeds import check_corpus, evaluation_seeds
@@ -48,6 +48,15 @@ def composition(cfg: BenchmarkConfig) -> dict[str, Any]:
             "evaluation_seeds_avoided": [min(evaluation_seeds(cfg)), max(evaluation_seeds(cfg))]}
 
 
+def state_size(root: Path) -> int:
+    """The privileged state's size in a LeRobot demo dataset (meta/info.json)."""
+    info = json.loads((Path(root) / "meta" / "info.json").read_text())
+    feature = info["features"].get("observation.environment_state")
+    if feature is None:
+        raise DataError(f"{root}: no observation.environment_state (demos without the privileged state)")
+    return int(feature["shape"][0])
+
+
 def latest(run_dir: Path) -> Path:
     from stp.train import latest_checkpoint
 
@@ -65,10 +74,14 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
     chain = Chain(cfg, Runner(cfg))
     chain.corpus()
     chain.demos()
+    chain.proxy_demos()
     chain.sizing()
     chain.pretrain()
+    chain.proxy_curves()
     chain.post_pretrain()
+    chain.positive_control()
     chain.maskvit_trunk()
+    chain.proxies()
     chain.bc()
     chain.report()
     chain.attention()
@@ -90,6 +103,7 @@ class Chain:
         self.checkpoints: dict[str, Path] = {}
         self.post: dict[tuple[str, str], Path] = {}
         self.maskvit: Path | None = None
+        self.positive: dict[str, Path] = {}
         self.results: list[Path] = []
 
     def corpus(self) -> None:
@@ -118,6 +132,22 @@ class Chain:
                 "--root", root, "--base-seed", run.demo_base_seed, "--episodes", protocol.num_demos,
                 "--image-size", protocol.image_size, "--horizon", protocol.horizon, "--workers", cfg.workers,
                 "--profile", cfg.profile, *run.demo_overrides))
+
+    def proxy_demos(self) -> None:
+        """The proxies' own demos: the first `proxies.tasks` tasks of each suite, their own seeds."""
+        cfg, runner = self.cfg, self.runner
+        if not cfg.proxies.enabled:
+            return
+        for run in cfg.suites:
+            protocol = suite_protocol(cfg, run)
+            runner.stage(f"proxy-demos-{run.suite}", lambda run=run, protocol=protocol: runner.stp(
+                "demos", "--suite", run.suite, *[a for t in self.proxy_tasks(run) for a in ("--task", t)],
+                "--root", self.out / "proxy_demos" / run.suite, "--base-seed", cfg.proxies.base_seed,
+                "--episodes", cfg.proxies.episodes, "--image-size", protocol.image_size, "--horizon", protocol.horizon,
+                "--workers", cfg.workers, "--profile", cfg.profile, *run.demo_overrides))
+
+    def proxy_tasks(self, run: SuiteRun) -> list[str]:
+        return list(run.tasks or suite_protocol(self.cfg, run).tasks)[: self.cfg.proxies.tasks]
 
     def run_bc(self, run: SuiteRun, name: str, encoder: str, folder: Path, overrides: Sequence[str], tasks: Sequence[str],
                seeds: Sequence[int]) -> None:
@@ -173,6 +203,25 @@ class Chain:
                                         *cfg.post_pretrain_overrides, *run.post_pretrain_overrides, *self.budget(objective)))
                 self.post[run.suite, objective] = latest(run_dir)
 
+    def positive_control(self) -> None:
+        """The supervised positive control of each suite: the benchmark's ViT regressing the privileged state from
+        the suite's demo frames (demo seeds only), states zero-padded to the largest of its tasks; the floor's
+        architecture (`random_arch`) at the benchmark's pixels."""
+        cfg, runner = self.cfg, self.runner
+        if not cfg.controls.positive:
+            return
+        for run in cfg.suites:
+            roots = [demo_root(self.demo_roots[run.suite], t) for t in run.tasks or suite_protocol(cfg, run).tasks]
+            run_dir = self.out / "pretrain" / "state" / run.suite
+
+            def train(run_dir: Path = run_dir, roots: list[Path] = roots) -> None:
+                dim = max(state_size(root) for root in roots)
+                runner.stp("pretrain", "--config", cfg.controls.positive, "--run-dir", run_dir, "--resume",
+                           *[a for root in roots for a in ("--data", root)], f"data.image_size={cfg.image_size}",
+                           f"model.name=state_{cfg.random_arch}", f"model.kwargs.state_dim={dim}", f"data.state_dim={dim}", *cfg.controls.positive_overrides)
+            runner.stage(f"positive-control-{run.suite}", train)
+            self.positive[run.suite] = latest(run_dir)
+
     def maskvit_trunk(self) -> None:
         cfg = self.cfg
         if not cfg.maskvit:
@@ -194,17 +243,49 @@ class Chain:
                     ("mae-post", self.post[suite, "mae"]), ("stp-post", self.post[suite, "stp"])]
         return encoders + ([(MASKVIT, self.maskvit)] if self.maskvit is not None else [])
 
+    def controls(self, suite: str) -> list[tuple[str, Any]]:
+        """(name, encoder spec) of the control rows: the positive control, then state and blind."""
+        positive = [(POSITIVE, self.positive[suite])] if suite in self.positive else []
+        return positive + [(row, row) for row in self.cfg.controls.rows]
+
     def bc(self) -> None:
         cfg = self.cfg
         for run in cfg.suites:
             protocol = suite_protocol(cfg, run)
             episodes = [f"episodes={self.sized[run.suite]['episodes']}"] if run.suite in self.sized else []
-            for name, encoder in self.encoders(run.suite):
+            for name, encoder in self.encoders(run.suite) + self.controls(run.suite):
                 folder = self.out / "bc" / run.suite / name
                 self.results.append(folder / "results.jsonl")
                 self.runner.stage(f"bc-{run.suite}-{name}", lambda run=run, name=name, encoder=encoder, folder=folder, protocol=protocol:
                                   self.run_bc(run, name, str(encoder), folder, episodes, run.tasks or protocol.tasks,
                                               run.seeds or protocol.seeds))
+
+    def proxy_curves(self) -> None:
+        """`stp probe` of random init and every kept pre-training checkpoint of MAE and STP (rows OBJECTIVE@STEP) on
+        each suite's proxy demos, before any post-pre-training or rollout -> {out}/proxies/curves_{suite}.json."""
+        from stp.train import checkpoints_of
+
+        if self.cfg.proxies.enabled:
+            rows = [(self.cfg.baseline, self.random_init)] + [
+                (f"{objective}@{int(c.name.split('_')[-1])}", c) for objective in ("mae", "stp")
+                for c in checkpoints_of(self.out / "pretrain" / objective)]
+            for run in self.cfg.suites:
+                self.probe(run, f"proxy-curves-{run.suite}", rows, f"curves_{run.suite}.json")
+
+    def proxies(self) -> None:
+        """`stp probe` of the other encoders BC evaluates and the controls -> {out}/proxies/{suite}.json."""
+        if self.cfg.proxies.enabled:
+            for run in self.cfg.suites:
+                rows = [r for r in self.encoders(run.suite) + self.controls(run.suite) if r[0] not in (self.cfg.baseline, "mae", "stp")]
+                self.probe(run, f"proxies-{run.suite}", rows, f"{run.suite}.json")
+
+    def probe(self, run: SuiteRun, stage: str, rows: Sequence[tuple[str, Any]], file: str) -> None:
+        cfg, runner = self.cfg, self.runner
+        runner.stage(stage, lambda: runner.stp(
+            "probe", *[a for _, spec in rows for a in ("--encoder", spec)], *[a for name, _ in rows for a in ("--name", name)],
+            "--demos", self.out / "proxy_demos" / run.suite, "--suite", run.suite, "--profile", cfg.profile,
+            *[a for t in self.proxy_tasks(run) for a in ("--task", t)], *_set(protocol_overrides(cfg, run)),
+            "--json", self.out / "proxies" / file))
 
     def report(self) -> None:
         cfg, runner, results, out = self.cfg, self.runner, self.results, self.out

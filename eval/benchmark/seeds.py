@@ -17,6 +17,13 @@ def evaluation_seeds(cfg: BenchmarkConfig) -> set[int]:
     return seeds
 
 
+def demo_seeds(cfg: BenchmarkConfig, run) -> set[int]:
+    """The seeds the benchmark's `stp demos` of a suite may try (from the run's demo_base_seed)."""
+    from eval.suites.base import max_demo_attempts
+
+    return set(range(run.demo_base_seed, run.demo_base_seed + max_demo_attempts(suite_protocol(cfg, run).num_demos)))
+
+
 def check_corpus(cfg: BenchmarkConfig) -> None:
     """No corpus task is an evaluation task (MetaWorld: nor shares its object), no corpus seed an evaluation seed."""
     from eval.suites.base import get_suite, max_demo_attempts
@@ -33,8 +40,14 @@ def check_corpus(cfg: BenchmarkConfig) -> None:
             raise ConfigError(f"corpus part {part.suite}: base_seed {part.base_seed} reaches evaluation seeds "
                               f"{sorted(seeds & evaluation)[:5]}")
     for run in cfg.suites:
-        protocol = suite_protocol(cfg, run)
-        demo = set(protocol.demo_seed_range())
+        demo = demo_seeds(cfg, run)
         if demo & evaluation:
             raise ConfigError(f"suites {run.suite}: demo_base_seed {run.demo_base_seed} reaches evaluation seeds "
                               f"{sorted(demo & evaluation)[:5]}")
+    if cfg.proxies.enabled:
+        probe = set(range(cfg.proxies.base_seed, cfg.proxies.base_seed + max_demo_attempts(cfg.proxies.episodes)))
+        for run in cfg.suites:
+            bad = probe & (evaluation | demo_seeds(cfg, run))
+            if bad:
+                raise ConfigError(f"proxies: base_seed {cfg.proxies.base_seed} reaches {run.suite}'s demo or evaluation "
+                                  f"seeds {sorted(bad)[:5]}")

@@ -189,6 +189,8 @@ class SuiteProtocol:
     `demo_min_fraction`: keep only demos whose return reaches this fraction of `expert_returns[task]`
     (0: the suite's success signal decides). `demo_expert`: the suite's expert option for demos ("" = its default;
     DMControl: "planner", "mlp" (the distilled expert of eval/experts/distill.py) or "scripted").
+    `demo_action_noise` / `demo_noise_free_labels`: the demos' default action noise (std) and whether their label is
+    the expert's action before it (DART); `stp demos` options override them.
     """
 
     suite: str
@@ -219,12 +221,16 @@ class SuiteProtocol:
     expert_returns: dict[str, float] = field(default_factory=dict)
     demo_min_fraction: float = 0.0
     demo_expert: str = ""
+    demo_action_noise: float = 0.0
+    demo_noise_free_labels: bool = False
 
     def validate(self) -> None:
         if self.metric not in ("success", "score"):
             raise ValueError(f"metric must be 'success' or 'score', got {self.metric!r}")
         if self.score not in SCORES:
             raise ValueError(f"score must be one of {list(SCORES)}, got {self.score!r}")
+        if self.demo_action_noise < 0:
+            raise ValueError(f"demo_action_noise must be >= 0, got {self.demo_action_noise}")
         if not 0.0 <= self.demo_min_fraction <= 1.0:
             raise ValueError(f"demo_min_fraction must be in [0, 1], got {self.demo_min_fraction}")
         if self.history_window < 1 or self.episodes < 1 or self.horizon < 1 or self.encoder_image_size < 1:

@@ -59,6 +59,7 @@ class DataConfig:
     frames_per_sample: int = 0  # 0: one sample per clip per epoch (EgoClip); N: a clip of n frames gives n // N
     with_actions: bool = False  # return each frame's action (LeRobot sources with `action`)
     with_states: bool = False  # return each frame's standardised privileged state (LeRobot observation.environment_state)
+    state_dim: int | None = None  # zero-pad every state to this size (sources of different state sizes share one batch)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     mean: tuple[float, float, float] = IMAGENET_MEAN  # normalisation mean (ImageNet)
     std: tuple[float, float, float] = IMAGENET_STD  # normalisation std (ImageNet)
@@ -136,6 +137,7 @@ def build_dataset(cfg: DataConfig, seed: int) -> ClipDataset:
         frames_per_sample=cfg.frames_per_sample,
         with_actions=cfg.with_actions,
         with_states=cfg.with_states,
+        state_dim=cfg.state_dim,
         seed=seed,
         max_unreadable_fraction=cfg.max_unreadable_fraction,
     )

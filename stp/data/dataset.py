@@ -99,6 +99,7 @@ class ClipDataset(torch.utils.data.Dataset):
         frames_per_sample: int = 0,
         with_actions: bool = False,
         with_states: bool = False,
+        state_dim: int | None = None,
         seed: int = 0,
         max_unreadable_fraction: float = 0.1,
         max_retries: int = 10,
@@ -112,6 +113,7 @@ class ClipDataset(torch.utils.data.Dataset):
         self.frames_per_sample = frames_per_sample
         self.with_actions = with_actions
         self.with_states = with_states
+        self.state_dim = state_dim
         self.seed = seed
         self.max_retries = max_retries
         self.transform = ClipTransform(image_size, augment, tuple(scale), tuple(ratio), hflip, interpolation, tuple(mean), tuple(std))
@@ -128,6 +130,14 @@ class ClipDataset(torch.utils.data.Dataset):
                 raise DataError(f"ClipDataset: with_states=True but these sources have no privileged state: {lacking}")
 
         self._index_clips(max_unreadable_fraction)
+
+    def _padded(self, states: np.ndarray, name: str) -> np.ndarray:
+        """States zero-padded to `state_dim` (a suite whose tasks differ in state size trains one head)."""
+        if self.state_dim is None or states.shape[-1] == self.state_dim:
+            return states
+        if states.shape[-1] > self.state_dim:
+            raise DataError(f"{name}: privileged state of {states.shape[-1]} dims, more than data.state_dim={self.state_dim}")
+        return np.pad(states, [(0, 0)] * (states.ndim - 1) + [(0, self.state_dim - states.shape[-1])])
 
     def _index_clips(self, max_unreadable_fraction: float) -> None:
         """The clips long enough for this sampling rule (the unreadable-fraction check per source) and the samples
@@ -251,7 +261,7 @@ class ClipDataset(torch.utils.data.Dataset):
             if actions is not None:
                 sample["actions"] = torch.from_numpy(actions)
             if states is not None:
-                sample["states"] = torch.from_numpy(states)
+                sample["states"] = torch.from_numpy(self._padded(states, source.name))
             return sample
         raise DataError(
             f"ClipDataset: sample {index} and {self.max_retries} replacements could not be read "
