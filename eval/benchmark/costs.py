@@ -64,6 +64,15 @@ def estimate(cfg: BenchmarkConfig, costs: dict[str, float]) -> list[tuple[str, f
         render_only = costs[f"{run.suite}_eval_step"] - len(p.cameras) * costs["encode_image"]  # state / blind: no encoder
         rows.append((f"bc-{run.suite} ({encoders} encoders + {len(cfg.controls.rows)} controls, <= {episodes} episodes)",
                      steps * (encoders * costs[f"{run.suite}_eval_step"] + len(cfg.controls.rows) * max(0.0, render_only))))
+    return rows + proxy_rows(cfg, costs, encoders)
+
+
+def proxy_rows(cfg: BenchmarkConfig, costs: dict[str, float], encoders: int) -> list[tuple[str, float]]:
+    """(stage, seconds) of the proxy demos and `stp probe` of every encoder and pre-training checkpoint."""
+    from stp.config import load_config
+    from stp.train_config import TrainConfig
+
+    rows: list[tuple[str, float]] = []
     if cfg.proxies.enabled:
         checkpoints = sum(load_config(TrainConfig, cfg.pretrain[o], cfg.pretrain_overrides).max_steps
                           // load_config(TrainConfig, cfg.pretrain[o], cfg.pretrain_overrides).checkpoint_every
