@@ -233,3 +233,18 @@ def test_verdict_intervals_are_the_report_tables(tmp_path):
     assert "old numbers" not in text and "the test's command" in text and verdict.split("\n", 1)[1] in text
     assert "## Results (`stp report`, baseline random-init)" in text and (tmp_path / "results" / "report" / "last.png").is_file()
     assert not stale.exists()
+
+
+def test_proxy_budget_extrapolates_the_log_linear_trend():
+    """The page's budget line: R^2 gains +0.02 per doubling from +0.06 at step 400 reach the positive control's
+    +0.10 at 400 x 2^2 = 1600 steps; a curve already past it says where."""
+    from eval.benchmark.proxies import budget_lines
+
+    def row(name, r2):
+        return {"task": "t", "encoder": name, "probe_r2": r2, "heldout_action_error": 0.5}
+
+    rows = [row("random-init", 0.5), row("state-supervised", 0.6), row("mae@100", 0.52), row("mae@200", 0.54),
+            row("mae@400", 0.56), row("stp@100", 0.61), row("stp@200", 0.62)]
+    lines = budget_lines({"metaworld": rows})
+    assert "| metaworld | mae | +0.060 | +0.0200 | +0.100 | 1,600 |" in lines, lines
+    assert "| metaworld | stp | +0.120 | +0.0100 | +0.100 | reached by step 100 |" in lines, lines

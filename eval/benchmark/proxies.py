@@ -75,7 +75,36 @@ def proxy_lines(out: Path, rel: Callable[[Path], str]) -> list[str]:
                   f"action error {rho['heldout_action_error']:+.2f}.", ""]
     plot = out / "proxies" / "curves.png"
     if plot_curves(proxies, plot):
-        lines.append(f"![proxy curves]({rel(plot)})")
+        lines += [f"![proxy curves]({rel(plot)})", "", *budget_lines(proxies)]
+    return lines
+
+
+def budget_lines(proxies: dict[str, list[dict[str, Any]]], baseline: str = "random-init",
+                 target: str = "state-supervised") -> list[str]:
+    """Markdown: per suite and objective, the state-probe R^2 gain over `baseline` at the last checkpoint, its
+    least-squares slope per doubling of the steps, and the steps at which that trend would reach the positive
+    control's gain (an extrapolation of the measured curve, not a measurement)."""
+    lines = ["Pre-training budget from the curves (state-probe R^2 gain over random init; the steps at which the "
+             "log-linear trend of the checkpoints reaches the positive control's gain are extrapolated, not measured):", "",
+             "| suite | objective | gain at the last checkpoint | slope per doubling of steps | positive control's gain | steps to reach it (extrapolated) |",
+             "|---|---|---|---|---|---|"]
+    for suite, rows in proxies.items():
+        means = by_encoder(rows)
+        if baseline not in means:
+            continue
+        base = means[baseline]["probe_r2"]
+        goal = means[target]["probe_r2"] - base if target in means else float("nan")
+        for objective, points in curves(rows).items():
+            steps = np.array([p[0] for p in points], dtype=float)
+            gains = np.array([p[1]["probe_r2"] - base for p in points])
+            slope = float(np.polyfit(np.log2(steps), gains, 1)[0]) if len(points) >= 2 else float("nan")
+            if np.isfinite(goal) and gains[-1] >= goal:
+                needed = f"reached by step {int(steps[np.argmax(gains >= goal)])}"
+            elif np.isfinite(goal) and slope > 0:
+                needed = f"{steps[-1] * 2 ** ((goal - gains[-1]) / slope):,.0f}"
+            else:
+                needed = "not reached on this trend" if np.isfinite(goal) else "-"
+            lines.append(f"| {suite} | {objective} | {gains[-1]:+.3f} | {slope:+.4f} | {goal:+.3f} | {needed} |")
     return lines
 
 
