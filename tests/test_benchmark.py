@@ -78,6 +78,11 @@ def test_corpus_rules_reject_evaluation_tasks_and_seeds(tmp_path):
     bad_seed = dataclasses.replace(cfg, corpus=[CorpusPart("kitchen", ["top-burner:random"], 1, 4, 120)])
     with pytest.raises(ConfigError, match="evaluation seeds"):
         check_corpus(bad_seed)
+    unknown = dataclasses.replace(cfg, corpus=[CorpusPart("dmcontrol", ["hopper-flip:random"], 1, 4, 20_000)])
+    with pytest.raises(ConfigError, match=r"unknown task:motion \['hopper-flip:random'\]"):  # before any stage runs
+        check_corpus(unknown)
+    for name in ("benchmark/cpu", "benchmark/cpu_reduced"):  # the committed configs pass, every corpus task included
+        check_corpus(load_config(BenchmarkConfig, name))
 
 
 def test_same_images_per_step_for_both_objectives(tmp_path):

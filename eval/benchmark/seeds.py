@@ -25,12 +25,18 @@ def demo_seeds(cfg: BenchmarkConfig, run) -> set[int]:
 
 
 def check_corpus(cfg: BenchmarkConfig) -> None:
-    """No corpus task is an evaluation task (MetaWorld: nor shares its object), no corpus seed an evaluation seed."""
+    """Every corpus task:motion exists, none is an evaluation task (MetaWorld: nor shares its object), no corpus seed
+    is an evaluation seed."""
     from eval.suites.base import get_suite, max_demo_attempts
     from eval.suites.motions import split_task
 
     evaluation = evaluation_seeds(cfg)
     for part in cfg.corpus:
+        corpus_suite = get_suite(f"{part.suite}-corpus")
+        unknown = [t for t in part.tasks if t not in corpus_suite.available_tasks()]
+        if unknown:  # before any stage runs, not at the part's turn
+            raise ConfigError(f"corpus part {part.suite}: unknown task:motion {unknown}; expected some of "
+                              f"{', '.join(corpus_suite.available_tasks())}")
         held = get_suite(part.suite).held_out_tasks()
         bad = sorted({split_task(t)[0] for t in part.tasks} & held)
         if bad:

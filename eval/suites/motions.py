@@ -148,7 +148,8 @@ class MetaWorldCorpus(CorpusSuite):
 
 # dm_control domains the DMControl suite does not evaluate (random motions only: no vectorised reward).
 DMCONTROL_DOMAIN_TASKS = (
-    "cartpole-swingup", "pendulum-swingup", "acrobot-swingup", "hopper-stand", "ball_in_cup-catch", "point_mass-easy",
+    "cartpole-swingup", "pendulum-swingup", "acrobot-swingup", "hopper-stand", "hopper-hop", "ball_in_cup-catch",
+    "point_mass-easy", "fish-swim", "swimmer-swimmer6", "manipulator-bring_ball",
 )
 
 
