@@ -34,6 +34,8 @@ def test_suite_interface(suite):
 
     spec = plan_collection("kitchen", "microwave", DemoOptions()).spec
     assert spec.action_noise == suite.protocol("cpu").demo_action_noise > 0 and spec.noise_free_labels
+    corpus = plan_collection("kitchen-corpus", "top-burner:expert", DemoOptions()).spec  # a corpus records what ran
+    assert (corpus.action_noise, corpus.noise_free_labels) == (0.0, False)
     with pytest.raises(ValueError, match="unknown kitchen task 'kettle-boil'"):
         suite.make_env("kettle-boil", cameras=())
     with pytest.raises(ValueError, match="unknown kitchen camera 'top'"):

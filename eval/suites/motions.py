@@ -136,9 +136,10 @@ class CorpusSuite(Suite):
         return _Bound(env.driver)
 
     def protocol(self, profile: str = "cpu") -> SuiteProtocol:
-        """The simulator's protocol (cameras, image size, render settings), with no evaluation tasks and no
-        expert choice (the corpus' motions are its experts)."""
-        return dataclasses.replace(self.base_suite().protocol(profile), suite=self.name, tasks=(), demo_expert="")
+        """The simulator's protocol (cameras, image size, render settings), with no evaluation tasks and none of its
+        demo recipe (expert choice, noise, DART labels): the corpus' motions are its experts, and it records what ran."""
+        return dataclasses.replace(self.base_suite().protocol(profile), suite=self.name, tasks=(), demo_expert="",
+                                   demo_action_noise=0.0, demo_noise_free_labels=False)
 
 
 @register_suite("metaworld-corpus")
