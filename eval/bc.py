@@ -40,7 +40,7 @@ from eval.collect import demo_summary, expert_success_rate
 from eval.controls import CONTROLS
 from eval.features import DemoData, history_indices, load_demos, load_frames, policy_inputs
 from eval.policy import action_error, make_policy
-from eval.records import BCRecord, Episode, load_records, write_record
+from eval.records import DEMO_RECIPE, BCRecord, Episode, load_records, write_record
 from eval.rollout import EnvPool, EnvSpec, PolicyAgent, episode_seeds, summarize
 from eval.suites.base import SuiteProtocol, get_suite
 from stp.config import Shortcut, add_config_arguments, config_from_args, load_config, save_config, to_dict
@@ -196,8 +196,8 @@ LATER_FIELDS = {"score": "return/10", "expert_returns": {}, "demo_min_fraction":
 
 def protocol_record(protocol: SuiteProtocol) -> dict[str, Any]:
     data = to_dict(protocol)
-    data.pop("tasks", None)
-    data.pop("seeds", None)
+    for key in ("tasks", "seeds", *DEMO_RECIPE):
+        data.pop(key, None)
     for key, default in LATER_FIELDS.items():
         if data.get(key) == default:
             data.pop(key, None)

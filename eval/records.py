@@ -29,6 +29,10 @@ from stp.io import append_jsonl, iter_jsonl, read_jsonl
 
 LAYOUT1_SCORE_SCALE = 10.0  # layout-1 records: score = return / 10 for every reward suite (DMControl)
 REQUIRED = ("run_id", "encoder", "suite", "task", "seed", "epoch", "value")
+# SuiteProtocol fields on how a profile records its demos by default: no BC setting (a record names its demos by
+# their hash, and their dataset says how they were recorded), so no record's protocol holds them; records of
+# 2026-12-18 that do are read without them (eval.report.runs.task_protocol).
+DEMO_RECIPE = ("demo_action_noise", "demo_noise_free_labels")
 
 
 @dataclass(frozen=True)

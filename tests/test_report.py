@@ -320,3 +320,18 @@ def test_control_rows_are_labelled_controls_whatever_their_name(tmp_path):
     for baseline in ("B", "B (control)"):
         md = write_report([path], baseline=baseline, reps=200)
         assert "| B (control) |" in md and "Paired difference to `B (control)`" in md
+
+
+def test_a_demo_recipe_in_some_records_does_not_split_a_comparison():
+    """Records of 2026-12-18 carried the profile's demo recipe (demo_action_noise, demo_noise_free_labels) in their
+    protocol, others did not; the recipe is no BC setting (the demos' hash names the demos), so the committed
+    kitchen records at 200 DART demos are one comparison, and new records leave it out (eval.bc.protocol_record)."""
+    from eval.bc import protocol_record
+    from eval.suites import get_suite
+
+    paths = ["docs/calibration/bc_kitchen-sites-200-dart_state.jsonl", "docs/calibration/bc_kitchen-sites-200-dart_blind.jsonl"]
+    records = read_records(paths)
+    assert any("demo_action_noise" in r.protocol for r in records) and any("demo_action_noise" not in r.protocol for r in records)
+    runs, _ = collect_runs(records)
+    assert len(comparisons(runs)) == 1
+    assert not {"demo_action_noise", "demo_noise_free_labels"} & set(protocol_record(get_suite("kitchen").protocol("cpu")))

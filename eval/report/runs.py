@@ -8,7 +8,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
-from eval.records import BCRecord, as_record
+from eval.records import DEMO_RECIPE, BCRecord, as_record
 from stp.errors import DataError
 
 
@@ -140,7 +140,9 @@ def row_labels(runs: Sequence[Run]) -> dict[Row, str]:
 
 def task_protocol(protocol: dict[str, Any], task: str) -> dict[str, Any]:
     """A record's protocol as it applies to its task: of `expert_returns` only the task's own entry (the one its
-    score divides by), so that tasks run with their own `--set expert_returns.TASK=...` share one protocol."""
+    score divides by), so that tasks run with their own `--set expert_returns.TASK=...` share one protocol; no demo
+    recipe (`DEMO_RECIPE`: records of 2026-12-18 carried it; the demos' hash says which demos a run used)."""
+    protocol = {k: v for k, v in protocol.items() if k not in DEMO_RECIPE}
     if not isinstance(protocol.get("expert_returns"), dict):
         return protocol
     own = {k: v for k, v in protocol["expert_returns"].items() if k == task}
