@@ -41,7 +41,7 @@ class DemosConfig:
     shadows: bool | None = None  # None (both): the protocol's render settings; use the same for evaluation
     reflections: bool | None = None  # render reflections (None: the protocol's render settings)
     action_noise: float | None = None  # std of Gaussian noise added to expert actions (None: the protocol's demo_action_noise)
-    noise_free_labels: bool | None = None  # label = the expert's action before the noise (DART); the noisy action is executed
+    noise_free_labels: bool | None = None  # label = the expert's action before the noise (DART), the noisy one executed (None: the protocol's)
     stop_after_success: int | None = None  # end an episode this many steps after the first success
     keep_failed: bool = False  # keep unsuccessful episodes too
     video: bool = False  # store frames as lossy AV1 video instead of lossless PNG (docs/evaluation.md)

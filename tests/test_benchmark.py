@@ -188,6 +188,9 @@ def test_benchmark_smoke_end_to_end(tmp_path):
         assert re.search(rf"\| state-supervised \| -?[0-9.]+ \| [0-9.]+ \| [0-9.]+ \|", text)
     assert "Spearman with success" in text and (out / "proxies" / "curves.png").is_file()
     assert re.search(rf"\| metaworld \| state-supervised \| random-init \| ", text) and re.search(r"\| kitchen \| state \| blind \| ", text)
+    # MaskViT's 64 px trunk does not pair with the 32 px encoders here: each suite's row names its own tasks only
+    unpaired = re.search(r"\| metaworld \| maskvit-trunk \| random-init \| not paired: (.*?) \|", text)
+    assert unpaired and "metaworld/drawer-open" in unpaired[1] and "kitchen/" not in unpaired[1], unpaired
     # Every linked file is published next to the page, so its links work wherever the page is committed.
     links = re.findall(r"\]\(([^)]+)\)", text)
     assert links and all((page.parent / link).is_file() for link in links), [l for l in links if not (page.parent / l).is_file()]

@@ -291,7 +291,8 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
             result = done[key] = done.get(key) or paired(comparison, rows[base], rows[name], "last", cfg.bootstrap_reps)
             cell = result.suites.get(run.suite)
             if cell is None:
-                lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(result.failures) or 'no shared seeds'} | - | - |")
+                own = [f for f in result.failures if f.startswith(f"{run.suite}/")]  # the bootstrap covers every suite
+                lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(own) or 'no shared seeds'} | - | - |")
                 continue
             decides = cell.low > 0 or cell.high < 0
             if decides and base == cfg.baseline and name != POSITIVE:
