@@ -116,22 +116,12 @@ def build_encoder(spec: str, image_size: int, name: str = "", precision: str = "
             "num_tokens": grid[0] * grid[1] or None}
     if getattr(encoder, "settings", None):
         info["settings"] = encoder.settings
-    if is_positive_control(encoder.name):
+    if encoder.objective == "state":  # a checkpoint of the supervised state objective (configs/pretrain/cpu_state)
         info["control"] = POSITIVE
     if encoder.image_size != image_size:
         log.warning("encoder %s takes %d px, not the protocol's encoder_image_size %d: its results are not comparable "
                     "pixel for pixel with encoders at %d px", info["name"], encoder.image_size, image_size, image_size)
     return encoder, info
-
-
-def is_positive_control(encoder_name: str) -> bool:
-    """A checkpoint of the supervised `state` objective (its name MODEL@STEP, e.g. state_vit_tiny_patch16@400)."""
-    from stp.models import parse_model_name
-
-    try:
-        return parse_model_name(encoder_name.split("@")[0])[0] == "state"
-    except ConfigError:  # foreign encoders' names are no model names
-        return False
 
 
 def demo_root(demos: str | Path, task: str) -> Path:

@@ -336,4 +336,5 @@ def encoder_from_state(
     missing, unexpected = backbone.load_state_dict(encoder_state, strict=False)
     if missing or unexpected:
         raise CheckpointError(f"{source}: encoder tensors do not match the inferred ViT {arguments}: missing {missing}, unexpected {unexpected}")
-    return Encoder(backbone, arguments["img_size"], mean or IMAGENET_MEAN, std or IMAGENET_STD, name=name, source=source)
+    return Encoder(backbone, arguments["img_size"], mean or IMAGENET_MEAN, std or IMAGENET_STD, name=name, source=source,
+                   objective=None if config is None else config.get("objective"))

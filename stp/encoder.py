@@ -27,7 +27,8 @@ class Encoder(nn.Module):
     inputs: resize (antialiased bilinear; with `crop_pct` < 1, frames of another size are resized
     to image_size / crop_pct and centre-cropped, as timm's and R3M's eval transforms do) and
     mean/std normalisation. `settings` (format, pooling, architecture) enter the fingerprint, so
-    the embedding cache keys on them.
+    the embedding cache keys on them. `objective` is the pre-training objective a project checkpoint's
+    config.json names (None for other encoders); it is no part of the fingerprint.
     `precision` ("fp32" unless `set_precision` says otherwise, see stp.precision) is the autocast
     the forward runs under; features are float32 either way, and it is part of the fingerprint.
     """
@@ -43,6 +44,7 @@ class Encoder(nn.Module):
         embed_dim: int | None = None,
         crop_pct: float = 1.0,
         settings: dict | None = None,
+        objective: str | None = None,
     ):
         super().__init__()
         self.backbone = backbone
@@ -54,6 +56,7 @@ class Encoder(nn.Module):
         self.embed_dim = int(embed_dim or backbone.embed_dim)
         self.crop_pct = float(crop_pct)
         self.settings = dict(settings or {})
+        self.objective = objective
         self.register_buffer("_mean", torch.tensor(self.mean).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("_std", torch.tensor(self.std).view(1, 3, 1, 1), persistent=False)
         self._fingerprint: str | None = None

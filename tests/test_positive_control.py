@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from eval.bc import BCConfig, run_bc
+from eval.benchmark.pipeline import state_size
 from stp.cli import main
 from stp.config import load_config
 from stp.data.config import build_dataset
@@ -32,6 +33,7 @@ def test_state_samples_are_the_standardised_privileged_state(demos, tmp_path):
     dataset = build_dataset(cfg.data, seed=0)
     states = np.stack([dataset[i]["states"][0].numpy() for i in range(len(dataset))])
     assert states.shape[1] == 39 and dataset[0]["frames"].shape == (1, 3, 32, 32)
+    assert state_size(demos / "drawer-open") == 39  # what the benchmark pads a suite's states to
     moving = states.std(0) > 0
     assert abs(states[:, moving].mean()) < 1.5  # standardised by the dataset's own statistics
 
@@ -58,6 +60,7 @@ def test_positive_control_trains_and_goes_through_stp_bc(demos, tmp_path):
     checkpoint = run_dir / "checkpoints" / "step_00000030"
     assert json.loads((checkpoint / "config.json").read_text())["objective"] == "state"
     encoder = load_encoder(str(checkpoint), image_size=32)
+    assert encoder.objective == "state"  # from config.json: what marks the positive control, whatever its name
     assert encoder.embed_dim == 192 and not any("state_head" in k for k in encoder.state_dict())
     out = tmp_path / "bc"
     run_bc(BCConfig(encoder=str(checkpoint), demos=str(demos), out=str(out), tasks=("drawer-open",), seeds=(100,),

@@ -49,11 +49,13 @@ def composition(cfg: BenchmarkConfig) -> dict[str, Any]:
 
 
 def state_size(root: Path) -> int:
-    """The privileged state's size in a LeRobot demo dataset (meta/info.json)."""
-    info = json.loads((Path(root) / "meta" / "info.json").read_text())
-    feature = info["features"].get("observation.environment_state")
+    """The privileged state's size in a LeRobot demo dataset (its features, as LeRobot reads them)."""
+    from stp.data.lerobot import open_dataset
+    from stp.data.sources import STATE_KEY
+
+    feature = open_dataset(root).meta.features.get(STATE_KEY)
     if feature is None:
-        raise DataError(f"{root}: no observation.environment_state (demos without the privileged state)")
+        raise DataError(f"{root}: no {STATE_KEY} (demos without the privileged state)")
     return int(feature["shape"][0])
 
 
