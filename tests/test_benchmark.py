@@ -241,6 +241,10 @@ def test_verdict_intervals_are_the_report_tables(tmp_path):
     assert "old numbers" not in text and "the test's command" in text and verdict.split("\n", 1)[1] in text
     assert "## Results (`stp report`, baseline random-init)" in text and (tmp_path / "results" / "report" / "last.png").is_file()
     assert not stale.exists()
+    assert "this run evaluates" not in verdict  # the smoke config runs all three suites
+    two = load_config(BenchmarkConfig, "benchmark/smoke", [f"out={tmp_path / 'bench2'}"])
+    two.suites = [r for r in two.suites if r.suite != "dmcontrol"]
+    assert "three suites; this run evaluates 2 of them (metaworld, kitchen)" in "\n".join(verdict_lines(two, paths))
 
 
 def test_proxy_budget_extrapolates_the_log_linear_trend():

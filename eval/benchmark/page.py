@@ -301,8 +301,10 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
             lines.append(f"| {run.suite} | {name} | {base} | {cell.mean:+.1f} [{cell.low:+.1f}, {cell.high:+.1f}] | "
                          f"{'yes' if decides else 'no'} | {'-' if poi is None else f'{poi[0]:.2f} [{poi[1]:.2f}, {poi[2]:.2f}]'} |")
     met = len(decided) >= 2
+    run = [r.suite for r in cfg.suites]
+    scope = "" if len(run) >= 3 else f"; this run evaluates {len(run)} of them ({', '.join(run)}), the config's header says why"
     lines += ["", f"Target (a pre-trained encoder's interval against {cfg.baseline} excludes zero on the suite average in "
-              f"at least two of the three suites): **{'met' if met else 'not met'}**; suites where one does: "
+              f"at least two of the three suites{scope}): **{'met' if met else 'not met'}**; suites where one does: "
               + (", ".join(f"{s} ({', '.join(n)})" for s, n in decided.items()) or "none") + "."]
     return lines
 
