@@ -1,6 +1,8 @@
 # The benchmark reduced to fit one session on 2 cores (`make benchmark-cpu BENCHMARK=benchmark/cpu_reduced`; the
 # per-stage estimate: `python -m eval.benchmark --config benchmark/cpu_reduced --estimate`: 77 min on the Xeon unit
-# costs, about 1.4x that on an AMD EPYC without bf16, where pre-training runs in fp32), on the calibrated CPU
+# costs, about 1.4x that on an AMD EPYC without bf16, where pre-training runs in fp32; measured 132.5 min on an AMD
+# EPYC with avx512_bf16 on 2026-12-25, docs/results-cpu.md: the estimate leaves out the probes' BC training, most of
+# the 39.6 min its proxy-curves and proxies stages took), on the calibrated CPU
 # protocols (docs/calibration/gate.md): per suite only tasks that pass the gate at the demo count used here, so a
 # null result has its controls beside it. What it gives up against cpu.yaml:
 # - tasks: MetaWorld button-press-topdown at 25 demos (admitted at 112 px, metaworld-112), DMControl point_mass-easy
