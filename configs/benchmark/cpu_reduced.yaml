@@ -1,14 +1,14 @@
-# The benchmark reduced to fit one session on 2 cores (`make benchmark-cpu BENCHMARK=benchmark/cpu_reduced`; the
-# per-stage estimate: `python -m eval.benchmark --config benchmark/cpu_reduced --estimate`: 77 min on the Xeon unit
-# costs, about 1.4x that on an AMD EPYC without bf16, where pre-training runs in fp32; measured 132.5 min on an AMD
-# EPYC with avx512_bf16 on 2026-12-25, docs/results-cpu.md: the estimate leaves out the probes' BC training, most of
-# the 39.6 min its proxy-curves and proxies stages took), on the calibrated CPU
-# protocols (docs/calibration/gate.md): per suite only tasks that pass the gate at the demo count used here, so a
-# null result has its controls beside it. What it gives up against cpu.yaml:
+# The benchmark reduced to fit a session on 2 cores (`make benchmark-cpu BENCHMARK=benchmark/cpu_reduced`; the
+# per-stage estimate: `python -m eval.benchmark --config benchmark/cpu_reduced --estimate`: 131.5 min on the Xeon unit
+# costs, about 1.4x that on an AMD EPYC without bf16, where pre-training runs in fp32; without the kitchen suite it
+# measured 132.5 min against an estimate of 76.8 on an AMD EPYC with avx512_bf16 on 2026-12-25, docs/results-cpu.md:
+# the estimate leaves out the probes' BC training, most of the 39.6 min its proxy-curves and proxies stages took).
+# The suites were added one at a time to one run folder (a rerun skips the stages it has done), so the run can be
+# split over sessions. On the calibrated CPU protocols (docs/calibration/gate.md): per suite only tasks that pass
+# the gate at the demo count used here, so a null result has its controls beside it. What it gives up against cpu.yaml:
 # - tasks: MetaWorld button-press-topdown at 25 demos (admitted at 112 px, metaworld-112), DMControl point_mass-easy
-#   at 25 scripted demos (admitted, dmcontrol-112); 10 episodes x 3 seeds each, the last epoch evaluated only;
-# - the kitchen suite in BC (its stages, hinge-cabinet at 50 DART demos, add ~56 min at the Xeon costs: the
-#   2026-12-18 version of this file ran it and estimated 150 min, which did not fit); its corpus stays in pre-training;
+#   at 25 scripted demos (admitted, dmcontrol-112), the kitchen's hinge-cabinet at 50 DART demos (admitted,
+#   kitchen-sites-50-dart); 10 episodes x 3 seeds each, the last epoch evaluated only;
 # - a smaller corpus and 600 pre-training steps (38,400 images seen per encoder), 60 post-pre-training steps,
 #   the positive control's 300 steps (configs/pretrain/cpu_state);
 # - no MaskViT trunk: its CPU stages alone take ~2.5 h (docs/maskvit.md).
@@ -58,6 +58,13 @@ suites:
     protocol_overrides: [num_demos=25, episodes=10, bc_eval_every=100]
     post_pretrain_overrides: [data.frame_interval=4]
     attention_frames: [0, 60, 120, 180]
+  - suite: kitchen
+    tasks: [hinge-cabinet]
+    seeds: [123, 223, 323]
+    demo_base_seed: 100000
+    protocol_overrides: [num_demos=50, episodes=10]
+    post_pretrain_overrides: [data.frame_interval=2]
+    attention_frames: [0, 40, 80, 120]
 sizing:            # the pilot measures the floor's and the state row's variance (the scale section); episodes stay 10,
   enabled: true    # the calibration's (the gate measured the state row there)
   tasks: 2
