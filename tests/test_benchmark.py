@@ -17,7 +17,7 @@ from eval.records import BCRecord, Episode, write_record
 from eval.suites.base import get_suite
 from eval.suites.motions import RandomMotion, split_task
 from stp.config import load_config
-from stp.errors import ConfigError
+from stp.errors import ConfigError, DataError
 from stp.io import read_jsonl
 
 
@@ -199,6 +199,34 @@ def test_benchmark_smoke_end_to_end(tmp_path):
     # Resumable: a rerun skips every recorded stage and records nothing new.
     run_benchmark(cfg)
     assert [r["stage"] for r in read_jsonl(out / STAGE_LOG)] == expected
+    # Changed inputs: the stages that rewrite their outputs run again; one whose outputs would mix stops the run.
+    run_benchmark(dataclasses.replace(cfg, bootstrap_reps=cfg.bootstrap_reps + 100))
+    assert [r["stage"] for r in read_jsonl(out / STAGE_LOG)] == expected + ["report", "results-page"]
+    moved = dataclasses.replace(cfg, suites=[dataclasses.replace(cfg.suites[0], tasks=["assembly"]), *cfg.suites[1:]])
+    with pytest.raises(DataError, match="stage demos-metaworld was run with other inputs"):
+        run_benchmark(moved)
+
+
+def test_stages_rerun_or_stop_when_their_inputs_change(tmp_path):
+    """A recorded stage is skipped with the same inputs, run again when it rewrites its outputs, and stops the
+    benchmark with a one-line error when its outputs (appended results, resumed training) would mix two configs."""
+    from eval.benchmark.runner import Runner
+
+    runner, ran = Runner(smoke(tmp_path)), []
+    runner.stage("bc-x", lambda: ran.append("bc"), {"tasks": ["drawer-open"]})
+    runner.stage("bc-x", lambda: ran.append("again"), {"tasks": ["drawer-open"]})
+    runner.stage("report", lambda: ran.append("report"), [1], rewrites=True)
+    runner.stage("report", lambda: ran.append("report 2"), [2], rewrites=True)
+    assert ran == ["bc", "report", "report 2"]
+    with pytest.raises(DataError, match=r"stage bc-x was run with other inputs .* give another out= or remove") as error:
+        runner.stage("bc-x", lambda: ran.append("mixed"), {"tasks": ["assembly"]})
+    assert "\n" not in str(error.value) and ran[-1] == "report 2"
+    records = read_jsonl(tmp_path / "bench" / STAGE_LOG)
+    assert [r["stage"] for r in records] == ["bc-x", "report", "report"] and len({r["inputs"] for r in records}) == 3
+    legacy = {k: v for k, v in records[0].items() if k != "inputs"}  # a record written before inputs were kept
+    (tmp_path / "bench" / STAGE_LOG).write_text(json.dumps(legacy) + "\n")
+    runner.stage("bc-x", lambda: ran.append("legacy"), {"tasks": ["assembly"]})
+    assert ran[-1] == "report 2"
 
 
 def test_verdict_intervals_are_the_report_tables(tmp_path):

@@ -11,9 +11,11 @@
       -> the results page (docs/results-cpu.md) with the commands, machine and wall time of every stage
 
 Every stage runs real `stp` commands (in this process, through stp.cli.main) and, when it ends,
-appends {stage, commands, seconds, ...} to `{out}/stages.jsonl`; a rerun skips the stages recorded
-there (and the commands themselves resume: `stp pretrain --resume`, `stp bc` skips finished runs,
-`stp demos` keeps finished episodes). Configured by configs/benchmark/{cpu,smoke}.yaml.
+appends {stage, commands, inputs, seconds, ...} to `{out}/stages.jsonl`; a rerun skips the stages recorded
+there with the same inputs (the hash of the config parts the stage is made of; the commands themselves resume:
+`stp pretrain --resume`, `stp bc` skips finished runs, `stp demos` keeps finished episodes). A stage whose inputs
+changed runs again if it rewrites its outputs (reports, probes, the page) and otherwise stops the run with a
+one-line error, since appended results or resumed training would mix both configs; a new suite only adds stages. Configured by configs/benchmark/{cpu,smoke}.yaml.
 
 Modules: config.py (BenchmarkConfig), runner.py (stages run once), seeds.py (seed checks), sizing.py (episodes from
 the floor's variance), pipeline.py (`run_benchmark`), page.py + page.md (the results page and its fixed text),

@@ -1,12 +1,9 @@
-"""`python -m eval.benchmark` (the Makefile's `make benchmark-cpu`): the same command as `stp benchmark`."""
+"""`python -m eval.benchmark` (the Makefile's `make benchmark-cpu`): the same command as `stp benchmark`, with its
+one-line errors."""
 
-import argparse
 import sys
 
-from eval.benchmark.command import register
+from stp.cli import main
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(prog="python -m eval.benchmark", description=register.__doc__)
-    register(parser)
-    args = parser.parse_args(sys.argv[1:])
-    raise SystemExit(args.func(args))
+    raise SystemExit(main(["benchmark", *sys.argv[1:]]))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import time
@@ -88,7 +89,7 @@ def run_benchmark(cfg: BenchmarkConfig) -> Path:
     chain.report()
     chain.attention()
     page = Path(cfg.results_page) if cfg.results_page else chain.out / "results.md"
-    chain.runner.stage("results-page", lambda: write_page(cfg, page, time.perf_counter() - total))
+    chain.runner.stage("results-page", lambda: write_page(cfg, page, time.perf_counter() - total), cfg, rewrites=True)
     print(f"\nresults page: {page}")
     return page
 
@@ -118,11 +119,12 @@ class Chain:
                     "demos", "--suite", f"{part.suite}-corpus", "--task", task, "--root", root, "--episodes", part.episodes,
                     "--base-seed", part.base_seed, "--horizon", part.horizon, "--image-size", cfg.image_size, "--keep-failed",
                     "--workers", cfg.workers, "--profile", cfg.profile, "one_dataset=true", f"action_noise={part.action_noise}",
-                    f"stop_after_success={'null' if part.stop_after_success is None else part.stop_after_success}"))
+                    f"stop_after_success={'null' if part.stop_after_success is None else part.stop_after_success}"),
+                    (part, task, cfg.image_size, cfg.profile))
 
         def write_composition() -> None:
             write_text_atomic(self.out / "corpus" / "composition.json", json.dumps(composition(cfg), indent=2))
-        runner.stage("corpus-composition", write_composition)
+        runner.stage("corpus-composition", write_composition, cfg.corpus, rewrites=True)
 
     def demos(self) -> None:
         cfg, runner = self.cfg, self.runner
@@ -133,7 +135,15 @@ class Chain:
                 "demos", "--suite", run.suite, *[a for t in (run.tasks or protocol.tasks) for a in ("--task", t)],
                 "--root", root, "--base-seed", run.demo_base_seed, "--episodes", protocol.num_demos,
                 "--image-size", protocol.image_size, "--horizon", protocol.horizon, "--workers", cfg.workers,
-                "--profile", cfg.profile, *run.demo_overrides))
+                "--profile", cfg.profile, *run.demo_overrides), self.suite_inputs(run))
+
+    def suite_inputs(self, run: SuiteRun) -> tuple[Any, ...]:
+        """What a suite's stages are made of (the stages before them check their own inputs first)."""
+        return dataclasses.replace(run, attention_frames=[]), self.cfg.image_size, self.cfg.profile  # the frames shown change no result
+
+    def pretrain_inputs(self, objective: str) -> tuple[Any, ...]:
+        cfg = self.cfg
+        return cfg.corpus, cfg.pretrain[objective], cfg.pretrain_overrides, cfg.images_per_step, cfg.image_size, cfg.profile
 
     def proxy_demos(self) -> None:
         """The proxies' own demos: the first `proxies.tasks` tasks of each suite, their own seeds."""
@@ -146,7 +156,7 @@ class Chain:
                 "demos", "--suite", run.suite, *[a for t in self.proxy_tasks(run) for a in ("--task", t)],
                 "--root", self.out / "proxy_demos" / run.suite, "--base-seed", cfg.proxies.base_seed,
                 "--episodes", cfg.proxies.episodes, "--image-size", protocol.image_size, "--horizon", protocol.horizon,
-                "--workers", cfg.workers, "--profile", cfg.profile, *run.demo_overrides))
+                "--workers", cfg.workers, "--profile", cfg.profile, *run.demo_overrides), (self.suite_inputs(run), cfg.proxies))
 
     def proxy_tasks(self, run: SuiteRun) -> list[str]:
         return list(run.tasks or suite_protocol(self.cfg, run).tasks)[: self.cfg.proxies.tasks]
@@ -175,7 +185,7 @@ class Chain:
                         self.run_bc(run, name, encoder, folder, [f"episodes={cfg.sizing.episodes}"], tasks, seeds)
                         results[run.suite].append(folder / "results.jsonl")
                 write_text_atomic(sizing_path, json.dumps(size_episodes(cfg, results), indent=2))
-            self.runner.stage("sizing", sizing)
+            self.runner.stage("sizing", sizing, (cfg.suites, cfg.sizing, self.random_init), rewrites=True)
         self.sized = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
 
     def budget(self, objective: str) -> list[str]:
@@ -189,7 +199,7 @@ class Chain:
             run_dir = self.out / "pretrain" / objective
             runner.stage(f"pretrain-{objective}", lambda objective=objective, run_dir=run_dir: runner.stp(
                 "pretrain", "--config", cfg.pretrain[objective], "--run-dir", run_dir, "--resume", *corpus_data,
-                *cfg.pretrain_overrides, *self.budget(objective)))
+                *cfg.pretrain_overrides, *self.budget(objective)), self.pretrain_inputs(objective))
             self.checkpoints[objective] = latest(run_dir)
 
     def post_pretrain(self) -> None:
@@ -202,7 +212,8 @@ class Chain:
                 runner.stage(f"post-pretrain-{run.suite}-{objective}", lambda objective=objective, run_dir=run_dir, data=data, run=run:
                              runner.stp("post-pretrain", "--init", self.checkpoints[objective], "--config", cfg.post_pretrain[objective],
                                         "--run-dir", run_dir, "--resume", *data, *cfg.pretrain_overrides,
-                                        *cfg.post_pretrain_overrides, *run.post_pretrain_overrides, *self.budget(objective)))
+                                        *cfg.post_pretrain_overrides, *run.post_pretrain_overrides, *self.budget(objective)),
+                             (self.suite_inputs(run), cfg.post_pretrain[objective], cfg.post_pretrain_overrides))
                 self.post[run.suite, objective] = latest(run_dir)
 
     def positive_control(self) -> None:
@@ -221,7 +232,7 @@ class Chain:
                 runner.stp("pretrain", "--config", cfg.controls.positive, "--run-dir", run_dir, "--resume",
                            *[a for root in roots for a in ("--data", root)], f"data.image_size={cfg.image_size}",
                            f"model.name=state_{cfg.random_arch}", f"model.kwargs.state_dim={dim}", f"data.state_dim={dim}", *cfg.controls.positive_overrides)
-            runner.stage(f"positive-control-{run.suite}", train)
+            runner.stage(f"positive-control-{run.suite}", train, (self.suite_inputs(run), cfg.controls, cfg.random_arch))
             self.positive[run.suite] = latest(run_dir)
 
     def maskvit_trunk(self) -> None:
@@ -234,7 +245,7 @@ class Chain:
         def maskvit_stages() -> None:
             for step in ("videos", "tokenizer", "train"):
                 self.runner.stp(command, step, "--config", cfg.maskvit_config, f"run_dir={maskvit_dir}", *cfg.maskvit_overrides)
-        self.runner.stage(MASKVIT, maskvit_stages)
+        self.runner.stage(MASKVIT, maskvit_stages, (cfg.maskvit_config, cfg.maskvit_overrides))
         # the trained model + tokenizer (`stp maskvit train`: maskvit.pipeline.MODEL_FILE; eval/ imports nothing of
         # maskvit/), not the tokenizer.safetensors beside it
         self.maskvit = maskvit_dir / "maskvit.safetensors"
@@ -260,7 +271,7 @@ class Chain:
                 self.results.append(folder / "results.jsonl")
                 self.runner.stage(f"bc-{run.suite}-{name}", lambda run=run, name=name, encoder=encoder, folder=folder, protocol=protocol:
                                   self.run_bc(run, name, str(encoder), folder, episodes, run.tasks or protocol.tasks,
-                                              run.seeds or protocol.seeds))
+                                              run.seeds or protocol.seeds), (self.suite_inputs(run), str(encoder), episodes))
 
     def proxy_curves(self) -> None:
         """`stp probe` of random init and every kept pre-training checkpoint of MAE and STP (rows OBJECTIVE@STEP) on
@@ -272,22 +283,24 @@ class Chain:
                 (f"{objective}@{int(c.name.split('_')[-1])}", c) for objective in ("mae", "stp")
                 for c in checkpoints_of(self.out / "pretrain" / objective)]
             for run in self.cfg.suites:
-                self.probe(run, f"proxy-curves-{run.suite}", rows, f"curves_{run.suite}.json")
+                self.probe(run, f"proxy-curves-{run.suite}", rows, f"curves_{run.suite}.json",
+                           (self.pretrain_inputs("mae"), self.pretrain_inputs("stp")))
 
     def proxies(self) -> None:
         """`stp probe` of the other encoders BC evaluates and the controls -> {out}/proxies/{suite}.json."""
         if self.cfg.proxies.enabled:
             for run in self.cfg.suites:
                 rows = [r for r in self.encoders(run.suite) + self.controls(run.suite) if r[0] not in (self.cfg.baseline, "mae", "stp")]
-                self.probe(run, f"proxies-{run.suite}", rows, f"{run.suite}.json")
+                self.probe(run, f"proxies-{run.suite}", rows, f"{run.suite}.json", [str(spec) for _, spec in rows])
 
-    def probe(self, run: SuiteRun, stage: str, rows: Sequence[tuple[str, Any]], file: str) -> None:
+    def probe(self, run: SuiteRun, stage: str, rows: Sequence[tuple[str, Any]], file: str, inputs: Any) -> None:
+        """`stp probe` of `rows` on the suite's proxy demos; it rewrites its JSON, so changed inputs run it again."""
         cfg, runner = self.cfg, self.runner
         runner.stage(stage, lambda: runner.stp(
             "probe", *[a for _, spec in rows for a in ("--encoder", spec)], *[a for name, _ in rows for a in ("--name", name)],
             "--demos", self.out / "proxy_demos" / run.suite, "--suite", run.suite, "--profile", cfg.profile,
             *[a for t in self.proxy_tasks(run) for a in ("--task", t)], *_set(protocol_overrides(cfg, run)),
-            "--json", self.out / "proxies" / file))
+            "--json", self.out / "proxies" / file), (self.suite_inputs(run), self.cfg.proxies, inputs), rewrites=True)
 
     def report(self) -> None:
         cfg, runner, results, out = self.cfg, self.runner, self.results, self.out
@@ -295,7 +308,7 @@ class Chain:
         def report() -> None:
             for paths, folder, baseline, _ in report_jobs(cfg, results):
                 runner.stp("report", *paths, "--out", out / folder, "--baseline", baseline, "--reps", cfg.bootstrap_reps)
-        runner.stage("report", report)
+        runner.stage("report", report, ([str(p) for p in results], cfg.bootstrap_reps), rewrites=True)
 
     def attention(self) -> None:
         cfg = self.cfg
@@ -308,4 +321,5 @@ class Chain:
                               self.runner.stp(
                 "attention", *[a for s in specs for a in ("--encoder", s)], "--labels", *labels,
                 "--dataset", demo_root(self.demo_roots[run.suite], task), "--camera", f"observation.images.{protocol.cameras[0]}",
-                "--frames", *run.attention_frames, "--encoder-image-size", cfg.image_size, "--out", self.out / "attention" / run.suite))
+                "--frames", *run.attention_frames, "--encoder-image-size", cfg.image_size, "--out", self.out / "attention" / run.suite),
+                (self.suite_inputs(run), specs), rewrites=True)
