@@ -275,6 +275,47 @@ def test_verdict_intervals_are_the_report_tables(tmp_path):
     assert "three suites; this run evaluates 2 of them (metaworld, kitchen)" in "\n".join(verdict_lines(two, paths))
 
 
+def test_verdict_says_why_a_suite_does_not_decide(tmp_path):
+    """A suite where no pre-trained encoder decides gets its reason from the controls and proxies: on metaworld the
+    positive control wins (pre-training does not reach it; the proxy trend says when it would), on the kitchen it
+    does not decide either (the episodes that would resolve its gain, from sizing's floor std)."""
+    from eval.benchmark import verdict_lines
+    from eval.benchmark.sizing import episodes_for
+
+    out = tmp_path / "bench"
+    successes = {"metaworld": {"random-init": 3, "mae": 3, "stp": 3, "state-supervised": 9, "state": 10, "blind": 0},
+                 "kitchen": {"random-init": 3, "mae": 3, "stp": 2, "state-supervised": 4, "state": 9, "blind": 0}}
+    for suite, rows in successes.items():
+        for name, k in rows.items():
+            for seed in (100, 200, 300):
+                episodes = [Episode(seed + i, 0.0, 0.0, 0.0, 100.0 * (i < k)) for i in range(10)]
+                encoder = {"name": name, "hash": name} | ({"control": name} if name in ("state", "blind") else {})
+                record = BCRecord(run_id=f"{name}-{suite}-{seed}", encoder=encoder, suite=suite, task="t", seed=seed,
+                                  epoch=100, final=True, profile="cpu", value=10.0 * k, protocol={"suite": suite},
+                                  demos={"root": "/demos/t", "episodes": 25, "frames": 5000},
+                                  episode_seeds=[seed, seed + 9], episode_results=episodes)
+                write_record(out / "bc" / suite / name / "results.jsonl", record)
+
+    def row(name, r2):
+        return {"task": "t", "encoder": name, "probe_r2": r2, "heldout_action_error": 0.5}
+    (out / "proxies").mkdir()
+    (out / "proxies" / "curves_metaworld.json").write_text(json.dumps(
+        [row("random-init", 0.5), row("mae@100", 0.52), row("mae@200", 0.54), row("mae@400", 0.56)]))
+    (out / "proxies" / "metaworld.json").write_text(json.dumps([row("state-supervised", 0.6)]))
+    (out / "sizing.json").write_text(json.dumps({"kitchen": {"std": 45.8, "tasks": 1, "seeds": 3, "episodes": 10}}))
+    cfg = smoke(tmp_path)
+    cfg.suites = [r for r in cfg.suites if r.suite != "dmcontrol"]
+    text = "\n".join(verdict_lines(cfg, sorted(out.glob("bc/*/*/results.jsonl")), out))
+    metaworld = next(line for line in text.splitlines() if line.startswith("- **metaworld**"))
+    kitchen = next(line for line in text.splitlines() if line.startswith("- **kitchen**"))
+    assert "random-init reaches 30.0 against the state control's 100.0 (70.0 points)" in metaworld
+    assert "The positive control beats random-init (+60.0 [" in metaworld and "pre-training at this budget does not reach it" in metaworld
+    assert "this run pre-trains 400 steps): mae 1,600 steps (extrapolated)" in metaworld
+    assert "The positive control does not decide either (+10.0 [" in kitchen
+    assert f"would take {episodes_for(45.8, 1, 3, 10.0)} episodes per evaluation (1 x 3 tasks x seeds; this run: 10)" in kitchen
+    assert "Proxy curves" not in kitchen, text
+
+
 def test_proxy_budget_extrapolates_the_log_linear_trend():
     """The page's budget line: R^2 gains +0.02 per doubling from +0.06 at step 400 reach the positive control's
     +0.10 at 400 x 2^2 = 1600 steps; a curve already past it says where."""

@@ -16,7 +16,7 @@ import numpy as np
 
 from eval.benchmark.config import MASKVIT, POSITIVE, BenchmarkConfig
 from eval.benchmark.costs import estimate_section
-from eval.benchmark.proxies import proxy_lines
+from eval.benchmark.proxies import budget_text, budgets, final_success, proxy_lines, read_proxies
 from eval.benchmark.runner import STAGE_LOG
 from eval.benchmark.sizing import episodes_for
 from stp.errors import ConfigError
@@ -102,7 +102,7 @@ def write_page(cfg: BenchmarkConfig, page: Path, seconds: float) -> None:
     lines += ["", "## Pre-training and post-pre-training", "",
               "Same budget = the same images seen and the same steps (STP: pairs, MAE: single frames); compute is "
               "the samples/s and the stage wall times.", "", *_pretrain_rows(out, rel)]
-    lines += sizing_lines(out)
+    lines += sizing_lines(out, rel)
     lines += report_lines(cfg, out, rel)
     lines += proxy_lines(out, rel)
     try:
@@ -134,8 +134,9 @@ def corpus_lines(out: Path, rel: Callable[[Path], str]) -> list[str]:
     return lines
 
 
-def sizing_lines(out: Path) -> list[str]:
-    """The sizing table (sizing.json) and this scale against the paper's, or nothing without sizing."""
+def sizing_lines(out: Path, rel: Callable[[Path], str]) -> list[str]:
+    """The sizing table (sizing.json, published next to the page) and this scale against the paper's, or nothing
+    without sizing."""
     sizing_path = out / "sizing.json"
     if not sizing_path.is_file():
         return []
@@ -143,7 +144,8 @@ def sizing_lines(out: Path) -> list[str]:
              "A pilot of the rows that matter, the random-init floor and the state control, is evaluated on each suite's "
              "tasks; the larger of their per-episode stds (normalised points, pooled within tasks) gives the episodes per "
              "evaluation at which the suite average's paired difference has a 95% half-width at most the target (variance "
-             "of a paired episode difference <= 2 std^2; `eval.benchmark.episodes_for`), clipped to the configured range.", "",
+             "of a paired episode difference <= 2 std^2; `eval.benchmark.episodes_for`), clipped to the configured range. "
+             f"Record: [sizing.json]({rel(sizing_path)}).", "",
              "| suite | pilot rows: mean, std (tasks, episodes) | rule | needed | chosen | tasks x seeds | half-width | target |",
              "|---|---|---|---|---|---|---|---|"]
     sizing = json.loads(sizing_path.read_text())
@@ -174,7 +176,7 @@ def report_lines(cfg: BenchmarkConfig, out: Path, rel: Callable[[Path], str]) ->
     lines = []
     results = sorted(out.glob("bc/*/*/results.jsonl"))
     if results:
-        lines += ["", *verdict_lines(cfg, results)]
+        lines += ["", *verdict_lines(cfg, results, out)]
         lines += ["", "Records (reproduce every table: `stp report " + " ".join(rel(r) for r in results)
                   + f" --baseline {cfg.baseline}" + (f" --reps {cfg.bootstrap_reps}" if cfg.bootstrap_reps != 5000 else "") + "`)."]
     for _, folder, _, title in report_jobs(cfg, results):
@@ -251,9 +253,10 @@ def scale_lines(sizing: dict[str, Any]) -> list[str]:
     return lines
 
 
-def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
+def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path], out: Path | None = None) -> list[str]:
     """Markdown: per suite, every pre-trained encoder's paired difference to the floor and STP - MAE (frozen and
-    post-pre-trained), at the last evaluation, and whether the decisiveness target is met."""
+    post-pre-trained), at the last evaluation, and whether the decisiveness target is met; with the run folder
+    `out` (its bc/, proxies/ and sizing.json), why each suite that does not decide does not."""
     from eval.records import read_records
     from eval.report import collect_runs, comparisons, paired
 
@@ -273,6 +276,7 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
              "the target.",
              "", "| suite | encoder | vs | difference [95%] | decides | P(improvement) [95%] |", "|---|---|---|---|---|---|"]
     decided: dict[str, list[str]] = {}
+    cells: dict[tuple[str, str, str], Any] = {}  # (suite, row, baseline row) -> the suite's paired cell
     done: dict[tuple[int, Any, Any], Any] = {}  # one paired bootstrap per (comparison, baseline row, row): all its suites
     for run in cfg.suites:
         holding = [c for c in found if run.suite in c.suites]
@@ -294,6 +298,7 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
                 own = [f for f in result.failures if f.startswith(f"{run.suite}/")]  # the bootstrap covers every suite
                 lines.append(f"| {run.suite} | {name} | {base} | not paired: {'; '.join(own) or 'no shared seeds'} | - | - |")
                 continue
+            cells[run.suite, name, base] = cell
             decides = cell.low > 0 or cell.high < 0
             if decides and base == cfg.baseline and name != POSITIVE:
                 decided.setdefault(run.suite, []).append(name)
@@ -306,7 +311,55 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path]) -> list[str]:
     lines += ["", f"Target (a pre-trained encoder's interval against {cfg.baseline} excludes zero on the suite average in "
               f"at least two of the three suites{scope}): **{'met' if met else 'not met'}**; suites where one does: "
               + (", ".join(f"{s} ({', '.join(n)})" for s, n in decided.items()) or "none") + "."]
+    if out is not None:
+        lines += why_lines(cfg, out, cells, [r.suite for r in cfg.suites if r.suite not in decided])
     return lines
+
+
+def why_lines(cfg: BenchmarkConfig, out: Path, cells: dict[tuple[str, str, str], Any], suites: Sequence[str]) -> list[str]:
+    """Markdown: for each suite where no pre-trained encoder decides, what the controls and proxies say of why: the
+    headroom between the floor and the state control, whether the positive control decides (the evaluation's
+    power), the episodes that would resolve its gain (sizing's floor std), and the pre-training steps at which the
+    proxy curves reach it."""
+    proxies = read_proxies(out)
+    sizing_path = out / "sizing.json"
+    sizing = json.loads(sizing_path.read_text()) if sizing_path.is_file() else {}
+    found = budgets(proxies, cfg.baseline, POSITIVE)
+    lines = []
+    for suite in suites:
+        rows = [(name, cell) for (s, name, base), cell in cells.items()
+                if s == suite and base == cfg.baseline and name != POSITIVE]
+        if not rows:
+            continue
+        success = final_success(out, suite)
+        floor, state = success.get(cfg.baseline), success.get("state")
+        half = max((c.high - c.low) / 2 for _, c in rows)
+        text = f"- **{suite}**: no pre-trained encoder's interval excludes zero (95% half-widths up to {half:.1f} points)."
+        if floor is not None and state is not None:
+            text += f" Headroom: {cfg.baseline} reaches {floor:.1f} against the state control's {state:.1f} ({state - floor:.1f} points)."
+        positive = cells.get((suite, POSITIVE, cfg.baseline))
+        if positive is None:
+            text += " No positive control was run, so the evaluation's power here is not shown."
+        elif positive.low > 0:
+            text += (f" The positive control beats {cfg.baseline} ({positive.mean:+.1f} [{positive.low:+.1f}, "
+                     f"{positive.high:+.1f}]) and no pre-trained encoder does: pre-training at this budget does not reach it.")
+        else:
+            text += (f" The positive control does not decide either ({positive.mean:+.1f} [{positive.low:+.1f}, "
+                     f"{positive.high:+.1f}]): at these episodes the evaluation does not show a better representation here.")
+            s = sizing.get(suite)
+            gain = positive.mean
+            if s and gain > 0:
+                need = episodes_for(s["std"], s["tasks"], s["seeds"], gain)
+                text += (f" Resolving a gain of its size ({gain:.1f} points) at the floor's std {s['std']:.1f} would take "
+                         f"{need} episodes per evaluation ({s['tasks']} x {s['seeds']} tasks x seeds; this run: {s['episodes']}).")
+        steps = [f"{b['objective']} {budget_text(b)}" + ("" if b["reached"] is not None or b["needed"] is None else " steps (extrapolated)")
+                 for b in found if b["suite"] == suite and np.isfinite(b["goal"])]
+        if steps:
+            last = max(b["step"] for b in found if b["suite"] == suite)
+            text += (f" Proxy curves (state-probe R^2, the positive control's gain as the goal; this run pre-trains "
+                     f"{last} steps): {'; '.join(steps)}.")
+        lines.append(text)
+    return ["", "Why a suite does not decide (from the controls and the proxies):", "", *lines] if lines else []
 
 
 def write_plan(page: Path) -> None:

@@ -28,13 +28,14 @@ def by_encoder(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     return {n: {key: float(np.mean([r[key] for r in rows if r["encoder"] == n])) for key, _ in PROXIES} for n in names}
 
 
-def final_success(out: Path, suite: str, tasks: set[str]) -> dict[str, float]:
-    """encoder (BC folder name) -> mean of its last evaluations on `tasks` (the rollout numbers the proxies stand for)."""
+def final_success(out: Path, suite: str, tasks: set[str] | None = None) -> dict[str, float]:
+    """encoder (BC folder name) -> mean of its last evaluations on `tasks` (default: all; the rollout numbers the
+    proxies stand for)."""
     from eval.records import load_records
 
     success = {}
     for path in sorted((out / "bc" / suite).glob("*/results.jsonl")):
-        records = [r for r in load_records(path) if r.task in tasks]
+        records = [r for r in load_records(path) if tasks is None or r.task in tasks]
         if records:
             last = max(r.epoch for r in records)
             success[path.parent.name] = float(np.mean([r.value for r in records if r.epoch == last]))
@@ -73,21 +74,21 @@ def proxy_lines(out: Path, rel: Callable[[Path], str]) -> list[str]:
         rho = {key: spearman([means[n][key] for n in paired], [success[n] for n in paired]) for key, _ in PROXIES}
         lines += ["", f"Spearman with success over {len(paired)} encoders: R^2 {rho['probe_r2']:+.2f}, "
                   f"action error {rho['heldout_action_error']:+.2f}.", ""]
+    records = sorted((out / "proxies").glob("*.json"))
+    lines += ["Records (`stp probe --json`): " + ", ".join(f"[{r.name}]({rel(r)})" for r in records) + ".", ""]
     plot = out / "proxies" / "curves.png"
     if plot_curves(proxies, plot):
         lines += [f"![proxy curves]({rel(plot)})", "", *budget_lines(proxies)]
     return lines
 
 
-def budget_lines(proxies: dict[str, list[dict[str, Any]]], baseline: str = "random-init",
-                 target: str = "state-supervised") -> list[str]:
-    """Markdown: per suite and objective, the state-probe R^2 gain over `baseline` at the last checkpoint, its
-    least-squares slope per doubling of the steps, and the steps at which that trend would reach the positive
-    control's gain (an extrapolation of the measured curve, not a measurement)."""
-    lines = ["Pre-training budget from the curves (state-probe R^2 gain over random init; the steps at which the "
-             "log-linear trend of the checkpoints reaches the positive control's gain are extrapolated, not measured):", "",
-             "| suite | objective | gain at the last checkpoint | slope per doubling of steps | positive control's gain | steps to reach it (extrapolated) |",
-             "|---|---|---|---|---|---|"]
+def budgets(proxies: dict[str, list[dict[str, Any]]], baseline: str = "random-init",
+            target: str = "state-supervised") -> list[dict[str, Any]]:
+    """Per suite and objective: the state-probe R^2 gain over `baseline` at the last checkpoint (`step`), its
+    least-squares slope per doubling of the steps, the positive control's gain (`goal`), and `reached` (the first
+    checkpoint at the goal) or `needed` (the steps at which that trend would reach it: an extrapolation of the
+    measured curve, not a measurement; None when it does not on this trend)."""
+    found = []
     for suite, rows in proxies.items():
         means = by_encoder(rows)
         if baseline not in means:
@@ -98,14 +99,31 @@ def budget_lines(proxies: dict[str, list[dict[str, Any]]], baseline: str = "rand
             steps = np.array([p[0] for p in points], dtype=float)
             gains = np.array([p[1]["probe_r2"] - base for p in points])
             slope = float(np.polyfit(np.log2(steps), gains, 1)[0]) if len(points) >= 2 else float("nan")
-            if np.isfinite(goal) and gains[-1] >= goal:
-                needed = f"reached by step {int(steps[np.argmax(gains >= goal)])}"
-            elif np.isfinite(goal) and slope > 0:
-                needed = f"{steps[-1] * 2 ** ((goal - gains[-1]) / slope):,.0f}"
-            else:
-                needed = "not reached on this trend" if np.isfinite(goal) else "-"
-            lines.append(f"| {suite} | {objective} | {gains[-1]:+.3f} | {slope:+.4f} | {goal:+.3f} | {needed} |")
+            reached = int(steps[np.argmax(gains >= goal)]) if np.isfinite(goal) and gains[-1] >= goal else None
+            needed = float(steps[-1] * 2 ** ((goal - gains[-1]) / slope)) if reached is None and np.isfinite(goal) and slope > 0 else None
+            found.append({"suite": suite, "objective": objective, "step": int(steps[-1]), "gain": float(gains[-1]),
+                          "slope": slope, "goal": goal, "reached": reached, "needed": needed})
+    return found
+
+
+def budget_lines(proxies: dict[str, list[dict[str, Any]]], baseline: str = "random-init",
+                 target: str = "state-supervised") -> list[str]:
+    """Markdown: the table of `budgets`."""
+    lines = ["Pre-training budget from the curves (state-probe R^2 gain over random init; the steps at which the "
+             "log-linear trend of the checkpoints reaches the positive control's gain are extrapolated, not measured):", "",
+             "| suite | objective | gain at the last checkpoint | slope per doubling of steps | positive control's gain | steps to reach it (extrapolated) |",
+             "|---|---|---|---|---|---|"]
+    for b in budgets(proxies, baseline, target):
+        lines.append(f"| {b['suite']} | {b['objective']} | {b['gain']:+.3f} | {b['slope']:+.4f} | {b['goal']:+.3f} | {budget_text(b)} |")
     return lines
+
+
+def budget_text(b: dict[str, Any]) -> str:
+    if b["reached"] is not None:
+        return f"reached by step {b['reached']}"
+    if b["needed"] is not None:
+        return f"{b['needed']:,.0f}"
+    return "not reached on this trend" if np.isfinite(b["goal"]) else "-"
 
 
 def curves(rows: list[dict[str, Any]]) -> dict[str, list[tuple[int, dict[str, float]]]]:
