@@ -44,9 +44,10 @@ def test_maskvit_memory_table_is_the_committed_records_table():
     import maskvit_speed
 
     root = Path(__file__).resolve().parents[1]
-    record = json.loads((root / "docs" / "examples" / "maskvit_memory_64dim.json").read_text())
-    assert record["args"]["runs"] >= 3 and "MALLOC_MMAP_THRESHOLD_" in record["machine"]["memory_method"]
-    for variant in record["args"]["variants"]:
-        peak = record["attention"][variant]["peak_mb"]
-        assert len(peak["runs"]) == record["args"]["runs"] and peak["min"] <= peak["median"] <= peak["max"]
-    assert maskvit_speed.markdown_table(record) in (root / "docs" / "maskvit.md").read_text()
+    for name in ("maskvit_memory_64dim.json", "maskvit_memory_768dim.json"):  # the CPU size and the paper's width
+        record = json.loads((root / "docs" / "examples" / name).read_text())
+        assert record["args"]["runs"] >= 3 and "MALLOC_MMAP_THRESHOLD_" in record["machine"]["memory_method"]
+        for variant in record["args"]["variants"]:
+            peak = record["attention"][variant]["peak_mb"]
+            assert len(peak["runs"]) == record["args"]["runs"] and peak["min"] <= peak["median"] <= peak["max"]
+        assert maskvit_speed.markdown_table(record) in (root / "docs" / "maskvit.md").read_text(), name
