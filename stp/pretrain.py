@@ -61,15 +61,22 @@ def _load(args: argparse.Namespace, extra_overrides: list[str]) -> TrainConfig:
     return config_from_args(TrainConfig, args, extra_overrides, adjust=add_data)
 
 
+CONSOLE_LOG = "stp-console"  # the name of the root handler console_logging adds
+
+
 def console_logging(cfg: TrainConfig) -> None:
     """Log lines on stderr: warnings under a progress bar, every INFO line (a line per logged step) without one."""
     from stp.progress import interactive
 
+    root = logging.getLogger()
+    for old in [h for h in root.handlers if h.get_name() == CONSOLE_LOG]:  # an earlier run's in this process
+        root.removeHandler(old)
     handler = logging.StreamHandler()
+    handler.set_name(CONSOLE_LOG)
     handler.setFormatter(logging.Formatter("%(levelname)s %(name)s: %(message)s"))
     handler.setLevel(logging.WARNING if cfg.progress and interactive() else logging.INFO)
-    logging.getLogger().addHandler(handler)
-    logging.getLogger().setLevel(logging.INFO)
+    root.addHandler(handler)
+    root.setLevel(logging.INFO)
 
 
 def train_or_launch(cfg: TrainConfig, resume: bool, objective: str | None, overwrite: bool = False) -> int:

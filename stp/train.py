@@ -258,15 +258,28 @@ def check_run_folder(cfg: TrainConfig, resume: bool = False, overwrite: bool = F
                         "continues the same run; pass --overwrite to start over from the new checkpoint or choose another --run-dir")
 
 
+TRAIN_LOG = "stp-train-log"  # the name of the root handler writing a run's train.log
+
+
 def setup_logging(run_dir: Path, is_main: bool) -> None:
+    """The run's train.log, in place of any earlier run's in this process (the benchmark trains several in one)."""
     if not is_main:
         return
+    close_logging()
     handler = logging.FileHandler(run_dir / "train.log")
+    handler.set_name(TRAIN_LOG)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     root = logging.getLogger()
-    if not any(isinstance(h, logging.FileHandler) and h.baseFilename == handler.baseFilename for h in root.handlers):
-        root.addHandler(handler)
+    root.addHandler(handler)
     root.setLevel(logging.INFO)
+
+
+def close_logging() -> None:
+    """Stop writing to the run's train.log: what this process logs later is not that run's."""
+    root = logging.getLogger()
+    for handler in [h for h in root.handlers if h.get_name() == TRAIN_LOG]:
+        root.removeHandler(handler)
+        handler.close()
 
 
 # --------------------------------------------------------------------------------------------
@@ -528,6 +541,7 @@ def train(
             dataset.set_epoch(progress.epoch)
         train_one_epoch(loop, end_of_step)
     loop.metrics.close()
+    close_logging()
     if last_checkpoint is None:
         last_checkpoint = write_checkpoint()
     if dist_info.is_main:

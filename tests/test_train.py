@@ -258,3 +258,24 @@ def test_weights_and_biases_offline_beside_tensorboard(video_folder, tmp_path, m
     runs = list((tmp_path / "run" / "wandb").glob("offline-run-*"))
     assert len(runs) == 1 and next(runs[0].glob("*.wandb")).stat().st_size > 0  # no network: written for `wandb sync`
     assert any((tmp_path / "run" / "tb").iterdir())
+
+
+def test_runs_in_one_process_log_to_their_own_train_log(video_folder, tmp_path):
+    """The benchmark trains several runs in one process: each run's train.log holds its own lines only, and
+    console handlers do not pile up (one log line printed once, however many runs came before)."""
+    import logging
+
+    from stp.pretrain import CONSOLE_LOG, console_logging
+    from stp.train import TRAIN_LOG
+
+    for name in ("first", "second"):
+        cfg = make_config(video_folder, tmp_path / name, "mae", max_steps=5)
+        console_logging(cfg)
+        run_training(cfg)
+    logging.getLogger("stp.test").info("after both runs")
+    first, second = ((tmp_path / n / "train.log").read_text() for n in ("first", "second"))
+    assert first.count("training mae") == 1 and second.count("training mae") == 1
+    assert str(tmp_path / "second") not in first and "after both runs" not in first + second
+    root = logging.getLogger()
+    assert [h.get_name() for h in root.handlers].count(CONSOLE_LOG) == 1
+    assert TRAIN_LOG not in [h.get_name() for h in root.handlers]
