@@ -311,9 +311,7 @@ def verdict_lines(cfg: BenchmarkConfig, results: Sequence[Path], out: Path | Non
     lines += ["", f"Target (a pre-trained encoder's interval against {cfg.baseline} excludes zero on the suite average in "
               f"at least two of the three suites{scope}): **{'met' if met else 'not met'}**; suites where one does: "
               + (", ".join(f"{s} ({', '.join(n)})" for s, n in decided.items()) or "none") + "."]
-    if out is not None:
-        lines += why_lines(cfg, out, cells, [r.suite for r in cfg.suites if r.suite not in decided])
-    return lines
+    return lines + (why_lines(cfg, out, cells, [r.suite for r in cfg.suites if r.suite not in decided]) if out else [])
 
 
 def why_lines(cfg: BenchmarkConfig, out: Path, cells: dict[tuple[str, str, str], Any], suites: Sequence[str]) -> list[str]:
