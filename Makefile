@@ -75,7 +75,7 @@ maskvit-cpu: setup
 # The whole CPU benchmark (eval/benchmark/, configs/benchmark/cpu.yaml): corpus of three simulators, tiny MAE and
 # STP, post-pre-training, frozen BC of six encoders on 15 tasks x 3 seeds, report -> docs/results-cpu.md.
 # Resumable: rerunning continues after the last finished stage (runs/benchmark_cpu/stages.jsonl).
-# BENCHMARK=benchmark/cpu_reduced runs the variant that fits one session on 2 cores (~2 h; two suites in BC).
+# BENCHMARK=benchmark/cpu_reduced runs the reduced variant (one task per suite, ~4.5 h of stages on 2 cores; resumable).
 BENCHMARK ?= benchmark/cpu
 benchmark-cpu: setup
 	$(PY) -m eval.benchmark --config $(BENCHMARK)

@@ -2,7 +2,7 @@
 # Random init vs tiny MAE vs tiny STP, frozen and post-pre-trained, and the MaskViT trunk, on 5 MetaWorld,
 # 5 DMControl and 5 Kitchen tasks x 3 seeds, identical episode seeds for every encoder; episodes per evaluation
 # sized from the random-init floor's measured variance (sizing). See `--estimate` for its cost; the reduced variant
-# that fits one session on 2 cores (~2 h, MetaWorld and DMControl in BC) is configs/benchmark/cpu_reduced.yaml.
+# (one task per suite, ~4.5 h of stages on 2 cores, resumable) is configs/benchmark/cpu_reduced.yaml.
 out: runs/benchmark_cpu
 profile: cpu
 image_size: 112

@@ -1,11 +1,12 @@
-# The benchmark reduced to fit a session on 2 cores (`make benchmark-cpu BENCHMARK=benchmark/cpu_reduced`; the
+# The benchmark reduced to one task per suite, resumable over sessions (`make benchmark-cpu BENCHMARK=benchmark/cpu_reduced`; the
 # per-stage estimate: `python -m eval.benchmark --config benchmark/cpu_reduced --estimate`: 131.5 min on the Xeon unit
 # costs, about 1.4x that on an AMD EPYC without bf16, where pre-training runs in fp32; without the kitchen suite it
 # measured 132.5 min against an estimate of 76.8 on an AMD EPYC with avx512_bf16 on 2026-12-25, docs/results-cpu.md:
 # the estimate leaves out the probes' BC training, most of the 39.6 min its proxy-curves and proxies stages took).
-# The suites were added one at a time to one run folder (a rerun skips the stages it has done), so the run can be
-# split over sessions. On the calibrated CPU protocols (docs/calibration/gate.md): per suite only tasks that pass
-# the gate at the demo count used here, so a null result has its controls beside it. What it gives up against cpu.yaml:
+# On 2026-12-25 the kitchen's stages were added to that run folder (a rerun runs only the stages it lacks): 140.2 min
+# of stages, partly sharing the cores with other jobs; ~4.5 h of stages in all, so the run is split over sessions.
+# On the calibrated CPU protocols (docs/calibration/gate.md): per suite only tasks that pass the gate at the demo
+# count used here, so a null result has its controls beside it. What it gives up against cpu.yaml:
 # - tasks: MetaWorld button-press-topdown at 25 demos (admitted at 112 px, metaworld-112), DMControl point_mass-easy
 #   at 25 scripted demos (admitted, dmcontrol-112), the kitchen's hinge-cabinet at 50 DART demos (admitted,
 #   kitchen-sites-50-dart); 10 episodes x 3 seeds each, the last epoch evaluated only;
